@@ -1,0 +1,10 @@
+"""Benchmarks (not tests): `python -m bench` runs all, `python -m bench NAME` one.
+
+Each benchmark is a module with `run(output)` that prints its table to output; register it in
+BENCHMARKS below.
+"""
+from __future__ import annotations
+
+BENCHMARKS = {
+    "model": "bench.model",  # per-call cost of the compiled model: runtime, casadi, pure C; ldl vs qr
+}

@@ -1,0 +1,570 @@
+"""The compiled model: build/libgbmpc.so loaded with ctypes, one fast wrapper per generated function.
+
+Only numpy, ctypes and the standard library: the runtime uses codegen's product (the library and
+its manifest), never casadi or the symbolic model.
+
+Speed: each `CFunction` is created once with contiguous float64 input/output buffers, the ctypes
+pointer arrays (const double** arg, double** res) and iw/w work arrays prebuilt. A call copies the
+inputs into the buffers, calls C, and returns copies of the outputs. Buffers are shared, so one
+Model must not be called from several threads at once.
+
+CasADi stores matrices column-major; every buffer holding a matrix is an F-ordered view, so numpy
+arrays go in and come out in their usual (row, col) meaning.
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from . import manifest as mf
+from .errors import FIX, EvaluationError, InputError, LibraryMismatch, LibraryMissing
+
+MODES = ("L", "R")
+EVENTS = ("LR", "RL")
+NQ = 5
+_P = "p"  # the parameter input's name in every function
+_F64 = np.dtype(np.float64)
+
+_CTYPES_INT = {"long long int": ctypes.c_longlong, "long long": ctypes.c_longlong,
+               "long int": ctypes.c_long, "long": ctypes.c_long, "int": ctypes.c_int}
+
+
+def _signatures(n_p: int) -> dict:
+    """The functions the runtime needs: name -> ((input name, shape)...), ((output name, shape)...)."""
+    q, v, u, p = ("q", (5, 1)), ("v", (5, 1)), ("u", (5, 1)), ("p", (n_p, 1))
+    xs, xf, h, t = ("xs", (10, 1)), ("xf", (10, 1)), ("h", (1, 1)), ("t", (1, 1))
+    sig = {
+        "feet": ((q, p), (("feet", (2, 2)),)),
+        "feet_velocity": ((q, v, p), (("feet_velocity", (2, 2)),)),
+        "trajectory": ((xs, xf, h, t), (("q", (5, 1)), ("v", (5, 1)), ("u_hat", (5, 1)))),
+    }
+    for m in MODES:
+        sig.update({
+            "F_" + m: ((q, p), (("F", (5, 5)),)),
+            "G_" + m: ((q, v, p), (("G", (5, 1)),)),
+            "FG_" + m: ((q, v, p), (("F", (5, 5)), ("G", (5, 1)))),
+            "forward_" + m: ((q, v, u, p), (("vdot", (5, 1)), ("lam", (2, 1)))),
+            "ground_force_" + m: ((q, v, u, p), (("lam", (2, 1)),)),
+            "inverse_dynamics_" + m: ((q, v, ("u_hat", (5, 1)), p), (("u", (5, 1)), ("lam", (2, 1)))),
+            "energy_" + m: ((q, v, p), (("kinetic", (1, 1)), ("potential", (1, 1)))),
+            "stance_margins_" + m: ((q, v, u, p), (("margins", (6, 1)),)),
+            "jstar_" + m: ((xs, xf, h, ("R", (5, 5)), p), (("J", (1, 1)),)),
+            "control_" + m: ((("x", (10, 1)), xs, xf, h, t, p), (("u", (5, 1)),)),
+            "probe_" + m: ((xs, xf, h, ("s", (1, 1)), p), (("u", (5, 1)), ("lam", (2, 1)),
+                                                          ("feet", (2, 2)), ("feet_velocity", (2, 2)))),
+        })
+    for e in EVENTS:
+        sig.update({
+            "H_" + e: ((q, p), (("H", (5, 5)),)),
+            "impact_" + e: ((q, v, p), (("v_plus", (5, 1)), ("impulse", (2, 1)))),
+            "impact_margins_" + e: ((q, v, p), (("margins", (4, 1)),)),
+        })
+    return sig
+
+
+def _np_shape(shape) -> tuple:
+    """(rows, cols) of CasADi as the numpy shape the runtime uses: column vectors 1-D, 1x1 scalar."""
+    r, c = shape
+    if c == 1:
+        return () if r == 1 else (r,)
+    return (r, c)
+
+
+def _mismatch(path: Path, what: str) -> LibraryMismatch:
+    return LibraryMismatch(f"{path}: {what}; {FIX}")
+
+
+def default_build_dir() -> Path:
+    env = os.environ.get("GBMPC_BUILD")
+    return Path(env) if env else mf.repo_root() / "build"
+
+
+class _Call(ctypes.Structure):
+    """gbmpc_call_t of codegen/batch.c: a function and its prebound arguments."""
+    _fields_ = [("f", ctypes.c_void_p), ("arg", ctypes.c_void_p), ("res", ctypes.c_void_p),
+                ("iw", ctypes.c_void_p), ("w", ctypes.c_void_p), ("mem", ctypes.c_int)]
+
+
+class CFunction:
+    """One generated function with preallocated buffers. Calling it is unchecked (explicitly):
+    positional arguments in the manifest's input order, anything numpy can assign into the buffer
+    (a float for a scalar input). Returns the output (a copy) for a one-output function, else a tuple;
+    1x1 outputs come back as floats, column vectors 1-D, matrices (rows, cols)."""
+
+    def __init__(self, lib: ctypes.CDLL, entry: dict, int_t, path: Path, trampoline):
+        name = entry["name"]
+        self.name = name
+        self.in_names = tuple(i["name"] for i in entry["inputs"])
+        self.in_shapes = tuple(_np_shape(i["shape"]) for i in entry["inputs"])
+        self.out_names = tuple(o["name"] for o in entry["outputs"])
+        self.out_shapes = tuple(_np_shape(o["shape"]) for o in entry["outputs"])
+        self._in_sizes = [int(np.prod(i["shape"])) for i in entry["inputs"]]
+        self._out_sizes = [int(np.prod(o["shape"])) for o in entry["outputs"]]
+        try:
+            cfn = getattr(lib, name)
+            work = getattr(lib, name + "_work")
+            n_in, n_out = getattr(lib, name + "_n_in"), getattr(lib, name + "_n_out")
+            sp_in, sp_out = getattr(lib, name + "_sparsity_in"), getattr(lib, name + "_sparsity_out")
+        except AttributeError as exc:
+            raise _mismatch(path, f"the library has no symbol for function {name!r} ({exc})") from None
+        for f in (n_in, n_out):
+            f.restype, f.argtypes = int_t, []
+        for f in (sp_in, sp_out):
+            f.restype, f.argtypes = ctypes.POINTER(int_t), [int_t]
+        if (n_in(), n_out()) != (len(self.in_names), len(self.out_names)):
+            raise _mismatch(path, f"{name} has {n_in()} inputs and {n_out()} outputs in the library, "
+                                  f"{len(self.in_names)} and {len(self.out_names)} in the manifest")
+        for kind, sp, shapes in (("input", sp_in, entry["inputs"]), ("output", sp_out, entry["outputs"])):
+            for i, s in enumerate(shapes):
+                c = sp(i)
+                # CasADi's compressed sparsity: {nrow, ncol, 1} is dense.
+                if (c[0], c[1], c[2]) != (s["shape"][0], s["shape"][1], 1):
+                    raise _mismatch(path, f"{name} {kind} {s['name']!r} is not a dense "
+                                          f"{s['shape'][0]}x{s['shape'][1]} in the library")
+        work.restype = ctypes.c_int
+        work.argtypes = [ctypes.POINTER(int_t)] * 4
+        sz = [int_t() for _ in range(4)]
+        if work(*[ctypes.byref(s) for s in sz]):
+            raise _mismatch(path, f"{name}_work failed")
+        sz_arg, sz_res, sz_iw, sz_w = (s.value for s in sz)
+        self.sz_arg, self.sz_res = sz_arg, sz_res
+
+        # One contiguous block for all inputs, one for all outputs; views into them per argument.
+        self._in = np.zeros(sum(self._in_sizes))
+        self._out = np.zeros(sum(self._out_sizes))
+        self._in_views = self._views(self._in, self._in_sizes, entry["inputs"])
+        self._out_views = self._views(self._out, self._out_sizes, entry["outputs"])
+        self._iw = np.zeros(max(sz_iw, 1), dtype=np.dtype(int_t))
+        self._w = np.zeros(max(sz_w, 1))
+        base_in, base_out = self._in.ctypes.data, self._out.ctypes.data
+        offs_in = np.cumsum([0] + self._in_sizes[:-1]) * 8
+        offs_out = np.cumsum([0] + self._out_sizes[:-1]) * 8
+        self._arg = (ctypes.c_void_p * max(sz_arg, 1))(*[base_in + int(o) for o in offs_in])
+        self._res = (ctypes.c_void_p * max(sz_res, 1))(*[base_out + int(o) for o in offs_out])
+        cfn.restype = ctypes.c_int
+        cfn.argtypes = None  # the fastest ctypes call: arguments are already ctypes objects
+        self.address = ctypes.cast(cfn, ctypes.c_void_p).value
+        self._cfn = cfn
+        self._iw_p = ctypes.c_void_p(self._iw.ctypes.data)
+        self._w_p = ctypes.c_void_p(self._w.ctypes.data)
+        self._closure = _Call(self.address, ctypes.addressof(self._arg), ctypes.addressof(self._res),
+                              self._iw.ctypes.data, self._w.ctypes.data, 0)
+        self._closure_ref = ctypes.byref(self._closure)
+        self._trampoline = trampoline
+        self._call = self._compile_call(checked=False)
+        self.checked = self._compile_call(checked=True)
+
+    @staticmethod
+    def _views(block, sizes, specs):
+        views, o = [], 0
+        for n, s in zip(sizes, specs):
+            r, c = s["shape"]
+            v = block[o:o + n]
+            views.append(v.reshape((r, c), order="F") if c > 1 else v)
+            o += n
+        return views
+
+    def _compile_call(self, checked: bool):
+        """A closure specialized to this function's arity: the per-call work is only the copies,
+        the C call and the output copies (no loops, no attribute lookups). The checked variant also
+        refuses non-finite inputs with one dot product of the whole input block with itself: NaN
+        stays NaN and inf stays inf without a floating-point warning (inf*inf and inf+inf are exact);
+        a finite block gives a finite sum unless some |x| > 1e154, which the slow check then clears."""
+        n_in = len(self.in_names)
+        env = {"call_c": self._trampoline, "closure": self._closure_ref,
+               "EvaluationError": EvaluationError, "name": self.name, "block": self._in,
+               "INF": math.inf, "nonfinite": self._raise_nonfinite}
+        args = ", ".join(f"a{i}" for i in range(n_in))
+        lines = [f"def call({args}):"]
+        for i in range(n_in):
+            env[f"v{i}"] = self._in_views[i]
+            lines.append(f"    v{i}[...] = a{i}")
+        if checked:
+            lines.append("    if not block.dot(block) < INF:")
+            lines.append("        nonfinite()")
+        lines.append("    if call_c(closure):")
+        lines.append("        raise EvaluationError(f'{name} returned a failure code')")
+        outs = []
+        for j, shape in enumerate(self.out_shapes):
+            env[f"o{j}"] = self._out_views[j]
+            outs.append(f"o{j}.item()" if shape == () else f"o{j}.copy()")
+        lines.append("    return " + (outs[0] if len(outs) == 1 else "(" + ", ".join(outs) + ")"))
+        exec("\n".join(lines), env)
+        return env["call"]
+
+    def _raise_nonfinite(self):
+        bad = [(n, v) for n, v in zip(self.in_names, self._in_views) if not np.isfinite(v).all()]
+        if bad:
+            raise InputError(f"{self.name}: " + "; ".join(
+                f"input {n!r} must be finite, got {np.array2string(v, precision=4)}" for n, v in bad))
+
+    def __call__(self, *args):
+        return self._call(*args)
+
+
+class Model:
+    """The compiled biped model. See the module doc and `load_model`."""
+
+    def __init__(self, build_dir: Path, lib: ctypes.CDLL, manifest: dict, int_t):
+        self.build_dir = build_dir
+        self.manifest = manifest
+        self.manifest_hash = manifest["source_hash"]
+        self.param_layout = tuple(manifest["param_layout"])
+        self._defaults = np.array(manifest["param_defaults"], dtype=np.float64)
+        self._np = len(self.param_layout)
+        self._lib = lib
+        self._int_t = int_t
+        path = build_dir / mf.LIBRARY_NAME
+        try:
+            trampoline = lib.gbmpc_call
+        except AttributeError as exc:
+            raise _mismatch(path, f"the library has no call trampoline ({exc})") from None
+        trampoline.restype, trampoline.argtypes = ctypes.c_int, None
+        self._fns = {e["name"]: CFunction(lib, e, int_t, path, trampoline) for e in manifest["functions"]}
+        self._pairs = {}
+        for name in self.param_layout:
+            if name.endswith("_l") and name[:-2] + "_r" in self.param_layout:
+                self._pairs[name[:-2]] = (name, name[:-2] + "_r")
+        self._index = {n: i for i, n in enumerate(self.param_layout)}
+        self._eye5 = np.eye(5)
+        try:
+            self._map = lib.gbmpc_map
+            max_arg = lib.gbmpc_map_max_arg
+        except AttributeError as exc:
+            raise _mismatch(path, f"the library has no batch driver ({exc})") from None
+        max_arg.restype, max_arg.argtypes = ctypes.c_int, []
+        self._map_max = max_arg()
+        self._map.restype = ctypes.c_int
+        self._map.argtypes = None
+        by = self._fns
+        self._F = {m: by["F_" + m] for m in MODES}
+        self._G = {m: by["G_" + m] for m in MODES}
+        self._fwd = {m: by["forward_" + m] for m in MODES}
+        self._gf = {m: by["ground_force_" + m] for m in MODES}
+        self._id = {m: by["inverse_dynamics_" + m] for m in MODES}
+        self._en = {m: by["energy_" + m] for m in MODES}
+        self._js = {m: by["jstar_" + m] for m in MODES}
+        self._sm = {m: by["stance_margins_" + m] for m in MODES}
+        self._ctl = {m: by["control_" + m] for m in MODES}
+        self._H = {e: by["H_" + e] for e in EVENTS}
+        self._imp = {e: by["impact_" + e] for e in EVENTS}
+        self._im = {e: by["impact_margins_" + e] for e in EVENTS}
+        self._feet, self._feetv, self._traj = by["feet"], by["feet_velocity"], by["trajectory"]
+
+    # ---- parameters -------------------------------------------------------------------------
+    @property
+    def params(self) -> np.ndarray:
+        """The default parameter vector (paper Table 1), in param_layout order; a copy."""
+        return self._defaults.copy()
+
+    def make_params(self, **fields) -> np.ndarray:
+        """Defaults with named fields changed. Names: param_layout, or a paired name (m_thigh,
+        m_shank, l_thigh, l_shank) that sets both legs. Values must be finite and positive."""
+        p = self._defaults.copy()
+        for name, value in fields.items():
+            targets = self._pairs.get(name) or ((name,) if name in self._index else None)
+            if targets is None:
+                raise InputError(f"unknown parameter field {name!r}; expected one of "
+                                 f"{', '.join(self.param_layout)} or {', '.join(self._pairs)}")
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                raise InputError(f"parameter {name!r} must be a number, got {value!r}") from None
+            if isinstance(value, bool) or not math.isfinite(x) or x <= 0.0:
+                raise InputError(f"parameter {name!r} must be finite and positive, got {value!r}")
+            for t in targets:
+                p[self._index[t]] = x
+        return p
+
+    # ---- raw access -------------------------------------------------------------------------
+    def function(self, name: str) -> CFunction:
+        """The raw fast callable for hot loops (unchecked: no shape or finiteness checks)."""
+        try:
+            return self._fns[name]
+        except KeyError:
+            raise InputError(f"unknown function {name!r}; the library has {', '.join(self._fns)}") from None
+
+    @property
+    def function_names(self) -> tuple:
+        return tuple(self._fns)
+
+    # ---- checking helpers -------------------------------------------------------------------
+    @staticmethod
+    def _pick(table: dict, key, what: str):
+        f = table.get(key)
+        if f is None:
+            raise InputError(f"{what} must be one of {', '.join(repr(k) for k in table)}, got {key!r}")
+        return f
+
+    @staticmethod
+    def _arr(x, shape: tuple, name: str) -> np.ndarray:
+        if type(x) is np.ndarray and x.shape == shape and x.dtype is _F64:
+            return x  # the common case, in ~0.1 us
+        if shape == () and type(x) is float:
+            return x  # a scalar input as a Python float (finiteness is checked with the block)
+        if isinstance(x, np.ndarray) and x.dtype.kind not in "fiub":
+            raise InputError(f"{name} must be real numbers, got dtype {x.dtype}")
+        try:
+            a = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"{name} must be real numbers of shape {shape}, got {x!r}") from None
+        if a.shape != shape:
+            if shape == () and a.shape == (1,):
+                return a.reshape(())
+            raise InputError(f"{name} must have shape {shape}, got shape {a.shape}")
+        return a
+
+    def _p(self, params):
+        if params is None:
+            return self._defaults
+        p = self._arr(params, (self._np,), "params")
+        if not p.min() > 0.0:  # min is NaN when any is NaN; +inf is caught with the other inputs
+            bad = [f"{n}={x!r}" for n, x in zip(self.param_layout, p.tolist()) if not x > 0.0]
+            raise InputError(f"params must be positive and finite; bad: {', '.join(bad)}")
+        return p
+
+    # ---- the model --------------------------------------------------------------------------
+    def F(self, mode, q, params=None, check=True) -> np.ndarray:
+        """F_I(q) (5, 5): u_I -> vdot, so that vdot = F u_I + G."""
+        f = self._pick(self._F, mode, "mode")
+        if not check:
+            return f(q, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._p(params))
+
+    def G(self, mode, q, v, params=None, check=True) -> np.ndarray:
+        """G_I(q, v) (5,)."""
+        f = self._pick(self._G, mode, "mode")
+        if not check:
+            return f(q, v, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
+
+    def H(self, event, q, params=None, check=True) -> np.ndarray:
+        """Impact map H (5, 5): v+ = H v-; event 'LR' or 'RL'."""
+        f = self._pick(self._H, event, "event")
+        if not check:
+            return f(q, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._p(params))
+
+    def impact(self, event, q, v, params=None, check=True):
+        """(v_plus (5,), impulse (2,)) of the impact `event` at posture q with velocity v before it."""
+        f = self._pick(self._imp, event, "event")
+        if not check:
+            return f(q, v, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
+
+    def forward(self, mode, q, v, u, params=None, check=True):
+        """Forward dynamics under u_I: (vdot (5,), lam (2,))."""
+        f = self._pick(self._fwd, mode, "mode")
+        if not check:
+            return f(q, v, u, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"),
+                             self._arr(u, (5,), "u"), self._p(params))
+
+    def ground_force(self, mode, q, v, u, params=None, check=True) -> np.ndarray:
+        """lambda (2,) on the stance foot under u_I."""
+        f = self._pick(self._gf, mode, "mode")
+        if not check:
+            return f(q, v, u, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"),
+                             self._arr(u, (5,), "u"), self._p(params))
+
+    def feet(self, q, params=None, check=True) -> np.ndarray:
+        """(2, 2): rows left, right ankle (x, y) relative to the hip."""
+        f = self._feet
+        if not check:
+            return f(q, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._p(params))
+
+    def feet_velocity(self, q, v, params=None, check=True) -> np.ndarray:
+        """(2, 2): rows left, right ankle velocity relative to the hip."""
+        f = self._feetv
+        if not check:
+            return f(q, v, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
+
+    def energy(self, mode, q, v, params=None, check=True):
+        """(kinetic, potential) floats, J."""
+        f = self._pick(self._en, mode, "mode")
+        if not check:
+            return f(q, v, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
+
+    def inverse_dynamics(self, mode, q, v, u_hat, params=None, check=True) -> np.ndarray:
+        """u_I (5,) with F u_I + G = u_hat."""
+        f = self._pick(self._id, mode, "mode")
+        if not check:
+            return f(q, v, u_hat, self._defaults if params is None else params)[0]
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"),
+                             self._arr(u_hat, (5,), "u_hat"), self._p(params))[0]
+
+    def jstar(self, mode, xs, xf, h, R=None, params=None, check=True) -> float:
+        """Optimal inter-waypoint cost J* of the edge xs -> xf in time h; R default identity."""
+        f = self._pick(self._js, mode, "mode")
+        R = self._eye5 if R is None else R
+        if not check:
+            return f(xs, xf, h, R, self._defaults if params is None else params)
+        return f.checked(self._arr(xs, (10,), "xs"), self._arr(xf, (10,), "xf"),
+                             self._arr(h, (), "h"), self._arr(R, (5, 5), "R"), self._p(params))
+
+    def trajectory(self, xs, xf, h, t, check=True):
+        """(q, v, u_hat) at time t of the edge xs -> xf of duration h."""
+        f = self._traj
+        if not check:
+            return f(xs, xf, h, t)
+        return f.checked(self._arr(xs, (10,), "xs"), self._arr(xf, (10,), "xf"),
+                             self._arr(h, (), "h"), self._arr(t, (), "t"))
+
+    def stance_margins(self, mode, q, v, u, params=None, check=True) -> np.ndarray:
+        """(6,) margins of S_I (model/regions.py: lambda_y, cop, toe, heel, clearance, friction ratio)."""
+        f = self._pick(self._sm, mode, "mode")
+        if not check:
+            return f(q, v, u, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"),
+                             self._arr(u, (5,), "u"), self._p(params))
+
+    def impact_margins(self, event, q, v, params=None, check=True) -> np.ndarray:
+        """(4,) margins of S_{I-I+} (model/regions.py)."""
+        f = self._pick(self._im, event, "event")
+        if not check:
+            return f(q, v, self._defaults if params is None else params)
+        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
+
+    def control(self, mode, x, xs, xf, h, t, params=None, check=True) -> np.ndarray:
+        """Level-1 control law: u_I (5,) at measured state x, time t of the edge (xs, xf, h)."""
+        f = self._pick(self._ctl, mode, "mode")
+        if not check:
+            return f(x, xs, xf, h, t, self._defaults if params is None else params)
+        return f.checked(self._arr(x, (10,), "x"), self._arr(xs, (10,), "xs"),
+                             self._arr(xf, (10,), "xf"), self._arr(h, (), "h"),
+                             self._arr(t, (), "t"), self._p(params))
+
+    # ---- batch ------------------------------------------------------------------------------
+    def batch(self, name: str, check: bool = True, **inputs):
+        """Many evaluations of function `name` in one C call (gbmpc_map).
+
+        Each input (by its manifest name) is one value (broadcast to every evaluation) or a stack
+        with a leading axis n. A missing `p` means the default parameters. Returns a tuple of
+        arrays with leading axis n, one per output: (n,) for scalars, (n, rows) for vectors,
+        (n, rows, cols) for matrices. check=False skips the finiteness check (shapes are always
+        needed to find n and the strides)."""
+        f = self.function(name)
+        if f.sz_arg > self._map_max or f.sz_res > self._map_max:
+            raise InputError(f"{name} has too many arguments for the batch driver")
+        if _P in f.in_names and _P not in inputs:
+            inputs[_P] = self._defaults
+        unknown = set(inputs) - set(f.in_names)
+        missing = [n for n in f.in_names if n not in inputs]
+        if unknown or missing:
+            raise InputError(f"{name} takes inputs {', '.join(f.in_names)}; "
+                             + (f"unknown: {', '.join(sorted(unknown))}" if unknown else "")
+                             + ("; " if unknown and missing else "")
+                             + (f"missing: {', '.join(missing)}" if missing else ""))
+        n = None
+        bufs, strides = [], []
+        for nm, shape in zip(f.in_names, f.in_shapes):
+            a = np.asarray(inputs[nm], dtype=np.float64)
+            if a.shape == shape or (shape == () and a.shape == (1,)):
+                stacked = False
+            elif a.shape[1:] == shape and a.ndim == len(shape) + 1:
+                stacked = True
+                if n is None:
+                    n = a.shape[0]
+                elif a.shape[0] != n:
+                    raise InputError(f"{name}: input {nm!r} has {a.shape[0]} rows, another input has {n}")
+            else:
+                raise InputError(f"{name}: input {nm!r} must have shape {shape} (one value) or "
+                                 f"(n, {', '.join(map(str, shape))}) (a stack), got {a.shape}")
+            if check and not np.isfinite(a).all():
+                raise InputError(f"{name}: input {nm!r} must be finite")
+            if len(shape) == 2:  # matrices to CasADi's column-major layout
+                a = a.swapaxes(-1, -2)
+            a = np.ascontiguousarray(a)
+            size = int(np.prod(shape)) if shape else 1
+            bufs.append(a)
+            strides.append(size if stacked else 0)
+        if n is None:
+            n = 1
+        outs, out_strides = [], []
+        for shape in f.out_shapes:
+            # Matrices are written column-major: (n, cols, rows), transposed back below.
+            alloc = (n,) + (shape[::-1] if len(shape) == 2 else shape)
+            outs.append(np.empty(alloc))
+            out_strides.append(int(np.prod(shape)) if shape else 1)
+        int_t = self._int_t
+        arg = (ctypes.c_void_p * len(bufs))(*[b.ctypes.data for b in bufs])
+        res = (ctypes.c_void_p * len(outs))(*[o.ctypes.data for o in outs])
+        arg_s = (int_t * len(bufs))(*strides)
+        res_s = (int_t * len(outs))(*out_strides)
+        rc = self._map(ctypes.c_void_p(f.address), int_t(n), int_t(len(bufs)), arg, arg_s,
+                       int_t(len(outs)), res, res_s, f._iw_p, f._w_p)
+        if rc != 0:
+            raise EvaluationError(f"{name}: batch evaluation {rc - 1} failed" if rc > 0
+                                  else f"{name}: the batch driver refused the call ({rc})")
+        return tuple(np.ascontiguousarray(o.swapaxes(-1, -2)) if len(s) == 2 else o
+                     for o, s in zip(outs, f.out_shapes))
+
+
+def _check_manifest(path: Path, data: dict) -> None:
+    if data.get("schema_version") != mf.SCHEMA_VERSION:
+        raise _mismatch(path, f"manifest schema version {data.get('schema_version')!r}, "
+                              f"this runtime reads version {mf.SCHEMA_VERSION}")
+    for key in ("library_sha256", "source_hash", "param_layout", "param_defaults", "functions",
+                "casadi_int", "solver", "casadi_version", "compiler_version", "flags"):
+        if key not in data:
+            raise _mismatch(path, f"manifest has no {key!r}")
+    n_p = len(data["param_layout"])
+    if len(data["param_defaults"]) != n_p:
+        raise _mismatch(path, f"{len(data['param_defaults'])} default parameters for a layout of {n_p}")
+    have = {}
+    for e in data["functions"]:
+        have[e["name"]] = (tuple((i["name"], tuple(i["shape"])) for i in e["inputs"]),
+                           tuple((o["name"], tuple(o["shape"])) for o in e["outputs"]))
+    for name, sig in _signatures(n_p).items():
+        if name not in have:
+            raise _mismatch(path, f"the library has no function {name!r}")
+        if have[name] != sig:
+            raise _mismatch(path, f"function {name!r} has inputs/outputs {have[name]}, "
+                                  f"the runtime needs {sig}")
+
+
+def load_model(build_dir=None, *, source_root=None) -> Model:
+    """Load the compiled model from build_dir (default $GBMPC_BUILD or <repo>/build).
+
+    Refuses (LibraryMissing) when the library or manifest is absent and (LibraryMismatch) when the
+    manifest's schema is unknown, the library's sha256 differs from the manifest, a needed function
+    is missing or shaped otherwise, or the model/codegen sources under source_root (default: the
+    repo that holds this runtime, when its sources are there) hash differently from the build's.
+    """
+    build_dir = Path(build_dir) if build_dir is not None else default_build_dir()
+    lib_path, man_path = build_dir / mf.LIBRARY_NAME, build_dir / mf.MANIFEST_NAME
+    for p in (lib_path, man_path):
+        if not p.is_file():
+            raise LibraryMissing(f"{p} not found; {FIX} (or set GBMPC_BUILD to a build folder)")
+    try:
+        data = mf.read_manifest(man_path)
+    except (OSError, ValueError) as exc:
+        raise _mismatch(man_path, f"manifest unreadable ({exc})") from None
+    _check_manifest(man_path, data)
+    if mf.sha256_file(lib_path) != data["library_sha256"]:
+        raise _mismatch(lib_path, "the library's sha256 differs from the manifest's")
+    root = Path(source_root) if source_root is not None else mf.repo_root()
+    if mf.sources_present(root):
+        h = mf.source_hash(root, casadi_version=data["casadi_version"],
+                           compiler_version=data["compiler_version"], flags=data["flags"],
+                           solver=data["solver"])
+        if h != data["source_hash"]:
+            raise _mismatch(lib_path, f"built from other sources than those in {root} "
+                                      f"(source hash {data['source_hash'][:12]}, sources {h[:12]})")
+    int_t = _CTYPES_INT.get(data["casadi_int"])
+    if int_t is None:
+        raise _mismatch(man_path, f"unknown casadi_int type {data['casadi_int']!r}")
+    try:
+        lib = ctypes.CDLL(str(lib_path.resolve()))
+    except OSError as exc:
+        raise _mismatch(lib_path, f"cannot load the library ({exc})") from None
+    return Model(build_dir, lib, data, int_t)

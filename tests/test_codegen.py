@@ -1,0 +1,266 @@
+"""codegen: the compiled library against the symbolic CasADi Functions, the batch driver, the
+rebuild logic, compiler errors, and the two linear solvers."""
+from __future__ import annotations
+
+import io
+import json
+import os
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import codegen
+from codegen.library import default_build_dir
+from model import functions as mfn
+from model.params import LAYOUT, Params
+from runtime import load_model
+from runtime import manifest as mf
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def lib():
+    """The repo's build (make test builds it first; this is a no-op then)."""
+    codegen.build(default_build_dir(), output=io.StringIO())
+    return load_model()
+
+
+@pytest.fixture(scope="module")
+def symbolic():
+    return mfn.by_name("ldl")
+
+
+@pytest.fixture(scope="module")
+def qr_build(tmp_path_factory):
+    """The qr variant built into its own folder, then checked for rebuild behaviour (test below)."""
+    d = tmp_path_factory.mktemp("qr")
+    out = io.StringIO()
+    first = codegen.build(d, solver="qr", output=out)
+    return d, first, out
+
+
+def params_sets():
+    nominal = np.array(Params().vector())
+    rng = np.random.default_rng(3)
+    perturbed = nominal * (1 + rng.uniform(-0.03, 0.03, nominal.size))
+    return {"nominal": nominal, "perturbed": perturbed}
+
+
+def random_inputs(f, rng, p):
+    """Inputs for any of the generated functions, by name, in plausible ranges."""
+    out = []
+    h = rng.uniform(0.2, 0.8)
+    for i in range(f.n_in()):
+        name, shape = f.name_in(i), f.size_in(i)
+        if name == "p":
+            x = p
+        elif name in ("q", "v"):
+            x = rng.uniform(-0.6, 0.6, 5)
+        elif name in ("u", "u_hat"):
+            x = rng.uniform(-60, 60, 5)
+        elif name in ("x", "xs", "xf"):
+            x = rng.uniform(-0.6, 0.6, 10)
+        elif name == "h":
+            x = h
+        elif name == "t":
+            x = rng.uniform(0, h)
+        elif name == "s":
+            x = rng.uniform(0, 1)
+        elif name == "R":
+            a = rng.uniform(-1, 1, (5, 5))
+            x = a @ a.T + np.eye(5)
+        else:
+            raise AssertionError(f"no generator for input {name!r} of {f.name()}")
+        x = np.asarray(x, float)
+        assert x.size == shape[0] * shape[1], (f.name(), name)
+        out.append(x)
+    return out
+
+
+def close(a, b, rtol=1e-12):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    scale = max(1.0, float(np.abs(b).max()))
+    np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * scale)
+
+
+def as_numpy(dm, shape):
+    return np.array(dm, dtype=float).reshape(shape) if shape else float(dm)
+
+
+@pytest.mark.parametrize("pset", ["nominal", "perturbed"])
+def test_library_equals_symbolic(lib, symbolic, pset):
+    p = params_sets()[pset]
+    rng = np.random.default_rng(11 if pset == "nominal" else 12)
+    names = [f.name() for f in mfn.build("ldl")]
+    assert list(lib.function_names) == names  # manifest order is the build order
+    for name in names:
+        f, c = symbolic[name], lib.function(name)
+        for _ in range(20):
+            args = random_inputs(f, rng, p)
+            want = f(*args)
+            want = want if isinstance(want, tuple) else (want,)
+            got = c(*args)
+            got = got if isinstance(got, tuple) else (got,)
+            assert len(got) == len(want) == f.n_out()
+            for j, (g, w) in enumerate(zip(got, want)):
+                close(g, as_numpy(w, c.out_shapes[j]))
+
+
+def test_matrix_layout_is_row_column(lib, symbolic):
+    """F is not symmetric: a transposed read of CasADi's column-major buffer would show."""
+    q = np.array([0.1, 0.3, -0.2, -0.4, -0.1])
+    F = lib.function("F_L")(q, lib.params)
+    want = np.array(symbolic["F_L"](q, lib.params))
+    assert not np.allclose(want, want.T)
+    close(F, want)
+
+
+def test_batch_equals_single_calls(lib, symbolic):
+    rng = np.random.default_rng(5)
+    n = 9
+    p = params_sets()["perturbed"]
+    for name in ("F_R", "FG_L", "jstar_L", "probe_R", "impact_LR", "trajectory", "energy_R"):
+        f = symbolic[name]
+        per_call = [random_inputs(f, rng, p) for _ in range(n)]
+        # Alternate stacked and broadcast inputs: even inputs stacked, odd ones the first call's.
+        inputs, singles = {}, []
+        for i in range(f.n_in()):
+            stack = np.array([args[i] for args in per_call])
+            if i % 2 == 0:
+                inputs[f.name_in(i)] = stack
+            else:
+                inputs[f.name_in(i)] = stack[0]
+        for k in range(n):
+            singles.append([per_call[k][i] if i % 2 == 0 else per_call[0][i] for i in range(f.n_in())])
+        out = lib.batch(name, **inputs)
+        assert len(out) == f.n_out()
+        for k in range(n):
+            one = lib.function(name)(*singles[k])
+            one = one if isinstance(one, tuple) else (one,)
+            for j in range(f.n_out()):
+                assert out[j].shape == (n,) + lib.function(name).out_shapes[j]
+                np.testing.assert_array_equal(out[j][k], one[j])
+
+
+@pytest.mark.slow
+def test_codegen_reuses_and_rebuilds(qr_build):
+    d, first, out = qr_build
+    assert first.built and "built" in out.getvalue()
+    lib = d / mf.LIBRARY_NAME
+    before = (lib.stat().st_mtime_ns, mf.sha256_file(lib))
+    out2 = io.StringIO()
+    again = codegen.build(d, solver="qr", output=out2)
+    assert not again.built and "up to date" in out2.getvalue()
+    assert (lib.stat().st_mtime_ns, mf.sha256_file(lib)) == before
+    # A manifest whose source hash differs (sources changed since) makes it rebuild.
+    man = d / mf.MANIFEST_NAME
+    data = json.loads(man.read_text())
+    data["source_hash"] = "0" * 64
+    man.write_text(json.dumps(data))
+    third = codegen.build(d, solver="qr", output=io.StringIO())
+    assert third.built and third.reason == "source hash changed"
+    assert json.loads(man.read_text())["source_hash"] == first.source_hash
+    assert mf.sha256_file(lib) == json.loads(man.read_text())["library_sha256"]
+    assert not list(d.glob(".codegen-*"))  # no temp folders left behind
+
+
+def test_tampered_library_rebuilds(tmp_path, qr_build):
+    d, first, _ = qr_build
+    tmp = tmp_path / "b"
+    tmp.mkdir()
+    for name in (mf.LIBRARY_NAME, mf.MANIFEST_NAME):
+        (tmp / name).write_bytes((d / name).read_bytes())
+    with open(tmp / mf.LIBRARY_NAME, "ab") as fh:
+        fh.write(b"\0")
+    from codegen.library import stale_reason
+    assert stale_reason(tmp, first.source_hash) == "library bytes differ from the manifest"
+    assert stale_reason(d, first.source_hash) is None
+    assert stale_reason(tmp_path / "nothing", first.source_hash) == "no library yet"
+
+
+@pytest.mark.slow
+def test_solvers_agree(lib, qr_build):
+    d, _, _ = qr_build
+    qr = load_model(d)
+    assert qr.manifest["solver"] == "qr" and lib.manifest["solver"] == "ldl"
+    assert qr.manifest["source_hash"] != lib.manifest["source_hash"]
+    rng = np.random.default_rng(8)
+    sym = mfn.by_name("ldl")
+    for pset in params_sets().values():
+        for name in lib.function_names:
+            for _ in range(5):
+                args = random_inputs(sym[name], rng, pset)
+                a, b = lib.function(name)(*args), qr.function(name)(*args)
+                a, b = (a, b) if isinstance(a, tuple) else ((a,), (b,))
+                for x, y in zip(a, b):
+                    close(x, y, rtol=1e-9)
+
+
+def test_missing_compiler(tmp_path):
+    with pytest.raises(codegen.CompilerNotFound, match="/nonexistent"):
+        codegen.build(tmp_path, cc="/nonexistent", output=io.StringIO())
+    assert not (tmp_path / mf.LIBRARY_NAME).exists()
+
+
+def test_failing_compile_names_command_and_stderr(tmp_path):
+    with pytest.raises(codegen.CompileError) as info:
+        codegen.build(tmp_path, cc="cc -fno-such-flag-gbmpc", output=io.StringIO())
+    msg = str(info.value)
+    assert "cc -fno-such-flag-gbmpc" in msg and "-O3" in msg   # the command
+    assert "stderr:" in msg and "no-such-flag-gbmpc" in msg.split("stderr:")[1]
+    assert not (tmp_path / mf.LIBRARY_NAME).exists() and not list(tmp_path.glob(".codegen-*"))
+
+
+def test_fake_compiler_stderr_and_cli_exit_status(tmp_path):
+    cc = tmp_path / "fakecc"
+    cc.write_text("#!/bin/sh\nif [ \"$1\" = --version ]; then echo fakecc 1.0; exit 0; fi\n"
+                  "echo 'fakecc: internal error: out of cheese' >&2\nexit 3\n")
+    cc.chmod(cc.stat().st_mode | stat.S_IEXEC)
+    with pytest.raises(codegen.CompileError, match="out of cheese") as info:
+        codegen.build(tmp_path / "b", cc=str(cc), output=io.StringIO())
+    assert "exit status 3" in str(info.value)
+    proc = subprocess.run([sys.executable, "-m", "codegen", "--build-dir", str(tmp_path / "b"),
+                           "--cc", str(cc)], capture_output=True, text=True, cwd=REPO)
+    assert proc.returncode == 1
+    assert "out of cheese" in proc.stderr and str(cc) in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_manifest_contents(lib):
+    man = lib.manifest
+    assert man["schema_version"] == mf.SCHEMA_VERSION
+    assert man["param_layout"] == list(LAYOUT)
+    assert man["param_defaults"] == Params().vector()
+    fs = mfn.build(man["solver"])
+    assert [e["name"] for e in man["functions"]] == [f.name() for f in fs]
+    for e, f in zip(man["functions"], fs):
+        assert [i["name"] for i in e["inputs"]] == f.name_in()
+        assert [list(i["shape"]) for i in e["inputs"]] == [list(f.size_in(k)) for k in range(f.n_in())]
+        assert [o["name"] for o in e["outputs"]] == f.name_out()
+        assert [list(o["shape"]) for o in e["outputs"]] == [list(f.size_out(k)) for k in range(f.n_out())]
+    assert man["library_sha256"] == mf.sha256_file(lib.build_dir / mf.LIBRARY_NAME)
+    import casadi
+    assert man["casadi_version"] == casadi.__version__
+    assert man["compiler_version"] and "-Werror" in man["flags"]
+
+
+def test_source_hash_covers_sources(tmp_path):
+    """The hash changes with any byte of model/ or codegen/, and with the tool versions."""
+    for d in ("model", "codegen"):
+        (tmp_path / d).mkdir()
+        for f in (REPO / d).glob("*.py"):
+            (tmp_path / d / f.name).write_bytes(f.read_bytes())
+    kw = dict(casadi_version="3.8.2", compiler_version="cc 12", flags=["-O3"], solver="ldl")
+    base = mf.source_hash(tmp_path, **kw)
+    assert base == mf.source_hash(tmp_path, **kw)
+    assert base != mf.source_hash(tmp_path, **{**kw, "compiler_version": "cc 13"})
+    assert base != mf.source_hash(tmp_path, **{**kw, "flags": ["-O2"]})
+    assert base != mf.source_hash(tmp_path, **{**kw, "solver": "qr"})
+    with open(tmp_path / "model" / "stance.py", "a") as fh:
+        fh.write("\n# edited\n")
+    assert base != mf.source_hash(tmp_path, **kw)
