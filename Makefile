@@ -25,8 +25,9 @@ test: codegen
 bench: codegen
 	$(BIN)/python -m bench
 
+# The main job. Until the closed-loop simulator lands it ends with the graph build and its summary.
 demo: graphs
-	$(BIN)/python -m runtime.simulate --demo --out out
+	@echo "graphs: build/graphs.h5 (summary above)"
 
 clean:
 	rm -rf build out

@@ -1,0 +1,1 @@
+"""Offline stage: gait waypoints, edge candidates, dynamic programming, HDF5 graph files."""

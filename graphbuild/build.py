@@ -1,0 +1,232 @@
+"""The offline stage end to end: gaits -> waypoints -> edge candidates -> DP per gamma -> HDF5.
+
+Everything numeric goes through the compiled library (runtime.Model), so the graphs are built by
+the same code the controller runs.
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from model.params import LAYOUT
+
+from . import config as cfgmod
+from . import dp, edges, feasibility as fz, gaits, graphfile, postures
+from .errors import GraphBuildError
+
+
+@dataclass
+class GraphSummary:
+    name: str
+    gamma: float
+    cycle: list             # waypoint names of the settled cycle (in effective destinations)
+    on_gait: bool
+    intended: str           # the gait the cycle should lie on
+    entries: dict           # waypoint name -> entry waypoint name into the cycle (None: another cycle)
+
+
+@dataclass
+class BuildResult:
+    path: Path | None
+    waypoints: edges.WaypointSet
+    durations: np.ndarray
+    gaits: list
+    edges: dict             # feasible edges only
+    n_candidates: int
+    graphs: dict            # name -> (successor, value)
+    summaries: list
+    timings: dict = field(default_factory=dict)
+    params: np.ndarray | None = None
+
+    @property
+    def ok(self):
+        return all(s.on_gait for s in self.summaries)
+
+
+def _progress(total, desc, enabled):
+    if not enabled:
+        return None, (lambda: None)
+    from tqdm import tqdm
+    bar = tqdm(total=total, desc=desc, unit="edge" if "edge" in desc else "it", leave=False,
+               file=sys.stderr, dynamic_ncols=True)
+    return bar.update, bar.close
+
+
+def limits_of(cfg, params, layout):
+    P = dict(zip(layout, params))
+    weight = (P["m_body"] + P["m_thigh_l"] + P["m_thigh_r"] + P["m_shank_l"] + P["m_shank_r"]) * P["g"]
+    m = cfg.margins
+    return fz.Limits(lambda_y_min=m.lambda_y * weight, cop_fraction=m.cop, friction_max=m.friction,
+                     clearance_min=m.clearance)
+
+
+def design_limits(lim: fz.Limits, slack: float = 0.05):
+    """Tighter limits for the gait design than for the edge check: an optimum sits on the boundary,
+    and with no slack a gait would lose its own edges to a denser check grid or a rounding of h."""
+    return fz.Limits(lambda_y_min=lim.lambda_y_min * (1 + slack), cop_fraction=lim.cop_fraction * (1 - slack),
+                     friction_max=lim.friction_max * (1 - slack), clearance_min=lim.clearance_min)
+
+
+def design_gaits(model, cfg, params, progress=True, log=print):
+    layout = list(model.param_layout)
+    P = dict(zip(layout, params))
+    leg = min(P["l_thigh_l"] + P["l_shank_l"], P["l_thigh_r"] + P["l_shank_r"])
+    lim = design_limits(limits_of(cfg, params, layout))
+    s_grid = fz.grid(cfg.check_points)
+    results = []
+    update, close = _progress(len(cfg.gaits), "gait design", progress)
+    for g in cfg.gaits:
+        o = cfg.optimizer
+        hip_height = float(np.sqrt((g.extension * leg) ** 2 - (g.stride / 2) ** 2))
+        r = gaits.design(model, params, cfg.R, lim, s_grid, name=g.name, stride=g.stride, period=g.period,
+                         clearance=g.clearance, hip_height=hip_height, hip_height_swing=g.extension_swing * leg,
+                         restarts=o.restarts, max_evals=o.max_evals, xatol=o.xatol, fatol=o.fatol, seed=o.seed)
+        results.append(r)
+        if update:
+            update(1)
+    close()
+    q0 = postures.stand_still(model, params, cfg.stand.extension * leg, cfg.stand.lift)
+    return np.r_[q0, np.zeros(5)], results
+
+
+def durations_of(cfg, gait_results):
+    """T: the union of the gaits' transition times, the stand self-loop's and the extra ones."""
+    T = {cfg.stand.duration, *cfg.extra_durations}
+    for g in gait_results:
+        T |= {g.T1, g.T - g.T1}
+    return np.array(sorted(T))
+
+
+def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
+    t0 = time.perf_counter()
+    params = np.array(cfg.robot.vector())
+    if tuple(model.param_layout) != tuple(LAYOUT):
+        raise GraphBuildError("the compiled library's parameter layout differs from the model's: run `make codegen`")
+    stand_state, results = design_gaits(model, cfg, params, progress=progress, log=log)
+    t_gaits = time.perf_counter()
+    labels = [g.label or str(i + 1) for i, g in enumerate(cfg.gaits)]
+    X = edges.assemble(stand_state, results, labels)
+    durations = durations_of(cfg, results)
+    lim = limits_of(cfg, params, list(model.param_layout))
+    src, _, _ = edges.candidates(X, durations)
+    update, close = _progress(src.size, "edge checks", progress)
+    ed = edges.check(model, X, durations, lim, cfg.check_points, params, cfg.R, progress=update)
+    close()
+    # The stand-still self-loop has its own duration only (the DP sums cost per edge, so a
+    # shorter loop would make standing cheaper; its duration is a design choice).
+    i0 = X.index("a0")
+    d0 = int(np.argmin(np.abs(durations - cfg.stand.duration)))
+    self_loop = (ed["source"] == i0) & (ed["target"] == i0)
+    ed["feasible"] &= ~self_loop | (ed["duration"] == d0)
+    # A transition gait cannot form a cycle: its landing waypoints (x_a, x_d) lead to other gaits
+    # only, so the robot passes through it (e.g. high -> b3 -> c3 -> d3 -> low) and never stays.
+    gait_of = np.array(X.gaits)
+    transition = [g.name for g in cfg.gaits if g.gamma is None]
+    landing = np.zeros(len(X.names), bool)
+    landing[X.after_impact[X.after_impact >= 0]] = True
+    internal = (np.isin(gait_of[ed["source"]], transition) & landing[ed["source"]]
+                & (gait_of[ed["source"]] == gait_of[ed["target"]]))
+    ed["feasible"] &= ~internal
+    n_candidates = ed["source"].size
+    keep = ed.pop("feasible")
+    ed = {k: v[keep] for k, v in ed.items()}
+    t_edges = time.perf_counter()
+
+    dest = dp.effective_targets(ed["target"], X.after_impact)
+    n = len(X.names)
+    dp.check_connectivity(n, ed["source"], dest, after_impact=X.after_impact, names=X.names)
+    graphs, summaries = {}, []
+    for name, gamma in cfg.graph_gammas().items():
+        cost = dp.edge_costs(ed["jstar"], ed["travel"], gamma)
+        succ, value = dp.solve(n, ed["source"], dest, cost, cfg.n_steps)
+        graphs[name] = (succ, value)
+        summaries.append(summarize(name, gamma, X, succ, dest))
+    t_dp = time.perf_counter()
+    result = BuildResult(out, X, durations, results, ed, n_candidates, graphs, summaries,
+                         dict(gaits=t_gaits - t0, edges=t_edges - t_gaits, dp=t_dp - t_edges))
+    result.params = params
+    if out is not None:
+        write(out, model, cfg, result)
+    result.timings["total"] = time.perf_counter() - t0
+    return result
+
+
+def _effective_cycle(X, gait):
+    """The intended cycle in effective destinations: a, b, d, e of a gait (c, f jump on); a0 for stand."""
+    if gait == "stand":
+        return ["a0"]
+    label = next(nm[1:] for nm, g in zip(X.names, X.gaits) if g == gait)
+    return [c + label for c in "abde"]
+
+
+def summarize(name, gamma, X, succ, dest):
+    start = X.index("a0") if name == "stand" else X.gaits.index(name)
+    cyc = dp.settled_cycle(succ, dest, start, after_impact=X.after_impact)
+    cyc_names = [X.names[i] for i in cyc] if cyc is not None else []
+    intended = sorted(_effective_cycle(X, name))
+    ent = dp.entries(succ, dest, after_impact=X.after_impact)
+    entries_by_name = {}
+    cyc_set = set(cyc or [])
+    for i, nm in enumerate(X.names):
+        if X.after_impact[i] >= 0:
+            continue
+        c = int(ent.cycle_of[i])
+        same = c >= 0 and set(ent.cycles[c]) == cyc_set
+        e = int(ent.entry[i])
+        entries_by_name[nm] = X.names[e] if (e >= 0 and same) else None
+    on_gait = sorted(cyc_names) == intended and all(v is not None for v in entries_by_name.values())
+    return GraphSummary(name, gamma, cyc_names, on_gait, name, entries_by_name)
+
+
+def write(path, model, cfg, r: BuildResult):
+    params = r.params
+    graphfile.write(
+        path,
+        waypoints=r.waypoints.states, names=r.waypoints.names, gaits=r.waypoints.gaits,
+        modes=r.waypoints.modes, after_impact=r.waypoints.after_impact, durations=r.durations,
+        edges=dict(source=r.edges["source"], target=r.edges["target"], duration=r.edges["duration"],
+                   jstar=r.edges["jstar"], travel=r.edges["travel"], margins=r.edges["margins"],
+                   margin_names=list(fz.MARGIN_NAMES)),
+        graphs={name: dict(gamma=float(g), n_steps=cfg.n_steps, successor=r.graphs[name][0],
+                           value=r.graphs[name][1]) for name, g in cfg.graph_gammas().items()},
+        params=params, param_layout=list(model.param_layout), R=cfg.R,
+        library_hash=model.manifest_hash, config=cfgmod.to_toml(cfg),
+        extra={"gait_summary": json.dumps(gait_table(r)), "margin_units": json.dumps(dict(
+            zip(fz.MARGIN_NAMES, fz.MARGIN_UNITS)))},
+    )
+
+
+def gait_table(r: BuildResult):
+    rows = []
+    for g in r.gaits:
+        rows.append(dict(gait=g.name, stride=g.stride, period=g.T, T1=g.T1, speed=g.speed,
+                         jstar=g.jstar, jstar_per_m=g.jstar / g.stride, torque_cost=g.torque_cost,
+                         clearance_min=float(g.margins[:, 0].min()), lambda_y_min=float(g.margins[:, 1].min()),
+                         cop_use_max=float(g.margins[:, 2].max()), friction_max=float(g.margins[:, 3].max()),
+                         simplex_spread=g.simplex_spread, evaluations=g.evaluations))
+    return rows
+
+
+def report(r: BuildResult, out=print):
+    out("Gaits (one step; J* and the torque-cost quadrature in (N m)^2 s with R):")
+    out(f"{'gait':>6} {'T1 s':>7} {'speed':>6} {'J*':>8} {'J*/m':>8} {'quad':>8} {'clear m':>8} "
+        f"{'lam_y N':>8} {'CoP':>5} {'fric':>5} {'spread':>8}")
+    for row in gait_table(r):
+        out(f"{row['gait']:>6} {row['T1']:7.4f} {row['speed']:6.3f} {row['jstar']:8.1f} {row['jstar_per_m']:8.0f} "
+            f"{row['torque_cost']:8.1f} {row['clearance_min']:8.4f} {row['lambda_y_min']:8.1f} "
+            f"{row['cop_use_max']:5.2f} {row['friction_max']:5.2f} {row['simplex_spread']:8.1e}")
+    out(f"Waypoints {len(r.waypoints.names)}, durations {len(r.durations)}, "
+        f"edges {r.edges['source'].size} feasible of {r.n_candidates} candidates")
+    out("Graphs:")
+    for s in r.summaries:
+        status = "on its gait" if s.on_gait else "MISSES ITS GAIT"
+        out(f"  {s.name:>6} gamma {s.gamma:>8.0f}: cycle {' -> '.join(s.cycle) or '(none)'}  [{status}]")
+        ent = ", ".join(f"{k}->{v if v is not None else 'ELSEWHERE'}" for k, v in s.entries.items())
+        out(f"         entries: {ent}")
+    if r.timings:
+        out("Time: " + ", ".join(f"{k} {v:.2f} s" for k, v in r.timings.items()))

@@ -1,0 +1,257 @@
+"""Build configuration: dataclasses with the paper's values as defaults, loaded from TOML.
+
+Unknown keys and impossible values are refused with ConfigError naming the section and field.
+Units: lengths m, times s, forces as fractions of body weight, R in (N m)^-2 per unit of u_I.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from model.errors import ParamError
+from model.params import Params
+
+
+
+class ConfigError(ValueError):
+    """A build configuration key is unknown or its value impossible."""
+
+
+@dataclass(frozen=True)
+class Gait:
+    """A steady gait (paper Table 2) and its posture choices."""
+
+    name: str
+    stride: float           # m, one step's length
+    period: float           # s, one step's duration
+    clearance: float        # m, swing ankle height at mid-swing
+    gamma: float | None = None   # weight of travel in its own graph; None: a transition gait
+    # (no graph of its own, and no edges between its own waypoints: it is passed, never cycled)
+    extension: float = 0.95      # hip-to-ankle distance / leg length, stance leg at heel strike
+    extension_swing: float = 0.97  # same for the stance leg at mid-swing
+    label: str = ""         # waypoint suffix ("1" gives a1..f1); defaults to the gait's position
+
+
+@dataclass(frozen=True)
+class Stand:
+    """The stand-still waypoint x_a0 (single support, centre of mass over the stance ankle)."""
+
+    extension: float = 0.97  # hip-to-ankle distance / leg length of the stance leg
+    lift: float = 0.03       # m, swing ankle height
+    duration: float = 0.27   # s, the self-loop's duration
+    gamma: float = 0.0
+
+
+@dataclass(frozen=True)
+class Margins:
+    """Safety margins kept by every designed gait and every edge."""
+
+    lambda_y: float = 0.2    # smallest lambda_y as a fraction of body weight
+    cop: float = 0.8         # usable fraction of the heel and toe lengths
+    friction: float = 0.8    # largest |lambda_x| / lambda_y
+    clearance: float = 0.0   # m, smallest swing-ankle height inside an edge
+
+
+@dataclass(frozen=True)
+class Optimizer:
+    """Nelder-Mead settings of the gait design."""
+
+    restarts: int = 3
+    max_evals: int = 4000    # per run
+    xatol: float = 1e-6
+    fatol: float = 1e-6
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    robot: Params = field(default_factory=Params)
+    gaits: tuple = ()
+    stand: Stand = field(default_factory=Stand)
+    margins: Margins = field(default_factory=Margins)
+    optimizer: Optimizer = field(default_factory=Optimizer)
+    n_steps: int = 100
+    R_scale: float = 2.0            # R = R_scale * identity on u_I (docs/graph-build.md: why 2)
+    check_points: int = 40          # grid points per edge in the feasibility check
+    extra_durations: tuple = (0.6, 0.8)  # s, slow transitions: a stop from walking needs 0.6-0.8 s
+
+    @property
+    def R(self):
+        import numpy as np
+        return self.R_scale * np.eye(5)
+
+    def graph_gammas(self):
+        """Graph name -> gamma: 'stand' plus every gait that has a gamma."""
+        out = {"stand": self.stand.gamma}
+        out.update({g.name: g.gamma for g in self.gaits if g.gamma is not None})
+        return out
+
+
+# Paper Table 2 and 3, plus intermediate gaits the graph needs to slow down and stop
+# (docs/graph-build.md gives the evidence).
+DEFAULT_GAITS = (
+    Gait("low", stride=0.20, period=0.40, clearance=0.03, gamma=6000.0, label="1"),
+    Gait("high", stride=0.40, period=0.50, clearance=0.05, gamma=12000.0, label="2"),
+    # Braking between high and low speed: no edge from a high-speed waypoint reaches a low-speed
+    # one within the CoP limit, so the robot could never slow down. A transition gait (gamma None):
+    # its waypoints are stepping stones from faster to slower gaits, never a cycle of their own.
+    Gait("mid", stride=0.30, period=0.45, clearance=0.04, gamma=None, label="3"),
+)
+
+
+def default() -> BuildConfig:
+    return validate(BuildConfig(gaits=DEFAULT_GAITS))
+
+
+def _typed(cls, data, where):
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: expected a table, got {type(data).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(names)}")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        value = data[f.name]
+        if f.type in ("float", "float | None") and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        kwargs[f.name] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def load(path=None, overrides: dict | None = None) -> BuildConfig:
+    """The defaults, updated by a TOML file and then by overrides ({"n_steps": 50, ...})."""
+    data = {}
+    if path is not None:
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"configuration file {path} does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"configuration file {path} is not valid TOML: {exc}") from None
+    data.update(overrides or {})
+    return from_mapping(data, where=str(path or "configuration"))
+
+
+def from_mapping(data: dict, where="configuration") -> BuildConfig:
+    top = {f.name for f in dataclasses.fields(BuildConfig)} - {"gaits"} | {"gait"}
+    unknown = sorted(set(data) - top)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(top)}")
+    base = default()
+    kw = {}
+    if "robot" in data:
+        try:
+            kw["robot"] = Params.from_mapping(data["robot"], where=f"{where} [robot]")
+        except ParamError as exc:
+            raise ConfigError(str(exc)) from None
+    if "gait" in data:
+        gaits = data["gait"]
+        if not isinstance(gaits, list):
+            raise ConfigError(f"{where}: [[gait]] must be an array of tables")
+        kw["gaits"] = tuple(_typed(Gait, g, f"{where} [[gait]] #{i + 1}") for i, g in enumerate(gaits))
+    for name, cls in (("stand", Stand), ("margins", Margins), ("optimizer", Optimizer)):
+        if name in data:
+            kw[name] = _typed(cls, data[name], f"{where} [{name}]")
+    for name in ("n_steps", "R_scale", "check_points", "extra_durations"):
+        if name in data:
+            value = data[name]
+            kw[name] = tuple(float(x) for x in value) if name == "extra_durations" else value
+    return validate(dataclasses.replace(base, **kw))
+
+
+def _positive(value, where, name, integer=False):
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    if integer:
+        ok = ok and float(value).is_integer()
+    if not ok:
+        kind = "a positive integer" if integer else "a positive finite number"
+        raise ConfigError(f"{where}: {name} must be {kind}, got {value!r}")
+
+
+def validate(cfg: BuildConfig) -> BuildConfig:
+    P = cfg.robot
+    leg = min(P.l_thigh_l + P.l_shank_l, P.l_thigh_r + P.l_shank_r)
+    names = set()
+    for i, g in enumerate(cfg.gaits):
+        where = f"gait {g.name!r}"
+        if not isinstance(g.name, str) or not g.name or g.name in names or g.name == "stand":
+            raise ConfigError(f"gait #{i + 1}: name must be a unique non-empty string other than 'stand'")
+        names.add(g.name)
+        for fname in ("stride", "period", "clearance", "extension", "extension_swing"):
+            _positive(getattr(g, fname), where, fname)
+        if g.gamma is not None and not (isinstance(g.gamma, (int, float)) and g.gamma >= 0):
+            raise ConfigError(f"{where}: gamma must be a non-negative number, got {g.gamma!r}")
+        for fname in ("extension", "extension_swing"):
+            if getattr(g, fname) >= 1.0:
+                raise ConfigError(f"{where}: {fname} must be below 1 (a straight leg is singular)")
+        if g.stride / 2 >= g.extension * leg:
+            raise ConfigError(f"{where}: stride {g.stride} m is beyond the legs' reach "
+                              f"(at most {2 * g.extension * leg:.3f} m with extension {g.extension})")
+        if g.clearance >= g.extension_swing * leg:
+            raise ConfigError(f"{where}: clearance {g.clearance} m is above the leg length")
+    s = cfg.stand
+    for fname in ("extension", "lift", "duration"):
+        _positive(getattr(s, fname), "[stand]", fname)
+    if s.extension >= 1.0:
+        raise ConfigError("[stand]: extension must be below 1 (a straight leg is singular)")
+    if s.lift >= s.extension * leg:
+        raise ConfigError(f"[stand]: lift {s.lift} m is above the leg length")
+    m = cfg.margins
+    for fname in ("lambda_y", "cop", "friction"):
+        _positive(getattr(m, fname), "[margins]", fname)
+    if m.cop > 1:
+        raise ConfigError(f"[margins]: cop is a fraction of the sole and must be <= 1, got {m.cop}")
+    if not (isinstance(m.clearance, (int, float)) and m.clearance >= 0):
+        raise ConfigError(f"[margins]: clearance must be >= 0, got {m.clearance!r}")
+    _positive(cfg.n_steps, "configuration", "n_steps", integer=True)
+    _positive(cfg.check_points, "configuration", "check_points", integer=True)
+    _positive(cfg.R_scale, "configuration", "R_scale")
+    for d in cfg.extra_durations:
+        _positive(d, "configuration", "extra_durations entry")
+    o = cfg.optimizer
+    _positive(o.max_evals, "[optimizer]", "max_evals", integer=True)
+    if not (isinstance(o.restarts, int) and o.restarts >= 0):
+        raise ConfigError(f"[optimizer]: restarts must be a non-negative integer, got {o.restarts!r}")
+    labels = [g.label or str(i + 1) for i, g in enumerate(cfg.gaits)]
+    if len(set(labels)) != len(labels) or "0" in labels:
+        raise ConfigError(f"gait labels must be unique and not '0' (the stand-still waypoint), got {labels}")
+    return cfg
+
+
+def to_toml(cfg: BuildConfig) -> str:
+    """The configuration as TOML text (stored in every graph file)."""
+    def val(v):
+        if isinstance(v, str):
+            return '"' + v.replace('"', '\\"') + '"'
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (tuple, list)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(float(v)) if isinstance(v, float) else repr(v)
+
+    lines = [f"n_steps = {cfg.n_steps}", f"R_scale = {val(cfg.R_scale)}",
+             f"check_points = {cfg.check_points}", f"extra_durations = {val(cfg.extra_durations)}", ""]
+    lines.append("[robot]")
+    lines += [f"{k} = {val(v)}" for k, v in dataclasses.asdict(cfg.robot).items()]
+    for name in ("stand", "margins", "optimizer"):
+        lines += ["", f"[{name}]"]
+        lines += [f"{k} = {val(v)}" for k, v in dataclasses.asdict(getattr(cfg, name)).items()]
+    for g in cfg.gaits:
+        lines += ["", "[[gait]]"]
+        lines += [f"{k} = {val(v)}" for k, v in dataclasses.asdict(g).items() if v is not None]
+    return "\n".join(lines) + "\n"

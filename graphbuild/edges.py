@@ -1,0 +1,105 @@
+"""Waypoint set X, transition times T and the edge candidates E over X x X x T (METHOD.md 3-4).
+
+A waypoint's mode is the stance mode in which edges leave or reach it. Impact waypoints (x_c, x_f)
+are reached in the mode before the impact and are never edge sources: the state jumps at no time
+and cost to the waypoint their impact lands on (x_d, x_a), given by `after_impact`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import feasibility as fz
+
+LETTERS = "abcdef"
+MODE_OF_LETTER = {"a": "L", "b": "L", "c": "L", "d": "R", "e": "R", "f": "R"}
+IMPACT_LANDING = {"c": "d", "f": "a"}
+
+
+@dataclass
+class WaypointSet:
+    states: np.ndarray      # (n, 10)
+    names: list
+    gaits: list
+    modes: list
+    after_impact: np.ndarray  # (n,) int
+
+    def index(self, name):
+        return self.names.index(name)
+
+
+def assemble(stand_state, gait_results, labels):
+    """X = {x_a0} and the six waypoints of every gait, in that order."""
+    states, names, gaits, modes = [stand_state], ["a0"], ["stand"], ["L"]
+    for g, label in zip(gait_results, labels):
+        for letter in LETTERS:
+            states.append(g.states[letter])
+            names.append(letter + label)
+            gaits.append(g.name)
+            modes.append(MODE_OF_LETTER[letter])
+    after = np.full(len(names), -1, dtype=np.int64)
+    for i, nm in enumerate(names):
+        if nm[0] in IMPACT_LANDING and nm != "a0":
+            after[i] = names.index(IMPACT_LANDING[nm[0]] + nm[1:])
+    return WaypointSet(np.array(states), names, gaits, modes, after)
+
+
+def travel(model, mode, qs, qf, params):
+    """Horizontal travel of the body, from the stance ankle's displacement (paper eq. 20)."""
+    k = 0 if mode == "L" else 1
+    fs = model.batch("feet", q=qs, p=params)[0]
+    ff = model.batch("feet", q=qf, p=params)[0]
+    return fs[:, k, 0] - ff[:, k, 0]
+
+
+def candidates(X: WaypointSet, durations):
+    """All (source, target, duration index) with both ends in one mode.
+
+    Sources are not impact waypoints (the state leaves them at once through the impact), and
+    targets are not landing waypoints (x_a, x_d: their swing foot is on the ground moving up, so
+    arriving there other than by an impact would mean coming up through the ground).
+    """
+    n, m = len(X.names), len(durations)
+    src, dst, dur = np.meshgrid(np.arange(n), np.arange(n), np.arange(m), indexing="ij")
+    src, dst, dur = src.ravel(), dst.ravel(), dur.ravel()
+    modes = np.array(X.modes)
+    landing = np.zeros(n, bool)
+    landing[X.after_impact[X.after_impact >= 0]] = True
+    keep = (X.after_impact[src] < 0) & (modes[src] == modes[dst]) & ~landing[dst]
+    return src[keep], dst[keep], dur[keep]
+
+
+def check(model, X: WaypointSet, durations, limits: fz.Limits, n_points, params, R, chunk=4000,
+          progress=None):
+    """Feasibility, margins, J* and travel of every candidate edge. Returns a dict of arrays
+    (source, target, duration, jstar, travel, margins, feasible) over all candidates."""
+    src, dst, dur = candidates(X, durations)
+    h = np.asarray(durations, float)[dur]
+    s = fz.grid(n_points)
+    margins = np.empty((src.size, len(fz.MARGIN_NAMES)))
+    jstar = np.empty(src.size)
+    modes = np.array(X.modes)
+    for mode in ("L", "R"):
+        idx = np.flatnonzero(modes[src] == mode)
+        for lo in range(0, idx.size, chunk):
+            sel = idx[lo:lo + chunk]
+            xs, xf = X.states[src[sel]], X.states[dst[sel]]
+            margins[sel] = fz.edge_margins(model, mode, xs, xf, h[sel], s, params)
+            jstar[sel] = model.batch("jstar_" + mode, xs=xs, xf=xf, h=h[sel], R=R, p=params)[0].ravel()
+            if progress is not None:
+                progress(sel.size)
+    ok = fz.satisfied(margins, limits) & np.isfinite(jstar)
+    # An edge into a heel-strike waypoint must arrive with the impact conditions (checked once per
+    # waypoint: they depend on the target state only).
+    for i in np.flatnonzero(X.after_impact >= 0):
+        event = "LR" if X.modes[i] == "L" else "RL"
+        good, _ = fz.impact_ok(model, event, X.states[i, :5], X.states[i, 5:], params)
+        if not good:
+            ok &= dst != i
+    trav = np.empty(src.size)
+    for mode in ("L", "R"):
+        sel = np.flatnonzero(modes[src] == mode)
+        trav[sel] = travel(model, mode, X.states[src[sel], :5], X.states[dst[sel], :5], params)
+    return dict(source=src, target=dst, duration=dur, jstar=jstar, travel=trav, margins=margins,
+                feasible=ok)

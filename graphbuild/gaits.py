@@ -1,0 +1,148 @@
+"""Steady gaits by Nelder-Mead (paper section 3.3, METHOD.md section 3).
+
+One step of period T in mode L: x_a -(T1)-> x_b -(T-T1)-> x_c, impact LR; the other step is its
+mirror. Postures q_b, q_c are fixed from the gait's numbers (postures.py); v_b, v_c and T1 are
+found by Nelder-Mead on J*(x_a, x_b, T1) + J*(x_b, x_c, T - T1) plus a penalty outside the limits.
+x_a = [C q_c; H_RL(C q_c) C v_c] closes the cycle.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from . import feasibility as fz
+from . import postures
+from .errors import GraphBuildError
+
+MIRROR = np.array([0, 2, 1, 4, 3])  # C on q and v: swap left and right
+PENALTY = 1e6
+
+
+def mirror(x):
+    x = np.asarray(x, float)
+    return np.r_[x[:5][MIRROR], x[5:][MIRROR]] if x.size == 10 else x[MIRROR]
+
+
+@dataclass
+class GaitResult:
+    name: str
+    states: dict            # "a".."f" -> (10,) state
+    T: float
+    T1: float
+    jstar: float            # J* of one step (N m)^2 s
+    torque_cost: float      # quadrature of u^T R u along the same trajectory
+    margins: np.ndarray     # (2, 4) of the two segments, fz.MARGIN_NAMES order
+    impact_margins: np.ndarray
+    simplex_spread: float
+    evaluations: int
+    restarts: int
+    speed: float
+    stride: float
+    info: dict = field(default_factory=dict)
+
+
+def cycle_states(model, params, qb, qc, vb, vc):
+    """x_a..x_f of the symmetric cycle from the free variables."""
+    xc = np.r_[qc, vc]
+    xf = mirror(xc)
+    qa = xf[:5]
+    xa = np.r_[qa, model.H("RL", qa, params) @ xf[5:]]
+    xb = np.r_[qb, vb]
+    return {"a": xa, "b": xb, "c": xc, "d": mirror(xa), "e": mirror(xb), "f": xf}
+
+
+def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z):
+    vb, vc, T1 = z[:5], z[5:10], z[10]
+    if not (0.05 * T < T1 < 0.95 * T):
+        return PENALTY * (1 + abs(T1)), None
+    X = cycle_states(model, params, qb, qc, vb, vc)
+    J = model.jstar("L", X["a"], X["b"], T1, R, params) + model.jstar("L", X["b"], X["c"], T - T1, R, params)
+    mg = fz.edge_margins(model, "L", np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]),
+                         np.array([T1, T - T1]), s_grid, params)
+    bad = fz.violation(mg, limits).sum()
+    ok_imp, imp = fz.impact_ok(model, "LR", qc, vc, params)
+    bad += np.sum(np.maximum(1e-3 - imp[1:], 0)) * 100
+    if not np.isfinite(J):
+        return PENALTY * 10, None
+    return J + (PENALTY * (1 + bad) if (bad > 0 or not ok_imp) else 0.0), (X, J, mg, imp)
+
+
+def torque_cost(model, mode, xs, xf, h, R, params, n=400):
+    """Quadrature (Simpson) of u_I^T R u_I along the explicit trajectory; J* approximates it."""
+    s = np.linspace(0, 1, n + 1)
+    q, v, uh = model.batch("trajectory", xs=xs, xf=xf, h=h, t=s * h)
+    u, _ = model.batch("inverse_dynamics_" + mode, q=q, v=v, u_hat=uh, p=params)
+    f = np.einsum("ni,ij,nj->n", u, R, u)
+    w = np.ones(n + 1)
+    w[1:-1:2], w[2:-1:2] = 4, 2
+    return float(h / n / 3 * (w @ f))
+
+
+def design(model, params, R, limits, s_grid, *, name, stride, period, clearance, hip_height,
+           hip_height_swing, restarts=4, max_evals=6000, xatol=1e-7, fatol=1e-6, seed=0):
+    """Optimize one gait; raise GraphBuildError naming the gait and the violated condition."""
+    what = f"gait {name!r}"
+    qc = postures.heel_strike(model, params, stride, hip_height, what=what + " heel strike")
+    qb = postures.mid_swing(model, params, hip_height_swing, clearance, what=what + " mid-swing")
+    qa = mirror(qc)
+    T = period
+    # Start from finite differences of the posture sequence, T1 = T/2.
+    vb0 = (qc - qa) / T
+    vc0 = (qc - qb) / (T / 2)
+    z0 = np.r_[vb0, vc0, T / 2]
+    rng = np.random.default_rng(seed)
+    fun = lambda z: _evaluate(model, params, R, limits, s_grid, qb, qc, T, z)[0]
+    best, evals, spread, n_restarts = None, 0, np.inf, 0
+    start = z0
+    for k in range(restarts + 1):
+        simplex = _initial_simplex(start, rng, scale=0.5 if k == 0 else 0.2)
+        res = minimize(fun, start, method="Nelder-Mead", options=dict(
+            initial_simplex=simplex, maxfev=max_evals, xatol=xatol, fatol=fatol, adaptive=True))
+        evals += res.nfev
+        if best is None or res.fun < best.fun - 1e-9:
+            best = res
+            spread = float(np.max(np.abs(res.final_simplex[0] - res.final_simplex[0][0])))
+        n_restarts = k
+        if k > 0 and abs(res.fun - best.fun) <= fatol * max(1.0, abs(best.fun)) and best.fun < PENALTY:
+            break  # a restart from the optimum found it again: converged
+        start = best.x
+    value, detail = _evaluate(model, params, R, limits, s_grid, qb, qc, T, best.x)
+    if detail is None or value >= PENALTY:
+        _explain_failure(model, params, limits, s_grid, qb, qc, T, best.x, what)
+    X, J, mg, imp = detail
+    T1 = float(best.x[10])
+    tc = (torque_cost(model, "L", X["a"], X["b"], T1, R, params)
+          + torque_cost(model, "L", X["b"], X["c"], T - T1, R, params))
+    return GaitResult(name=name, states=X, T=T, T1=T1, jstar=float(J), torque_cost=tc, margins=mg,
+                      impact_margins=imp, simplex_spread=spread, evaluations=evals,
+                      restarts=n_restarts, speed=stride / period, stride=stride)
+
+
+def _initial_simplex(z, rng, scale):
+    n = z.size
+    steps = np.r_[np.full(10, scale), 0.05 * z[10] / 0.25]
+    S = np.tile(z, (n + 1, 1))
+    for i in range(n):
+        S[i + 1, i] += steps[i] * (1 if rng.random() < 0.5 else -1)
+    return S
+
+
+def _explain_failure(model, params, limits, s_grid, qb, qc, T, z, what):
+    vb, vc, T1 = z[:5], z[5:10], z[10]
+    X = cycle_states(model, params, qb, qc, vb, vc)
+    mg = fz.edge_margins(model, "L", np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]),
+                         np.array([T1, T - T1]), s_grid, params)
+    ok, imp = fz.impact_ok(model, "LR", qc, vc, params)
+    problems = []
+    for seg, m in zip(("a->b", "b->c"), mg):
+        for nm, val, lim, bad in (("clearance", m[0], limits.clearance_min, m[0] <= limits.clearance_min),
+                                  ("lambda_y", m[1], limits.lambda_y_min, m[1] < limits.lambda_y_min),
+                                  ("CoP use", m[2], limits.cop_fraction, m[2] > limits.cop_fraction),
+                                  ("friction ratio", m[3], limits.friction_max, m[3] > limits.friction_max)):
+            if bad:
+                problems.append(f"{seg}: {nm} {val:.4g} beyond the limit {lim:.4g}")
+    if not ok:
+        problems.append(f"impact conditions at x_c fail (margins {np.round(imp, 4).tolist()})")
+    raise GraphBuildError(f"{what} did not converge to a feasible point: " + "; ".join(problems or ["unknown"]))

@@ -1,0 +1,134 @@
+"""The offline graph build on the compiled model: feasibility checks, gaits, the default graphs."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import runtime
+from graphbuild import build, config, edges, feasibility as fz, gaits
+from graphbuild.config import ConfigError
+
+
+@pytest.fixture(scope="module")
+def model():
+    return runtime.load_model()
+
+
+@pytest.fixture(scope="module")
+def built(model, tmp_path_factory):
+    out = tmp_path_factory.mktemp("graphs") / "graphs.h5"
+    cfg = config.default()
+    r = build.run(model, cfg, out=None, progress=False)
+    build.write(out, model, cfg, r)
+    return r, out
+
+
+def test_default_graphs_settle_on_their_gaits(built):
+    r, _ = built
+    by_name = {s.name: s for s in r.summaries}
+    assert by_name["stand"].cycle == ["a0"]
+    assert sorted(by_name["low"].cycle) == ["a1", "b1", "d1", "e1"]
+    assert sorted(by_name["high"].cycle) == ["a2", "b2", "d2", "e2"]
+    for s in r.summaries:
+        assert s.on_gait, s
+        # every waypoint's path enters this graph's cycle: start, speed up, slow down, stop
+        assert all(v is not None for v in s.entries.values()), s.entries
+
+
+def test_gaits_respect_margins_and_close_their_cycle(built, model):
+    r, _ = built
+    p = model.params
+    cfg = config.default()
+    lim = build.limits_of(cfg, p, model.param_layout)
+    for g in r.gaits:
+        X = g.states
+        # x_d = [q_c; H_LR(q_c) v_c] and the mirror relations of paper eq. 16
+        np.testing.assert_allclose(X["d"][5:], model.H("LR", X["c"][:5]) @ X["c"][5:], atol=1e-12)
+        np.testing.assert_allclose(X["d"], gaits.mirror(X["a"]), atol=1e-12)
+        np.testing.assert_allclose(X["e"], gaits.mirror(X["b"]), atol=1e-12)
+        np.testing.assert_allclose(X["f"], gaits.mirror(X["c"]), atol=1e-12)
+        assert fz.satisfied(g.margins, lim).all(), (g.name, g.margins)
+        ok, mg = fz.impact_ok(model, "LR", X["c"][:5], X["c"][5:], p)
+        assert ok, mg
+        # heel strike: both ankles on the ground one stride apart
+        ft = model.feet(X["c"][:5])
+        assert ft[1, 0] - ft[0, 0] == pytest.approx(g.stride, abs=1e-9)
+        assert ft[1, 1] == pytest.approx(ft[0, 1], abs=1e-9)
+
+
+def test_stored_edges_match_runtime(built, model):
+    r, path = built
+    gs = runtime.load_graphs(path, model=model)
+    rng = np.random.default_rng(0)
+    for e in rng.choice(gs.edges.source.size, size=20, replace=False):
+        s, t = gs.edges.source[e], gs.edges.target[e]
+        mode = gs.modes[s]
+        J = model.jstar(mode, gs.waypoints[s], gs.waypoints[t], gs.edges.duration[e], R=gs.R)
+        assert gs.edges.jstar[e] == pytest.approx(J, rel=1e-12)
+    np.testing.assert_array_equal(gs.R, config.default().R)
+    assert [gs.graphs[n].gamma for n in ("stand", "low", "high")] == [0.0, 6000.0, 12000.0]
+
+
+def test_same_configuration_gives_identical_arrays(built, model):
+    r1, _ = built
+    r2 = build.run(model, config.default(), progress=False)
+    np.testing.assert_array_equal(r1.waypoints.states, r2.waypoints.states)
+    for k in r1.edges:
+        np.testing.assert_array_equal(r1.edges[k], r2.edges[k])
+    for name in r1.graphs:
+        np.testing.assert_array_equal(r1.graphs[name][0], r2.graphs[name][0])
+
+
+def _edge(model, xs, xf, h, mode="L"):
+    return fz.edge_margins(model, mode, xs[None], xf[None], np.array([h]), fz.grid(40), model.params)[0]
+
+
+def test_feasibility_catches_planted_violations(built, model):
+    r, _ = built
+    cfg = config.default()
+    lim = build.limits_of(cfg, model.params, model.param_layout)
+    low = r.gaits[0]
+    a, b, c = low.states["a"], low.states["b"], low.states["c"]
+    assert fz.satisfied(_edge(model, a, b, low.T1), lim).all()
+    # early touchdown: a mid-swing target with the swing foot driven below the ground
+    b_low = b.copy()
+    b_low[5:] += np.array([0.0, 0.0, 0.0, 0.0, 8.0])  # fast knee extension drops the swing foot
+    m = _edge(model, b_low, c, low.T - low.T1)
+    assert m[0] <= 0 and not fz.satisfied(m, lim).all()
+    # CoP off the sole: the same posture change in a much shorter time needs a huge ankle torque
+    m = _edge(model, a, b, 0.05)
+    assert m[2] > 1 and not fz.satisfied(m, lim).all()
+    # lambda_y < 0: a violent upward jerk of the body (hip accelerates upwards then down)
+    c_fast = c.copy()
+    c_fast[5:] = c[5:] + np.array([0.0, -6.0, 0.0, 12.0, 0.0])
+    m = _edge(model, b, c_fast, 0.12)
+    assert not fz.satisfied(m, lim).all()
+
+
+def test_config_rejects_bad_values(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[gait]]\nname = "x"\nstride = 2.0\nperiod = 0.4\nclearance = 0.03\n')
+    with pytest.raises(ConfigError, match="gait 'x'.*stride"):
+        config.load(bad)
+    bad.write_text('[[gait]]\nname = "x"\nstride = 0.2\nperiod = -0.4\nclearance = 0.03\n')
+    with pytest.raises(ConfigError, match="gait 'x'.*period"):
+        config.load(bad)
+    bad.write_text('[[gait]]\nname = "x"\nstride = 0.2\nperiod = 0.4\nclearance = 0.9\n')
+    with pytest.raises(ConfigError, match="gait 'x'.*clearance"):
+        config.load(bad)
+    bad.write_text('n_stepz = 3\n')
+    with pytest.raises(ConfigError, match="n_stepz"):
+        config.load(bad)
+    bad.write_text('[margins]\ncop = 1.5\n')
+    with pytest.raises(ConfigError, match="cop"):
+        config.load(bad)
+    bad.write_text('[robot]\nm_body = -1\n')
+    with pytest.raises(ConfigError, match="m_body"):
+        config.load(bad)
+
+
+def test_config_round_trips_through_toml(tmp_path):
+    cfg = config.default()
+    path = tmp_path / "c.toml"
+    path.write_text(config.to_toml(cfg))
+    assert config.load(path) == cfg
