@@ -7,4 +7,6 @@ from __future__ import annotations
 
 BENCHMARKS = {
     "model": "bench.model",  # per-call cost of the compiled model: runtime, casadi, pure C; ldl vs qr
+    "graphs": "bench.graphs",  # default graph build time, edges checked per second
+    "dp": "bench.dp",  # DP time on synthetic graphs from 1e3 to 1e7 edges
 }

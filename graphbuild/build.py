@@ -143,7 +143,9 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     graphs, summaries = {}, []
     for name, gamma in cfg.graph_gammas().items():
         cost = dp.edge_costs(ed["jstar"], ed["travel"], gamma)
-        succ, value = dp.solve(n, ed["source"], dest, cost, cfg.n_steps)
+        tail = dp.tail_value(n, ed["source"], dest, cost, cfg.n_steps) if cfg.tail_value else None
+        succ, value = dp.solve(n, ed["source"], dest, cost, cfg.n_steps, terminal=tail,
+                               after_impact=X.after_impact)
         graphs[name] = (succ, value)
         summaries.append(summarize(name, gamma, X, succ, dest))
     t_dp = time.perf_counter()

@@ -81,6 +81,7 @@ class BuildConfig:
     n_steps: int = 100
     R_scale: float = 2.0            # R = R_scale * identity on u_I (docs/graph-build.md: why 2)
     check_points: int = 40          # grid points per edge in the feasibility check
+    tail_value: bool = True         # DP terminal value from relative values (dp.tail_value); false: zeros
     extra_durations: tuple = (0.6, 0.8)  # s, slow transitions: a stop from walking needs 0.6-0.8 s
 
     @property
@@ -167,7 +168,7 @@ def from_mapping(data: dict, where="configuration") -> BuildConfig:
     for name, cls in (("stand", Stand), ("margins", Margins), ("optimizer", Optimizer)):
         if name in data:
             kw[name] = _typed(cls, data[name], f"{where} [{name}]")
-    for name in ("n_steps", "R_scale", "check_points", "extra_durations"):
+    for name in ("n_steps", "R_scale", "check_points", "extra_durations", "tail_value"):
         if name in data:
             value = data[name]
             kw[name] = tuple(float(x) for x in value) if name == "extra_durations" else value
@@ -221,6 +222,8 @@ def validate(cfg: BuildConfig) -> BuildConfig:
     _positive(cfg.n_steps, "configuration", "n_steps", integer=True)
     _positive(cfg.check_points, "configuration", "check_points", integer=True)
     _positive(cfg.R_scale, "configuration", "R_scale")
+    if not isinstance(cfg.tail_value, bool):
+        raise ConfigError(f"configuration: tail_value must be true or false, got {cfg.tail_value!r}")
     for d in cfg.extra_durations:
         _positive(d, "configuration", "extra_durations entry")
     o = cfg.optimizer
@@ -245,7 +248,8 @@ def to_toml(cfg: BuildConfig) -> str:
         return repr(float(v)) if isinstance(v, float) else repr(v)
 
     lines = [f"n_steps = {cfg.n_steps}", f"R_scale = {val(cfg.R_scale)}",
-             f"check_points = {cfg.check_points}", f"extra_durations = {val(cfg.extra_durations)}", ""]
+             f"check_points = {cfg.check_points}", f"extra_durations = {val(cfg.extra_durations)}",
+             f"tail_value = {val(cfg.tail_value)}", ""]
     lines.append("[robot]")
     lines += [f"{k} = {val(v)}" for k, v in dataclasses.asdict(cfg.robot).items()]
     for name in ("stand", "margins", "optimizer"):

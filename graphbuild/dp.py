@@ -110,7 +110,8 @@ def _default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def solve(n: int, source, dest, cost, n_steps: int, *, after_impact=None, threads: Optional[int] = None):
+def solve(n: int, source, dest, cost, n_steps: int, *, after_impact=None, threads: Optional[int] = None,
+          terminal=None):
     """N-step value iteration: return ``(successor, value)``.
 
     ``successor`` (n,) int64: the first edge of an N-step optimal path from each waypoint (lowest edge index
@@ -120,6 +121,9 @@ def solve(n: int, source, dest, cost, n_steps: int, *, after_impact=None, thread
     with ``np.minimum.reduceat``. ``threads`` splits the edges into that many blocks of whole sources, processed
     in parallel (numpy releases the GIL in these loops); default: the usable cores, one thread per
     200 000 edges at most.
+
+    ``terminal`` (n,) is the value V_0 the recursion starts from (default zeros, the paper's N-step
+    cost); ``tail_value`` gives one that removes the horizon's end effects.
 
     With ``after_impact``, the impact rules of the graph file apply to the result: impact waypoints
     (which must have no outgoing edges, and must not be a dest) get successor -1 and the value of the
@@ -137,7 +141,7 @@ def solve(n: int, source, dest, cost, n_steps: int, *, after_impact=None, thread
         if bad.size:
             raise GraphBuildError(f"edges {bad[:10].tolist()} have an impact waypoint as dest: "
                                   "pass effective_targets(target, after_impact)")
-        successor, value = solve(n, source_c, dest_c, cost, n_steps, threads=threads)
+        successor, value = solve(n, source_c, dest_c, cost, n_steps, threads=threads, terminal=terminal)
         landing = np.flatnonzero(impact)
         successor[landing] = -1
         value[landing] = value[after_impact[landing]]
@@ -176,7 +180,7 @@ def solve(n: int, source, dest, cost, n_steps: int, *, after_impact=None, thread
     groups = [[pieces[i] for i in g] for g in groups]
 
     block_min = np.empty(len(starts))
-    v_prev = np.zeros(n)
+    v_prev = np.zeros(n) if terminal is None else np.array(terminal, dtype=float).reshape(n)
     v_next = np.full(n, np.inf)
 
     def step(group):
@@ -230,7 +234,7 @@ def solve_graph(n: int, source, target, after_impact, cost, n_steps: int, *, thr
     return solve(n, source, dest, cost, n_steps, after_impact=after_impact, threads=threads)
 
 
-def brute_force(n: int, source, dest, cost, n_steps: int):
+def brute_force(n: int, source, dest, cost, n_steps: int, terminal=None):
     """Enumerate every N-edge path from every waypoint (small graphs only); same result contract as ``solve``.
 
     Path costs are summed from the last edge back to the first, like the value iteration, so that
@@ -242,7 +246,7 @@ def brute_force(n: int, source, dest, cost, n_steps: int):
     def all_paths(w, k):
         """(total cost, first edge) of every k-edge path from w."""
         if k == 0:
-            return [(0.0, -1)]
+            return [(0.0 if terminal is None else float(terminal[w]), -1)]
         result = []
         for e in out_edges[w]:
             for rest_cost, _ in all_paths(int(dest[e]), k - 1):
@@ -444,3 +448,23 @@ def check_connectivity(n: int, source, dest, *, after_impact=None, cycle: Option
     if problems or other:
         raise GraphBuildError("graph connectivity check failed: " + "; ".join(problems + other),
                               no_outgoing=no_out, unreachable=unreachable, other=other)
+
+
+def tail_value(n: int, source, dest, cost, n_steps: int, *, window: int = 12, threads: Optional[int] = None):
+    """A terminal value for `solve` that estimates the cost beyond the horizon (relative values).
+
+    With V_0 = 0 the first edge of an N-step optimal path depends on which edge the horizon ends
+    with: a walking cycle alternates dear and cheap edges, so from rest an N-step path may buy one
+    more self-loop to end on a cheap edge, and the receding-horizon policy then never starts
+    walking. V_N - N*rho (rho the average cost per edge) converges to the relative value up to an
+    oscillation with the cycles' period; averaging V_N .. V_{N+window-1}, each shifted by its minimum,
+    removes it for cycles whose lengths divide `window` (12: lengths 1, 2, 3, 4, 6).
+    Unreachable waypoints keep +inf.
+    """
+    acc = np.zeros(n)
+    V = None
+    for k in range(window):
+        _, V = solve(n, source, dest, cost, n_steps if V is None else 1, threads=threads, terminal=V)
+        finite = np.isfinite(V)
+        acc += np.where(finite, V - (V[finite].min() if finite.any() else 0.0), np.inf)
+    return acc / window

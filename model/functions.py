@@ -66,7 +66,7 @@ def build(solver: str = "ldl") -> list[ca.Function]:
             F("inverse_dynamics_" + mode, [q, v, uhat, p], [u_id, lam_id],
               ["q", "v", "u_hat", "p"], ["u", "lam"]),
             F("energy_" + mode, [q, v, p], [kin, pot], ["q", "v", "p"], ["kinetic", "potential"]),
-            F("stance_margins_" + mode, [q, v, u, p], [regions.stance_margins(q, v, u, p, mode)],
+            F("stance_margins_" + mode, [q, v, u, p], [regions.stance_margins(q, v, u, p, mode, solver)],
               ["q", "v", "u", "p"], ["margins"]),
             F("jstar_" + mode, [xs, xf, h, R, p], [waypoint.jstar(xs, xf, h, R, p, mode)],
               ["xs", "xf", "h", "R", "p"], ["J"]),
@@ -79,7 +79,7 @@ def build(solver: str = "ldl") -> list[ca.Function]:
         out += [
             F("H_" + event, [q, p], [stance.impact_matrix(q, p, event, solver)], ["q", "p"], ["H"]),
             F("impact_" + event, [q, v, p], [vp, Lam], ["q", "v", "p"], ["v_plus", "impulse"]),
-            F("impact_margins_" + event, [q, v, p], [regions.impact_margins(q, v, p, event)],
+            F("impact_margins_" + event, [q, v, p], [regions.impact_margins(q, v, p, event, solver)],
               ["q", "v", "p"], ["margins"]),
         ]
     return out

@@ -10,7 +10,7 @@ from . import floating as fb
 from . import stance
 
 
-def stance_margins(q, v, u, p, mode):
+def stance_margins(q, v, u, p, mode, solver="ldl"):
     """Margins of S_I under u_I. Returns a (6,) vector:
 
     0 lambda_y (N), > 0 in S_I;
@@ -20,7 +20,7 @@ def stance_margins(q, v, u, p, mode):
     5 friction ratio |lambda_x| / lambda_y (reported; the paper has no friction bound).
     """
     P = fb.param_dict(p)
-    _, lam = stance.forward(q, v, u, p, mode)
+    _, lam = stance.forward(q, v, u, p, mode, solver)
     cop = u[4] / lam[1]
     ft = fb.feet(q, p)
     k = fb.LEG[mode]
@@ -29,7 +29,7 @@ def stance_margins(q, v, u, p, mode):
                       ca.fabs(lam[0]) / lam[1])
 
 
-def impact_margins(q, v_minus, p, event):
+def impact_margins(q, v_minus, p, event, solver="ldl"):
     """Margins of S_{I-I+} (A.12). Returns a (4,) vector:
 
     0 height of the new stance ankle above the old one (m), = 0 at the event;
@@ -41,7 +41,7 @@ def impact_margins(q, v_minus, p, event):
     ko, kn = fb.LEG[old], fb.LEG[new]
     ft = fb.feet(q, p)
     vel_minus = fb.feet_velocity(q, v_minus, p)
-    v_plus, Lam = stance.impact(q, v_minus, p, event)
+    v_plus, Lam = stance.impact(q, v_minus, p, event, solver)
     vel_plus = fb.feet_velocity(q, v_plus, p)
     return ca.vertcat(
         ft[kn, 1] - ft[ko, 1],

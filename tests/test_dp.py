@@ -290,3 +290,34 @@ def test_check_connectivity_flags_impact_sources_and_raw_targets():
         dp.check_connectivity(2, [0, 1], [0, 0], after_impact=after)
     with pytest.raises(GraphBuildError, match="dest is an impact waypoint"):
         dp.check_connectivity(2, [0], [1], after_impact=after)
+
+
+def test_terminal_value_equals_brute_force():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n = int(rng.integers(2, 6))
+        E = int(rng.integers(n, 3 * n))
+        src = rng.integers(0, n, E)
+        dst = rng.integers(0, n, E)
+        cost = rng.integers(-5, 10, E).astype(float)
+        term = rng.integers(0, 20, n).astype(float)
+        N = int(rng.integers(1, 5))
+        s1, v1 = dp.solve(n, src, dst, cost, N, terminal=term)
+        s2, v2 = dp.brute_force(n, src, dst, cost, N, terminal=term)
+        np.testing.assert_array_equal(s1, s2)
+        np.testing.assert_array_equal(v1, v2)
+
+
+def test_tail_value_removes_the_horizon_parity_artifact():
+    # Waypoint 0 stands (self-loop cost 10); walking alternates 1 -> 2 (cost 18) and 2 -> 1 (cost -2),
+    # 8 per edge on average, so walking is better. With V_0 = 0 an even horizon pays one more
+    # stand to end on the cheap edge, and the first edge from 0 is the self-loop: never walks.
+    src = np.array([0, 0, 1, 2])
+    dst = np.array([0, 1, 2, 1])
+    cost = np.array([10.0, 18.0, 18.0, -2.0])
+    succ, _ = dp.solve(3, src, dst, cost, 100)
+    assert succ[0] == 0  # the artifact, as the paper's recursion has it
+    tail = dp.tail_value(3, src, dst, cost, 100)
+    for N in (99, 100, 101, 102):
+        succ, _ = dp.solve(3, src, dst, cost, N, terminal=tail)
+        assert succ[0] == 1, N

@@ -88,21 +88,24 @@ def test_feasibility_catches_planted_violations(built, model):
     cfg = config.default()
     lim = build.limits_of(cfg, model.params, model.param_layout)
     low = r.gaits[0]
-    a, b, c = low.states["a"], low.states["b"], low.states["c"]
-    assert fz.satisfied(_edge(model, a, b, low.T1), lim).all()
-    # early touchdown: a mid-swing target with the swing foot driven below the ground
-    b_low = b.copy()
-    b_low[5:] += np.array([0.0, 0.0, 0.0, 0.0, 8.0])  # fast knee extension drops the swing foot
-    m = _edge(model, b_low, c, low.T - low.T1)
-    assert m[0] <= 0 and not fz.satisfied(m, lim).all()
-    # CoP off the sole: the same posture change in a much shorter time needs a huge ankle torque
-    m = _edge(model, a, b, 0.05)
-    assert m[2] > 1 and not fz.satisfied(m, lim).all()
-    # lambda_y < 0: a violent upward jerk of the body (hip accelerates upwards then down)
-    c_fast = c.copy()
-    c_fast[5:] = c[5:] + np.array([0.0, -6.0, 0.0, 12.0, 0.0])
-    m = _edge(model, b, c_fast, 0.12)
-    assert not fz.satisfied(m, lim).all()
+    b, c = low.states["b"], low.states["c"]
+    h = low.T - low.T1
+    assert fz.satisfied(_edge(model, b, c, h), lim).all()
+
+    def planted(index, delta):
+        target = c.copy()
+        target[index] += delta
+        return _edge(model, b, target, h)
+
+    # early touchdown: the stance knee arriving fast brings the swing foot down before the end
+    m = planted(8, 8.0)
+    assert m[0] < 0 and m[1] > 0 and not fz.satisfied(m, lim).all()
+    # CoP beyond the toe with the foot still pressed down (lambda_y > 0)
+    m = planted(7, 4.0)
+    assert m[1] > 0 and m[2] > 1 and not fz.satisfied(m, lim).all()
+    # lambda_y < 0: the body thrown upwards
+    m = planted(5, -8.0)
+    assert m[1] < 0 and not fz.satisfied(m, lim).all()
 
 
 def test_config_rejects_bad_values(tmp_path):
