@@ -135,3 +135,34 @@ def test_config_round_trips_through_toml(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text(config.to_toml(cfg))
     assert config.load(path) == cfg
+
+
+def test_command_refuses_a_graph_that_misses_its_gait(tmp_path):
+    """R ten times larger moves the low/high boundary far above gamma 12000: the high graph then
+    settles on the low gait, and the command must say so, exit non-zero and write nothing."""
+    import subprocess
+    import sys
+    out = tmp_path / "g.h5"
+    proc = subprocess.run([sys.executable, "-m", "graphbuild", "--no-progress", "--out", str(out),
+                           "--set", "R_scale=20.0"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "MISSES ITS GAIT" in proc.stdout and "high" in proc.stdout
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_command_reports_bad_configuration(tmp_path):
+    import subprocess
+    import sys
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[[gait]]\nname = "fast"\nstride = 0.2\nperiod = 0.0\nclearance = 0.03\n')
+    proc = subprocess.run([sys.executable, "-m", "graphbuild", "--config", str(cfg), "--out",
+                           str(tmp_path / "g.h5")], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2
+    assert "gait 'fast'" in proc.stderr and "period" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_infeasible_gait_is_an_error_naming_gait_and_condition(model):
+    from graphbuild.errors import GraphBuildError
+    cfg = config.from_mapping({"margins": {"cop": 0.02}, "optimizer": {"restarts": 0, "max_evals": 300}})
+    with pytest.raises(GraphBuildError, match=r"gait 'low'.*(CoP use|lambda_y|friction|clearance)"):
+        build.design_gaits(model, cfg, model.params, progress=False)
