@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import sys
 from pathlib import Path
 
@@ -57,7 +58,7 @@ class Params:
     def __post_init__(self):
         for name in LAYOUT:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
                 raise ParamError(f"parameter {name!r} must be a number ({UNITS[name]}), got {value!r}")
             if not math.isfinite(value) or value <= 0.0:
                 raise ParamError(
@@ -87,9 +88,13 @@ class Params:
         """Load from a TOML file: a table of fields (top level or under [robot])."""
         path = Path(path)
         try:
-            data = tomllib.loads(path.read_text())
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ParamError(f"parameter file {path} does not exist") from None
+        except UnicodeDecodeError as exc:
+            raise ParamError(f"parameter file {path} is not valid TOML (not UTF-8): {exc}") from None
+        except OSError as exc:
+            raise ParamError(f"parameter file {path} cannot be read: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ParamError(f"parameter file {path} is not valid TOML: {exc}") from None
         if set(data) == {"robot"} and isinstance(data["robot"], dict):

@@ -39,6 +39,7 @@ def jstar(xs, xf, h, R, p, mode):
     vm = (xs[5:] + xf[5:]) / 2
     a, b = coefficients(xs, xf, h)
     A, c = _affine_inverse_dynamics(mode)(qm, vm, p)
+    R = (R + R.T) / 2  # the closed form's cross term assumes a symmetric weight
     e = A @ a + c
     bt = A @ b
     return h * ca.bilin(R, e, e) + h**2 * ca.bilin(R, e, bt) + h**3 / 3 * ca.bilin(R, bt, bt)
