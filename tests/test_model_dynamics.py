@@ -15,28 +15,10 @@ from scipy.integrate import solve_ivp
 
 from model import functions as model_functions
 from model.params import LAYOUT, Params, mirror_vector
+from helpers import assert_rel, ev
 
 MODES = ("L", "R")
 STANCE_JOINTS = {"L": (1, 3), "R": (2, 4)}  # (hip, knee) indices in q of the stance leg
-
-
-def ev(f, *args):
-    """Evaluate a CasADi Function numerically; always a tuple of float arrays (vectors flattened)."""
-    out = f(*args)
-    if not isinstance(out, tuple):
-        out = (out,)
-    res = []
-    for o in out:
-        a = np.array(o, dtype=float)
-        res.append(a.ravel() if 1 in a.shape else a)
-    return tuple(res)
-
-
-def assert_rel(actual, expected, rtol, what=""):
-    """|actual - expected| <= rtol * max|expected| (element-wise), i.e. relative to the quantity's scale."""
-    actual, expected = np.asarray(actual, float), np.asarray(expected, float)
-    scale = max(float(np.max(np.abs(expected))), 1e-12)
-    np.testing.assert_allclose(actual, expected, rtol=0, atol=rtol * scale, err_msg=what)
 
 
 def random_state(rng):

@@ -14,21 +14,11 @@ import pytest
 
 from model.functions import MIRROR_Q
 from model.params import LAYOUT, Params, mirror_vector
+from helpers import assert_rel, ev
 
 EVENTS = {"LR": ("L", "R"), "RL": ("R", "L")}
 LEG = {"L": 0, "R": 1}
 JOINTS = {"L": (1, 3), "R": (2, 4)}  # (hip, knee) indices in q
-
-
-def ev(f, *args):
-    out = f(*args)
-    if not isinstance(out, tuple):
-        out = (out,)
-    res = []
-    for o in out:
-        a = np.array(o, dtype=float)
-        res.append(a.ravel() if 1 in a.shape else a)
-    return tuple(res)
 
 
 def assert_rel(actual, expected, rtol, what="", scale=None):

@@ -15,25 +15,9 @@ from scipy.integrate import quad
 
 from model.functions import MIRROR_Q, MIRROR_U
 from model.params import Params, mirror_vector
+from helpers import assert_rel, ev
 
 MODES = ("L", "R")
-
-
-def ev(f, *args):
-    out = f(*args)
-    if not isinstance(out, tuple):
-        out = (out,)
-    res = []
-    for o in out:
-        a = np.array(o, dtype=float)
-        res.append(a.ravel() if 1 in a.shape else a)
-    return tuple(res)
-
-
-def assert_rel(actual, expected, rtol, what=""):
-    actual, expected = np.asarray(actual, float), np.asarray(expected, float)
-    scale = max(float(np.max(np.abs(expected))), 1e-12)
-    np.testing.assert_allclose(actual, expected, rtol=0, atol=rtol * scale, err_msg=what)
 
 
 def random_edge(rng):
