@@ -14,7 +14,7 @@ import pytest
 
 from model.functions import MIRROR_Q
 from model.params import LAYOUT, Params, mirror_vector
-from helpers import assert_rel, ev
+from helpers import ev
 
 EVENTS = {"LR": ("L", "R"), "RL": ("R", "L")}
 LEG = {"L": 0, "R": 1}
