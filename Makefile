@@ -22,12 +22,14 @@ graphs: codegen
 test: codegen
 	$(BIN)/python -m pytest
 
-bench: codegen
+# MuJoCo (the closed-loop benchmark's reference) is an optional dependency: installed here only.
+bench: graphs
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test,bench]'
 	$(BIN)/python -m bench
 
-# The main job. Until the closed-loop simulator lands it ends with the graph build and its summary.
+# The main job: the paper's scenario nominal, under noise and under model error; figures in out/.
 demo: graphs
-	@echo "graphs: build/graphs.h5 (summary above)"
+	$(BIN)/python -m runtime.simulate --demo --out out
 
 clean:
 	rm -rf build out

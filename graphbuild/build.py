@@ -72,24 +72,58 @@ def design_limits(lim: fz.Limits, slack: float = 0.05):
                      friction_max=lim.friction_max * (1 - slack), clearance_min=lim.clearance_min)
 
 
-def design_gaits(model, cfg, params, progress=True, log=print):
+def _design_one(model, cfg, params, g):
     layout = list(model.param_layout)
     P = dict(zip(layout, params))
     leg = min(P["l_thigh_l"] + P["l_shank_l"], P["l_thigh_r"] + P["l_shank_r"])
     lim = design_limits(limits_of(cfg, params, layout))
-    s_grid = fz.grid(cfg.check_points)
-    results = []
+    o = cfg.optimizer
+    hip_height = float(np.sqrt((g.extension * leg) ** 2 - (g.stride / 2) ** 2))
+    return gaits.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), name=g.name, stride=g.stride,
+                        period=g.period, clearance=g.clearance, hip_height=hip_height,
+                        hip_height_swing=g.extension_swing * leg, restarts=o.restarts, max_evals=o.max_evals,
+                        xatol=o.xatol, fatol=o.fatol, seed=o.seed)
+
+
+_worker_model = None
+
+
+def _worker_init(build_dir):
+    global _worker_model
+    import runtime
+    _worker_model = runtime.load_model(build_dir)
+
+
+def _worker_design(cfg, params, g):
+    return _design_one(_worker_model, cfg, params, g)
+
+
+def design_gaits(model, cfg, params, progress=True, log=print, workers=None):
+    """x_a0 and every gait of cfg. The gaits are independent optimizations: with more than one
+    core they run in worker processes (same results: each design is seeded on its own)."""
+    import os
+    workers = min(len(cfg.gaits), workers or os.cpu_count() or 1)
     update, close = _progress(len(cfg.gaits), "gait design", progress)
-    for g in cfg.gaits:
-        o = cfg.optimizer
-        hip_height = float(np.sqrt((g.extension * leg) ** 2 - (g.stride / 2) ** 2))
-        r = gaits.design(model, params, cfg.R, lim, s_grid, name=g.name, stride=g.stride, period=g.period,
-                         clearance=g.clearance, hip_height=hip_height, hip_height_swing=g.extension_swing * leg,
-                         restarts=o.restarts, max_evals=o.max_evals, xatol=o.xatol, fatol=o.fatol, seed=o.seed)
-        results.append(r)
-        if update:
-            update(1)
-    close()
+    try:
+        if workers > 1:
+            from concurrent.futures import ProcessPoolExecutor
+            with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(model.build_dir,)) as ex:
+                futures = [ex.submit(_worker_design, cfg, params, g) for g in cfg.gaits]
+                results = []
+                for f in futures:
+                    results.append(f.result())
+                    if update:
+                        update(1)
+        else:
+            results = []
+            for g in cfg.gaits:
+                results.append(_design_one(model, cfg, params, g))
+                if update:
+                    update(1)
+    finally:
+        close()
+    P = dict(zip(model.param_layout, params))
+    leg = min(P["l_thigh_l"] + P["l_shank_l"], P["l_thigh_r"] + P["l_shank_r"])
     q0 = postures.stand_still(model, params, cfg.stand.extension * leg, cfg.stand.lift)
     return np.r_[q0, np.zeros(5)], results
 

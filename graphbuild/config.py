@@ -79,10 +79,10 @@ class BuildConfig:
     margins: Margins = field(default_factory=Margins)
     optimizer: Optimizer = field(default_factory=Optimizer)
     n_steps: int = 100
-    R_scale: float = 2.0            # R = R_scale * identity on u_I (docs/graph-build.md: why 2)
+    R_scale: float = 4.0            # R = R_scale * identity on u_I (docs/graph-build.md: why 4)
     check_points: int = 40          # grid points per edge in the feasibility check
     tail_value: bool = True         # DP terminal value from relative values (dp.tail_value); false: zeros
-    extra_durations: tuple = (0.6, 0.8)  # s, slow transitions: a stop from walking needs 0.6-0.8 s
+    extra_durations: tuple = (0.6, 0.8, 0.9)  # s, slow transitions: a stop from walking needs 0.9 s
 
     @property
     def R(self):
@@ -102,9 +102,10 @@ DEFAULT_GAITS = (
     Gait("low", stride=0.20, period=0.40, clearance=0.03, gamma=6000.0, label="1"),
     Gait("high", stride=0.40, period=0.50, clearance=0.05, gamma=12000.0, label="2"),
     # Braking between high and low speed: no edge from a high-speed waypoint reaches a low-speed
-    # one within the CoP limit, so the robot could never slow down. A transition gait (gamma None):
-    # its waypoints are stepping stones from faster to slower gaits, never a cycle of their own.
+    # one within the CoP limit, so the robot could never slow down. Transition gaits (gamma None):
+    # their waypoints are stepping stones from faster to slower gaits, never a cycle of their own.
     Gait("mid", stride=0.30, period=0.45, clearance=0.04, gamma=None, label="3"),
+    Gait("midlow", stride=0.25, period=0.42, clearance=0.035, gamma=None, label="4"),
 )
 
 

@@ -2,7 +2,10 @@
 
 An edge (xs -> xf in time h, mode I) is feasible when along a dense grid of its cubic trajectory,
 under the inverse-dynamics torque:
-  - lambda_y >= lambda_min (N), the CoP within the allowed part of the sole, |lambda_x|/lambda_y <= mu;
+  - lambda_y >= lambda_min (N), the CoP within the allowed part of the sole, |lambda_x|/lambda_y <= mu,
+    at the grid points and at both ends (the torque just before a heel strike is where the CoP runs
+    furthest toward the toe: without the end points the closed loop met the toe at 0.997 of its
+    length in the high gait);
   - the swing ankle stays above the ground at every interior grid point (a touchdown on the way is
     an unplanned impact); where the edge starts at an impact's landing state or ends at a heel strike
     its clearance is zero at that end, and the end checks replace the grid there;
@@ -39,6 +42,8 @@ def edge_margins(model, mode, xs, xf, h, s, params):
     Returns (E, 4) margins in MARGIN_NAMES order and the raw per-point arrays for diagnostics.
     """
     xs, xf, h = np.atleast_2d(xs), np.atleast_2d(xf), np.atleast_1d(h)
+    n_grid = s.size
+    s = np.concatenate([s, [0.0, 1.0]])  # the ends: contact margins only (clearance is 0 at a touchdown)
     E, S = xs.shape[0], s.size
     rep = lambda a: np.repeat(a, S, axis=0)
     u, lam, feet, _ = model.batch("probe_" + mode, xs=rep(xs), xf=rep(xf), h=np.repeat(h, S),
@@ -54,7 +59,7 @@ def edge_margins(model, mode, xs, xf, h, s, params):
         cop_use = np.where(cop >= 0, cop / w_toe, -cop / w_heel)
         cop_use = np.where(lam_y > 0, cop_use, np.inf)
         fric = np.where(lam_y > 0, np.abs(lam[..., 0]) / lam_y, np.inf)
-    margins = np.stack([clearance.min(1), lam_y.min(1), cop_use.max(1), fric.max(1)], axis=1)
+    margins = np.stack([clearance[:, :n_grid].min(1), lam_y.min(1), cop_use.max(1), fric.max(1)], axis=1)
     return margins
 
 

@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 
 from . import floating as fb
-from . import regions, stance, waypoint
+from . import closed_loop, regions, stance, waypoint
 from .params import LAYOUT
 
 NP = len(LAYOUT)
@@ -82,6 +82,8 @@ def build(solver: str = "ldl") -> list[ca.Function]:
             F("impact_margins_" + event, [q, v, p], [regions.impact_margins(q, v, p, event, solver)],
               ["q", "v", "p"], ["margins"]),
         ]
+    # The simulator's hot loop: one tick (any dt) and RUN_TICKS ticks per call.
+    out += closed_loop.build(solver)
     return out
 
 

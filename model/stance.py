@@ -51,6 +51,24 @@ def forward(q, v, u, p, mode, solver="ldl"):
     return a[2:], lam
 
 
+def forward_reduced(q, v, u, p, mode):
+    """The same stance dynamics in the 5 joint coordinates (the simulator's hot loop): with the stance
+    ankle fixed, v_hat = Z v, Z = [-J_I; I5], and Z^T J_hat^T = 0 removes lambda:
+        Z^T M Z dv/dt = Z^T (bias + N u - M [-dJ_I/dt v; 0]),
+    one 5x5 LDL^T solve instead of the 7x7 one and the contact's Schur complement. lambda then comes
+    from the x/y rows, M a_hat - bias (N has no x/y rows), as in inverse_dynamics."""
+    vh = v_hat(q, v, p, mode)
+    lag = fb.lagrangian(q, vh, p)
+    J = fb.ankle_jacobian(q, p, mode)
+    Z = ca.vertcat(-J, ca.SX.eye(5))
+    drift = ca.vertcat(-fb.constraint_drift(q, v, p, mode), ca.SX.zeros(5))
+    rhs = Z.T @ (lag.bias + fb.input_map(mode) @ u - lag.M @ drift)
+    D, LT, perm = ca.ldl(Z.T @ lag.M @ Z, False)
+    acc = ca.ldl_solve(rhs, D, LT, perm)
+    lam = (lag.M @ (Z @ acc + drift) - lag.bias)[:2]
+    return acc, lam
+
+
 def F_G(q, v, p, mode, solver="ldl"):
     """F_I (5, 5) and G_I (5,) of dv/dt = F_I u_I + G_I, and lambda = Lu u + l0."""
     vh = v_hat(q, v, p, mode)

@@ -58,6 +58,14 @@ def _signatures(n_p: int) -> dict:
             "probe_" + m: ((xs, xf, h, ("s", (1, 1)), p), (("u", (5, 1)), ("lam", (2, 1)),
                                                           ("feet", (2, 2)), ("feet_velocity", (2, 2)))),
         })
+    tick_in = (("x", (10, 1)), xs, ("xf", (10, 1)), h, t, ("dt", (1, 1)), ("hold", (1, 1)), ("w", (5, 1)),
+               ("replan", (1, 1)), ("pc", (n_p, 1)), ("pp", (n_p, 1)))
+    tick_out = (("x_next", (10, 1)), u, ("lam", (2, 1)), ("margins", (6, 1)), ("clearance_next", (1, 1)),
+                ("hip_height_next", (1, 1)))
+    for m in MODES:
+        sig["law_" + m] = (tick_in[:5] + (tick_in[6], tick_in[8], ("p", (n_p, 1))), (u,))
+        sig["tick_" + m] = (tick_in, tick_out)
+        sig["push_" + m] = ((q, v, ("impulse", (2, 1)), p), (("v_plus", (5, 1)), ("ground_impulse", (2, 1))))
     for e in EVENTS:
         sig.update({
             "H_" + e: ((q, p), (("H", (5, 5)),)),
@@ -288,6 +296,11 @@ class Model:
             return self._fns[name]
         except KeyError:
             raise InputError(f"unknown function {name!r}; the library has {', '.join(self._fns)}") from None
+
+    @property
+    def map_driver(self):
+        """(gbmpc_map, casadi_int ctypes type): the batch driver, for loops built on it (runtime.loop)."""
+        return self._map, self._int_t
 
     @property
     def function_names(self) -> tuple:

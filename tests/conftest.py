@@ -36,3 +36,31 @@ def make_rng():
     def factory(seed: int = 0) -> np.random.Generator:
         return np.random.default_rng(seed)
     return factory
+
+
+@pytest.fixture(scope="session")
+def model():
+    """The compiled library (`make test` builds it first; codegen.build is then a no-op)."""
+    import io
+
+    import codegen
+    import runtime
+    codegen.build(output=io.StringIO())
+    return runtime.load_model()
+
+
+@pytest.fixture(scope="session")
+def default_build(model, tmp_path_factory):
+    """The default graph build, once per session: (build result, path of its graph file)."""
+    from graphbuild import build, config
+    out = tmp_path_factory.mktemp("graphs") / "graphs.h5"
+    cfg = config.default()
+    r = build.run(model, cfg, out=None, progress=False)
+    build.write(out, model, cfg, r)
+    return r, out
+
+
+@pytest.fixture(scope="session")
+def graphs(model, default_build):
+    import runtime
+    return runtime.load_graphs(default_build[1], model=model)

@@ -52,13 +52,17 @@ def params_sets():
 
 
 def random_inputs(f, rng, p):
-    """Inputs for any of the generated functions, by name, in plausible ranges."""
+    """Inputs for any of the generated functions, by name, in plausible ranges
+    (sized by the input shapes)."""
     out = []
     h = rng.uniform(0.2, 0.8)
     for i in range(f.n_in()):
         name, shape = f.name_in(i), f.size_in(i)
-        if name == "p":
+        n = shape[0] * shape[1]
+        if name in ("p", "pc"):
             x = p
+        elif name == "pp":
+            x = p * (1 + rng.uniform(-0.03, 0.03, p.size))
         elif name in ("q", "v"):
             x = rng.uniform(-0.6, 0.6, 5)
         elif name in ("u", "u_hat"):
@@ -68,7 +72,15 @@ def random_inputs(f, rng, p):
         elif name == "h":
             x = h
         elif name == "t":
-            x = rng.uniform(0, h)
+            x = rng.uniform(0, 1.2 * h, n)  # past h too: the late-landing branch
+        elif name in ("dt", "hold"):
+            x = rng.uniform(0, 2e-3, n)
+        elif name == "w":
+            x = rng.uniform(-0.02, 0.02, n)
+        elif name == "replan":
+            x = rng.choice([0.0, 0.02])
+        elif name == "impulse":
+            x = rng.uniform(-10, 10, 2)
         elif name == "s":
             x = rng.uniform(0, 1)
         elif name == "R":
@@ -76,9 +88,9 @@ def random_inputs(f, rng, p):
             x = a @ a.T + np.eye(5)
         else:
             raise AssertionError(f"no generator for input {name!r} of {f.name()}")
-        x = np.asarray(x, float)
-        assert x.size == shape[0] * shape[1], (f.name(), name)
-        out.append(x)
+        x = np.asarray(x, float).reshape(shape, order="F")
+        assert x.size == n, (f.name(), name)
+        out.append(x.squeeze() if shape[1] == 1 else x)
     return out
 
 

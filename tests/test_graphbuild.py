@@ -10,17 +10,8 @@ from graphbuild.config import ConfigError
 
 
 @pytest.fixture(scope="module")
-def model():
-    return runtime.load_model()
-
-
-@pytest.fixture(scope="module")
-def built(model, tmp_path_factory):
-    out = tmp_path_factory.mktemp("graphs") / "graphs.h5"
-    cfg = config.default()
-    r = build.run(model, cfg, out=None, progress=False)
-    build.write(out, model, cfg, r)
-    return r, out
+def built(default_build):
+    return default_build
 
 
 def test_default_graphs_settle_on_their_gaits(built):

@@ -1,0 +1,129 @@
+"""Closed-loop speed: the paper's scenario as a real-time factor, the cost of one control tick, and the
+controller's per-call cost from Python.
+
+Rows, each beside a named alternative measured in the same run:
+- real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz and 500 Hz control;
+- per tick: the chained C loop (runtime.loop, one C call per segment) against one Python call per tick
+  of the same compiled tick_L, and against MuJoCo's mj_step (bench.mujoco_biped) when installed;
+- Controller.step (checks, waypoint bookkeeping, the compiled law) against the raw compiled law_L and
+  the same law evaluated by CasADi.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+import numpy as np
+
+import runtime
+from runtime.loop import TickLoop
+
+TRIALS = 15
+
+
+def _median(fn, trials=TRIALS):
+    ts = []
+    for _ in range(trials):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)), ts
+
+
+def _rtf(m, g, dt, output):
+    r = runtime.simulate(model=m, graphs=g, dt=dt)
+    wall, _ = _median(lambda: runtime.simulate(model=m, graphs=g, dt=dt))
+    ticks = int(np.sum(np.diff(r.t) > 0))
+    print(f"  paper scenario, control at {1 / dt:>5.0f} Hz: {r.duration:.2f} s simulated in {wall * 1e3:6.2f} ms "
+          f"-> real-time factor {r.duration / wall:6.0f}x  ({ticks} ticks, {wall / ticks * 1e6:.2f} us per tick "
+          f"all in; success {r.success})", file=output)
+    return r.duration / wall
+
+
+def _tick_costs(m, g, output):
+    x0 = np.array(g.waypoints[g.index("b1")])
+    xf = np.array(g.waypoints[g.index("c1")])
+    p = m.params
+    n = 190
+    loop = TickLoop(m, "L")
+    loop.set_segment(x0, xf, 0.19, 0.0, p, p)
+    loop.reserve(n)
+    loop.per["t"][:n] = np.arange(n) * 1e-3
+    loop.per["dt"][:n] = 1e-3
+    loop.per["hold"][:n] = 1e-3
+    chained, _ = _median(lambda: loop.run(x0, n), trials=51)
+    tick = m.function("tick_L")
+    w = np.zeros(5)
+
+    def python_loop():
+        x = x0
+        for k in range(n):
+            x = tick(x, x0, xf, 0.19, k * 1e-3, 1e-3, 1e-3, w, 0.0, p, p)[0]
+    pyloop, _ = _median(python_loop, trials=51)
+    c_us, py_us = chained / n * 1e6, pyloop / n * 1e6
+    print(f"  one tick (RK4, 1 ms, law inside), median over {n}-tick edges:", file=output)
+    print(f"    chained in C (runtime.loop)      {c_us:7.2f} us   1.0x", file=output)
+    print(f"    one Python call per tick         {py_us:7.2f} us   {py_us / c_us:4.1f}x", file=output)
+    try:
+        from bench import mujoco_biped
+    except ImportError:
+        mujoco_biped = None
+    if mujoco_biped is not None and mujoco_biped.available():
+        import io
+        rows = mujoco_biped.run(io.StringIO(), repeats=7)
+        for r in rows:
+            if r["name"].startswith("mujoco"):
+                print(f"    {r['name']:<32} {r['us_per_step']:7.2f} us   {r['us_per_step'] / c_us:4.1f}x", file=output)
+    else:
+        print("    MuJoCo mj_step: not installed (pip install -e '.[bench]')", file=output)
+    return c_us
+
+
+def _controller_costs(m, g, output):
+    c = runtime.Controller(m, g, graph="low", hold=1e-3)
+    x = np.array(g.waypoints[g.index("a1")])
+    c.start(0.0, x, "L", "a1")
+    seg = c.segment
+    n = 20000
+    ts = np.empty(n)
+    for k in range(n):
+        t = (k % 150) * 1e-3
+        t0 = time.perf_counter()
+        c.step(t, x, "L")
+        ts[k] = time.perf_counter() - t0
+        if k % 150 == 149:
+            c.start(0.0, x, "L", "a1")
+    law = m.function("law_L")
+    raw = np.empty(n)
+    for k in range(n):
+        t0 = time.perf_counter()
+        law(x, seg.xs, seg.xf, seg.h, 0.05, 1e-3, 0.0, c.params)
+        raw[k] = time.perf_counter() - t0
+    print("  controller, one call from Python (us): median / 99th percentile", file=output)
+    print(f"    Controller.step                  {np.median(ts) * 1e6:7.2f} / {np.percentile(ts, 99) * 1e6:7.2f}",
+          file=output)
+    print(f"    raw compiled law_L               {np.median(raw) * 1e6:7.2f} / {np.percentile(raw, 99) * 1e6:7.2f}",
+          file=output)
+    try:
+        from model import closed_loop
+        f = closed_loop.law("L")
+        cas = np.empty(2000)
+        for k in range(cas.size):
+            t0 = time.perf_counter()
+            f(x, seg.xs, seg.xf, seg.h, 0.05, 1e-3, 0.0, c.params)
+            cas[k] = time.perf_counter() - t0
+        print(f"    the same law in CasADi           {np.median(cas) * 1e6:7.2f} / {np.percentile(cas, 99) * 1e6:7.2f}",
+              file=output)
+    except ImportError:
+        pass
+    print("    (budget of a 1 kHz loop: 1000 us)", file=output)
+
+
+def run(output: TextIO = sys.stdout) -> None:
+    m = runtime.load_model()
+    g = runtime.load_graphs(model=m)
+    _rtf(m, g, 1e-3, output)
+    _rtf(m, g, 2e-3, output)
+    _tick_costs(m, g, output)
+    _controller_costs(m, g, output)

@@ -1,0 +1,205 @@
+"""The graph-following controller (paper section 3.4) with level-1 feedback.
+
+It holds the active graph and the current waypoint. At each waypoint it takes the active graph's edge
+(source, target, h) and, during it, applies u_I = inverse dynamics of u_hat*(t) on the measured state,
+u_hat* being the cubic from the state measured at the waypoint (replacing the stored xs) to the target.
+Switching speed is switching the active graph (`set_graph`), at any time; it takes effect at the next
+waypoint.
+
+Events that do not come on schedule (documented rule, docs/closed-loop.md):
+- an edge to an ordinary waypoint ends when its time h has run out; the measured state is then the
+  start of the next edge;
+- an edge to an impact waypoint ends when the swing foot lands, early or late. Landing early, the
+  controller continues at once from the landing waypoint. Past h, u_hat holds its final value (the
+  torque stays continuous; the swing foot keeps descending) until the foot lands; the simulator calls a
+  run a fall when it has not landed `late_limit` seconds after h;
+- a landing during an edge to an ordinary waypoint (the swing foot scuffs the ground early) is taken
+  as the landing the active graph's path was heading for: the controller follows the path from the
+  edge's target to its next impact waypoint and continues from that one's landing waypoint.
+A landing into a mode that the expected landing waypoint does not have falls back to the nearest
+ordinary waypoint of the new mode (state distance).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .errors import InputError
+
+LAWS = ("level1", "replan")
+REPLAN_MIN = 0.02   # s: the re-planning law's shortest horizon (its rule for a segment's last instants)
+
+
+class ControllerError(RuntimeError):
+    """The controller cannot continue: no edge from a waypoint in the active graph."""
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The edge being executed. t0: its start (controller clock, s); xs: the state measured there."""
+
+    edge: int
+    source: int
+    target: int
+    dest: int           # the waypoint the controller continues from after this edge
+    mode: str
+    impact: bool        # the target is an impact waypoint: the edge ends at the landing
+    h: float
+    t0: float
+    xs: np.ndarray
+    xf: np.ndarray
+    graph: str
+
+
+class Controller:
+    """Graph-following controller. model: runtime Model (the compiled library); graphs: GraphSet.
+
+    graph: the active graph at the start (default "stand" when the file has it).
+    params: the controller's model of the robot (default: the graph file's parameters). law:
+    "level1" (the paper) or "replan" (re-plan every tick toward the same target and arrival time).
+    hold: how long the caller holds each torque (its control period, s); 0 for a continuous-time law.
+    With a hold the law is evaluated at the hold's midpoint (model/closed_loop.py says why).
+    """
+
+    def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = "level1",
+                 hold: float = 0.0):
+        self.model = model
+        self.graphs = graphs
+        if law not in LAWS:
+            raise InputError(f"unknown control law {law!r}; expected one of {', '.join(LAWS)}")
+        self.law = law
+        if not (np.isfinite(hold) and hold >= 0):
+            raise InputError(f"hold must be a finite number of seconds >= 0, got {hold!r}")
+        self.hold = float(hold)
+        self.replan = REPLAN_MIN if law == "replan" else 0.0
+        self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
+        names = list(graphs.graphs)
+        # A robot starts standing: "stand" when the file has it, else its first graph.
+        self.active = graph if graph is not None else ("stand" if "stand" in names else names[0])
+        self._check_graph(self.active)
+        self.requested: Optional[str] = None
+        self.node: Optional[int] = None
+        self.segment: Optional[Segment] = None
+        self.history: list = []   # (time, waypoint index, how): "start", "arrive", "land", "land-early"
+        wp = graphs.waypoints
+        self._impact = np.asarray(graphs.after_impact) >= 0
+        self._modes = np.asarray(graphs.modes)
+        self._wp = np.asarray(wp, dtype=np.float64)
+        self._law = {m: model.function("law_" + m) for m in ("L", "R")}
+
+    # ---- graph switching --------------------------------------------------------------------
+    def _check_graph(self, name):
+        if name not in self.graphs.graphs:
+            raise InputError(f"no graph {name!r}; the graph file has {', '.join(self.graphs.graphs)}")
+
+    def set_graph(self, name: str) -> None:
+        """Request the active graph; it takes effect at the next waypoint."""
+        self._check_graph(name)
+        self.requested = name
+
+    # ---- waypoints and edges ----------------------------------------------------------------
+    def nearest(self, x, mode: str) -> int:
+        """The ordinary waypoint of `mode` closest to state x (Euclidean in x)."""
+        ok = (~self._impact) & (self._modes == mode)
+        if not ok.any():
+            raise ControllerError(f"the graph file has no ordinary waypoint in mode {mode}")
+        idx = np.flatnonzero(ok)
+        d = np.linalg.norm(self._wp[idx] - np.asarray(x, float), axis=1)
+        return int(idx[np.argmin(d)])
+
+    def start(self, t: float, x, mode: str, waypoint=None) -> Segment:
+        """Begin at a waypoint (name or index; default the nearest ordinary one of `mode`)."""
+        if waypoint is None:
+            node = self.nearest(x, mode)
+        elif isinstance(waypoint, str):
+            node = self.graphs.index(waypoint)
+        else:
+            node = int(waypoint)
+        if self._impact[node]:
+            raise InputError(f"waypoint {self.graphs.waypoint_names[node]} is an impact waypoint; "
+                             "start at an ordinary one")
+        if self._modes[node] != mode:
+            raise InputError(f"waypoint {self.graphs.waypoint_names[node]} is in mode "
+                             f"{self._modes[node]}, the robot is in mode {mode}")
+        self.history.append((float(t), node, "start"))
+        return self._begin(t, x, node)
+
+    def _begin(self, t, x, node) -> Segment:
+        if self.requested is not None:
+            self.active, self.requested = self.requested, None
+        e = self.graphs.edge_of(self.active, node)
+        if e < 0:
+            raise ControllerError(f"graph {self.active!r} has no edge from waypoint "
+                                  f"{self.graphs.waypoint_names[node]}")
+        E = self.graphs.edges
+        target = int(E.target[e])
+        self.node = node
+        self.segment = Segment(edge=e, source=node, target=target, dest=int(E.dest[e]),
+                               mode=str(self._modes[node]), impact=bool(self._impact[target]),
+                               h=float(E.duration[e]), t0=float(t), xs=np.array(x, dtype=np.float64),
+                               xf=self._wp[target].copy(), graph=self.active)
+        return self.segment
+
+    def arrive(self, t: float, x) -> Segment:
+        """The segment's time has run out at an ordinary target: continue from it."""
+        seg = self._need()
+        if seg.impact:
+            raise ControllerError("arrive() at an impact target; the segment ends at the landing (land())")
+        self.history.append((float(t), seg.target, "arrive"))
+        return self._begin(t, x, seg.target)
+
+    def landing_waypoint(self, mode: str) -> tuple:
+        """(waypoint, how) the controller continues from after a landing into `mode` (module doc)."""
+        seg = self._need()
+        if seg.impact:
+            node, how = seg.dest, "land"
+        else:
+            # Follow the active graph's path from the target to its next impact waypoint.
+            node, how, seen = seg.target, "land-early", set()
+            while not self._impact[node] and node not in seen:
+                seen.add(node)
+                e = self.graphs.edge_of(self.active, node)
+                if e < 0:
+                    break
+                node = int(self.graphs.edges.target[e])
+            node = int(self.graphs.after_impact[node]) if self._impact[node] else -1
+        if node < 0 or self._modes[node] != mode:
+            return -1, how + "-nearest"
+        return node, how
+
+    def land(self, t: float, x, mode: str) -> Segment:
+        """The swing foot has landed; x is the state just after the impact, mode the new stance."""
+        node, how = self.landing_waypoint(mode)
+        if node < 0:
+            node = self.nearest(x, mode)
+        self.history.append((float(t), node, how))
+        return self._begin(t, x, node)
+
+    def _need(self) -> Segment:
+        if self.segment is None:
+            raise ControllerError("the controller has not started; call start() or step()")
+        return self.segment
+
+    # ---- one step at a time -----------------------------------------------------------------
+    def step(self, t: float, x, mode: str) -> np.ndarray:
+        """u_I for the measured state x in stance mode `mode` at time t, for a user's own loop.
+
+        The first call starts at the nearest waypoint. A change of mode is taken as a landing; an
+        ordinary target is reached when t passes the segment's end.
+        """
+        if mode not in ("L", "R"):
+            raise InputError(f"mode must be 'L' or 'R', got {mode!r}")
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (10,) or not np.isfinite(x).all():
+            raise InputError(f"x must be 10 finite numbers [q; v], got shape {x.shape}")
+        seg = self.segment
+        if seg is None:
+            seg = self.start(t, x, mode)
+        elif mode != seg.mode:
+            seg = self.land(t, x, mode)
+        else:
+            while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
+                seg = self.arrive(seg.t0 + seg.h, x)
+        return self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.replan, self.params)

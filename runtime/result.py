@@ -1,0 +1,114 @@
+"""What a closed-loop run returns: the log of the plant's true trajectory and its summary."""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Optional
+
+import numpy as np
+
+MARGIN_NAMES = ("lambda_y", "cop", "toe_margin", "heel_margin", "clearance", "friction_ratio")
+
+
+@dataclass
+class PhaseResult:
+    """One phase of a scenario. Times in s, lengths in m, speeds in m/s.
+
+    mean_speed: hip travel over the phase's duration; stride: mean step length (distance between
+    successive landing feet); period: mean time between the phase's impacts; steady_speed: hip travel
+    over the phase's last step divided by its time (None with fewer than one full step);
+    energy_per_m: absolute joint work per metre of hip travel (J/m); cop_use: the largest
+    |CoP| / (toe or heel length); friction: the largest |lambda_x| / lambda_y.
+    """
+
+    graph: str
+    start: float
+    end: float
+    strides: int
+    mean_speed: float
+    stride: Optional[float]
+    period: Optional[float]
+    steady_speed: Optional[float]
+    steady_stride: Optional[float]
+    steady_period: Optional[float]
+    energy_per_m: Optional[float]
+    cop_use: float
+    friction: float
+    completed: bool
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class SimResult:
+    """A simulated run (runtime.simulate). K logged rows: every tick start, plus the state just before
+    and just after each impact (same t). Row k's u is the torque the plant received from t[k] on
+    (noise included); lam and margins hold at row k (margins as MARGIN_NAMES, plant parameters).
+
+    hip (K, 2) and ankles (K, 2, 2) (rows left, right) are world positions; the first stance ankle
+    starts at the origin. events: (time, "LR"/"RL"). waypoints: (time, name, |x - waypoint|) at every
+    waypoint the controller reached (after an impact: the state after it against the landing waypoint).
+    segments: (start time, edge, source name, target name, duration, graph). failure: None or
+    (time, cause).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    mode: np.ndarray
+    u: np.ndarray
+    lam: np.ndarray
+    margins: np.ndarray
+    hip: np.ndarray
+    ankles: np.ndarray
+    kinetic: np.ndarray
+    events: list
+    waypoints: list
+    segments: list
+    phases: list
+    success: bool
+    failure: Optional[tuple]
+    params_plant: np.ndarray
+    params_controller: np.ndarray
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+    def summary(self) -> dict:
+        """JSON-ready summary: settings, success, failure, per-phase numbers."""
+        fail = None if self.failure is None else {"time": float(self.failure[0]), "cause": self.failure[1]}
+        return _clean({
+            "settings": self.settings,
+            "success": bool(self.success),
+            "failure": fail,
+            "duration": self.duration,
+            "impacts": len(self.events),
+            "largest_waypoint_error": max((w[2] for w in self.waypoints), default=0.0),
+            "phases": [p.to_dict() for p in self.phases],
+        })
+
+    def to_json(self, path) -> None:
+        """Write summary() atomically."""
+        from .atomic import write_text
+        write_text(path, json.dumps(self.summary(), indent=1) + "\n")
+
+
+def _clean(obj):
+    """numpy scalars to Python, non-finite floats to None (JSON has no NaN)."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        x = float(obj)
+        return x if math.isfinite(x) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj

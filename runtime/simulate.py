@@ -1,0 +1,164 @@
+"""`python -m runtime.simulate` (console script `gbmpc-simulate`): run a scenario in closed loop, print
+and write its summary, draw its figures. `--demo` is the main job behind `make demo`: the paper's
+scenario nominal, under signal noise and under model error, their figures, and success counts over
+seeds.
+
+This module is also callable: `runtime.simulate(scenario=None, noise=0.0, model_error=0.0, seed=0)`
+is `runtime.simulator.simulate` (the module replaces its own class so that the function and the
+command share one name).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import types
+from pathlib import Path
+from typing import Optional, TextIO
+
+from .errors import InputError, LibraryMismatch, LibraryMissing
+from .graphs import GraphFileError
+from .simulator import simulate
+
+DEMO_NOISE = 0.01         # the paper's Fig. 10(a): +-1 % of the signal's norm
+DEMO_MODEL_ERROR = 0.03   # the paper's Fig. 10(b): parameters off by up to +-3 %
+
+
+def _f(x, fmt="{:.3f}"):
+    return "-" if x is None else fmt.format(x)
+
+
+def table(result, label: str = "", output: Optional[TextIO] = None) -> None:
+    """The per-phase summary as a printed table."""
+    output = output or sys.stdout  # looked up per call: a test or caller may swap it
+    head = ("phase", "graph", "start s", "end s", "steps", "steady m/s", "stride m", "period s",
+            "mean m/s", "J/m", "CoP use", "friction")
+    rows = []
+    for i, p in enumerate(result.phases):
+        rows.append((str(i + 1), p.graph, _f(p.start, "{:.2f}"), _f(p.end, "{:.2f}"), str(p.strides),
+                     _f(p.steady_speed, "{:.4f}"), _f(p.steady_stride, "{:.4f}"), _f(p.steady_period, "{:.4f}"),
+                     _f(p.mean_speed), _f(p.energy_per_m, "{:.0f}"), _f(p.cop_use, "{:.2f}"),
+                     _f(p.friction, "{:.2f}")))
+    widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
+    line = lambda r: "  ".join(c.rjust(w) for c, w in zip(r, widths))
+    if label:
+        print(label, file=output)
+    print(line(head), file=output)
+    for r in rows:
+        print(line(r), file=output)
+    s = result.settings
+    state = "completed" if result.success else f"FELL at t = {result.failure[0]:.3f} s: {result.failure[1]}"
+    print(f"{state}; {len(result.events)} impacts in {result.duration:.2f} s (noise {s.get('noise')}, "
+          f"model error {s.get('model_error')}, seed {s.get('seed')}, law {s.get('law')})", file=output)
+
+
+def figures(result, out: Path, stem: str, gif: bool = True) -> list:
+    """Every single-run figure of `result` into out/, names starting with stem."""
+    from . import figures as fig
+    title = f"{stem}: " + ("completed" if result.success else f"fell at {result.failure[0]:.2f} s ({result.failure[1]})")
+    paths = [fig.stick_diagram(result, out / f"{stem}_stick.png", title=title),
+             fig.phase_curve(result, out / f"{stem}_phase.png", title=title),
+             fig.joints(result, out / f"{stem}_joints.png", title=title),
+             fig.margins(result, out / f"{stem}_margins.png", title=title)]
+    if gif:
+        paths.append(fig.animation(result, out / f"{stem}_walk.gif", title=title))
+    return paths
+
+
+def success_counts(scenario, seeds: int, model, graphs, law: str, output: TextIO) -> dict:
+    """Success over seeds 0..seeds-1 under the demo's noise and model error."""
+    counts = {}
+    for name, kw in (("noise", {"noise": DEMO_NOISE}), ("model_error", {"model_error": DEMO_MODEL_ERROR})):
+        ok, falls = 0, []
+        for seed in range(seeds):
+            r = simulate(scenario, seed=seed, model=model, graphs=graphs, law=law, **kw)
+            ok += r.success
+            if not r.success:
+                falls.append({"seed": seed, "time": r.failure[0], "cause": r.failure[1]})
+        counts[name] = {"level": kw[name], "seeds": seeds, "successes": ok, "falls": falls}
+        print(f"  {name} +-{kw[name] * 100:g} %: {ok}/{seeds} seeds complete the scenario", file=output)
+    return counts
+
+
+def demo(out: Path, scenario=None, seeds: int = 20, law: str = "level1", gif: bool = True,
+         output: Optional[TextIO] = None) -> dict:
+    """The main job: nominal, noise and model-error runs, figures, success counts. Returns the summary."""
+    output = output or sys.stdout  # looked up per call: a test or caller may swap it
+    from . import figures as fig
+    from .graphs import load_graphs
+    from .model import load_model
+
+    t0 = time.perf_counter()
+    model = load_model()
+    graphs = load_graphs(model=model)
+    runs = {
+        "nominal": simulate(scenario, model=model, graphs=graphs, law=law),
+        "noise": simulate(scenario, noise=DEMO_NOISE, seed=0, model=model, graphs=graphs, law=law),
+        "model_error": simulate(scenario, model_error=DEMO_MODEL_ERROR, seed=0, model=model, graphs=graphs, law=law),
+    }
+    for name, r in runs.items():
+        table(r, label=f"\n[{name}]", output=output)
+    print(f"\nsuccess over {seeds} seeds (law {law}):", file=output)
+    counts = success_counts(scenario, seeds, model, graphs, law, output)
+    t_sim = time.perf_counter() - t0
+    paths = []
+    for name, r in runs.items():
+        paths += figures(r, out, name, gif=gif and name == "nominal")
+    paths.append(fig.phase_curve(list(runs.values()), out / "fig10_phase.png",
+                                 labels=[f"{k}" for k in runs],
+                                 title="Phase curves: nominal, noise +-1 %, model error +-3 % (seed 0)"))
+    summary = {name: r.summary() for name, r in runs.items()}
+    summary["success_counts"] = counts
+    summary["seconds"] = {"simulation": t_sim, "total": time.perf_counter() - t0}
+    from .atomic import write_text
+    from .result import _clean
+    write_text(out / "summary.json", json.dumps(_clean(summary), indent=1) + "\n")
+    print(f"\nfigures and summary in {out.resolve()}/:", file=output)
+    for p in paths + [out / "summary.json"]:
+        print(f"  {Path(p).name}", file=output)
+    return summary
+
+
+def main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
+    output = output or sys.stdout  # looked up per call: a test or caller may swap it
+    ap = argparse.ArgumentParser(prog="python -m runtime.simulate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default=None, help="a scenario TOML file (default: the paper's)")
+    ap.add_argument("--noise", type=float, default=0.0, help="torque noise, fraction of its norm (0.01 = +-1 %%)")
+    ap.add_argument("--model-error", type=float, default=0.0, help="plant parameter error, fraction (0.03 = +-3 %%)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--law", default="level1", help="control law: level1 (the paper) or replan")
+    ap.add_argument("--out", type=Path, default=Path("out"), help="folder for the summary and figures")
+    ap.add_argument("--demo", action="store_true", help="nominal + noise + model error runs, figures, counts")
+    ap.add_argument("--seeds", type=int, default=20, help="seeds for the demo's success counts")
+    ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--no-gif", action="store_true")
+    a = ap.parse_args(argv)
+    try:
+        if a.demo:
+            demo(a.out, scenario=a.scenario, seeds=a.seeds, law=a.law, gif=not a.no_gif, output=output)
+            return 0
+        r = simulate(a.scenario, noise=a.noise, model_error=a.model_error, seed=a.seed, law=a.law)
+        table(r, output=output)
+        r.to_json(a.out / "summary.json")
+        if not a.no_figures:
+            paths = figures(r, a.out, "run", gif=not a.no_gif)
+            print(f"figures in {a.out.resolve()}/: " + ", ".join(Path(p).name for p in paths), file=output)
+        print(f"summary: {(a.out / 'summary.json').resolve()}", file=output)
+        return 0 if r.success else 1
+    except (InputError, GraphFileError, LibraryMissing, LibraryMismatch) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+class _CallableModule(types.ModuleType):
+    """`runtime.simulate(...)` runs a simulation; `python -m runtime.simulate` runs the command."""
+
+    def __call__(self, *args, **kwargs):
+        return simulate(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
+
+if __name__ == "__main__":
+    sys.exit(main())

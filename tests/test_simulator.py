@@ -1,0 +1,288 @@
+"""The hybrid simulator and the controller in closed loop: it integrates what it claims, impacts come
+when the swing foot reaches the ground, waypoints are passed, the paper's scenario walks, falls are
+reported."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import runtime
+from runtime import InputError, Push
+from runtime.scenario import PAPER, Phase, Scenario
+from runtime.simulator import perturbed_params
+
+OTHER = {"L": "R", "R": "L"}
+LEG = {"L": 0, "R": 1}
+
+
+@pytest.fixture(scope="module")
+def nominal(model, graphs):
+    return runtime.simulate(model=model, graphs=graphs)
+
+
+def clearance(fns, x, mode, p):
+    ft = np.array(fns["feet"](x[:5], p))
+    k = LEG[mode]
+    return ft[1 - k, 1] - ft[k, 1]
+
+
+def test_paper_scenario_walks_at_the_gait_speeds(nominal):
+    r = nominal
+    assert r.success and r.failure is None
+    assert [p.graph for p in r.phases] == ["stand", "low", "high", "low", "stand"]
+    assert [p.strides for p in r.phases[1:4]] == [3, 3, 3]
+    # steady speed over each walking phase's last step: stride / period of its gait
+    for p, want in zip(r.phases[1:4], (0.2 / 0.4, 0.4 / 0.5, 0.2 / 0.4)):
+        assert p.steady_speed == pytest.approx(want, rel=0.02), p
+        assert p.steady_stride == pytest.approx(want * (0.4 if want < 0.6 else 0.5), rel=0.02)
+    # at rest at the end: standing on the stand waypoint with (almost) no kinetic energy
+    assert r.kinetic[-1] < 1e-6
+    assert r.waypoints[-1][1] == "a0"
+    assert r.t[-1] - r.phases[-1].start > 0.54
+
+
+def test_log_contract(nominal):
+    r = nominal
+    K = len(r.t)
+    assert r.x.shape == (K, 10) and r.u.shape == (K, 5) and r.mode.shape == (K,)
+    assert r.hip.shape == (K, 2) and r.ankles.shape == (K, 2, 2) and r.lam.shape == (K, 2)
+    for a in (r.t, r.x, r.u, r.hip, r.ankles, r.lam, r.margins, r.kinetic):
+        assert np.isfinite(a).all()
+    assert set(np.unique(r.mode)) == {"L", "R"}
+    assert np.all(np.diff(r.t) >= 0)
+    # every impact logs the state just before and just after at the same time
+    for te, ev in r.events:
+        rows = np.flatnonzero(r.t == te)
+        assert len(rows) == 2, (te, rows)
+        assert [r.mode[i] for i in rows] == [ev[0], ev[1]]
+    # the stance ankle is on the ground and does not move
+    st = np.where(r.mode == "L", 0, 1)
+    stance = r.ankles[np.arange(K), st]
+    assert np.abs(stance[:, 1]).max() < 1e-9
+    s = r.summary()
+    assert s["success"] and s["impacts"] == len(r.events) == 10
+    assert len(s["phases"]) == 5
+
+
+def _rhs(fns, mode, u, p):
+    f = fns["forward_" + mode]
+
+    def rhs(_t, x):
+        acc, _ = f(x[:5], x[5:], u, p)
+        return np.concatenate([x[5:], np.array(acc).ravel()])
+    return rhs
+
+
+def test_replay_through_an_independent_integrator(nominal, fns):
+    """The logged torques, held over each tick, integrated by scipy (DOP853, tight tolerance) on the
+    symbolic model, from each logged state to the next: the simulator's states match to RK4's local
+    error. Impacts: the symbolic impact map of the logged state before gives the logged state after.
+    (A replay of the whole run from its first state alone would not match: without the controller's
+    feedback the one-foot stance is unstable and 1e-10 grows to 1e-6 within a second.)"""
+    r = nominal
+    p = r.params_plant
+    stop = r.events[3][0]  # stand, the start, the whole first low-speed phase and one step of high
+    worst, worst_impact, k, n_ticks = 0.0, 0.0, 0, 0
+    while r.t[k + 1] <= stop:
+        t0, t1, mode = r.t[k], r.t[k + 1], r.mode[k]
+        x = r.x[k]
+        if t1 == t0:  # an impact: just before -> just after
+            assert r.mode[k + 1] == OTHER[mode]
+            vp, _ = fns["impact_" + mode + OTHER[mode]](x[:5], x[5:], p)
+            worst_impact = max(worst_impact, float(np.abs(np.concatenate([x[:5], np.array(vp).ravel()])
+                                                          - r.x[k + 1]).max()))
+        else:
+            sol = solve_ivp(_rhs(fns, mode, r.u[k], p), (t0, t1), x, method="DOP853", rtol=1e-12, atol=1e-12)
+            worst = max(worst, float(np.abs(sol.y[:, -1] - r.x[k + 1]).max()))
+            n_ticks += 1
+        k += 1
+    assert n_ticks > 1500
+    assert worst < 1e-9, worst
+    assert worst_impact < 1e-12, worst_impact
+
+
+def test_replay_over_a_whole_edge(nominal, fns):
+    """One edge (b1 -> c1 of the low gait, ending in its impact) replayed from its first state alone:
+    the error stays at integration level over the ~190 ticks."""
+    r = nominal
+    p = r.params_plant
+    t0 = next(s[0] for s in r.segments if s[2] == "b1" and s[3] == "c1")
+    te = next(e[0] for e in r.events if e[0] > t0)
+    k = int(np.flatnonzero(r.t == t0)[0])
+    x = r.x[k].copy()
+    worst = 0.0
+    while r.t[k + 1] <= te and r.t[k + 1] > r.t[k]:
+        sol = solve_ivp(_rhs(fns, r.mode[k], r.u[k], p), (r.t[k], r.t[k + 1]), x, method="DOP853",
+                        rtol=1e-12, atol=1e-12)
+        x = sol.y[:, -1]
+        k += 1
+        worst = max(worst, float(np.abs(x - r.x[k]).max()))
+    assert r.t[k] == te
+    assert worst < 1e-7, worst
+
+
+def test_impacts_happen_when_the_swing_foot_reaches_the_ground(nominal, fns):
+    r = nominal
+    p = r.params_plant
+    for te, ev in r.events:
+        i = int(np.flatnonzero(r.t == te)[0])
+        assert abs(clearance(fns, r.x[i], ev[0], p)) < 1e-10
+    # never below the ground between impacts: every tick start has the swing ankle above it, except
+    # at the impacts themselves
+    c = r.margins[:, 4]
+    at_impact = np.isin(r.t, [e[0] for e in r.events])
+    assert (c[~at_impact] > -1e-12).all()
+
+
+@pytest.mark.parametrize("scale, early", [(1.02, True), (0.98, False)])
+def test_early_and_late_landings_are_found_by_the_foot_not_the_schedule(model, graphs, fns, scale, early):
+    """Longer shanks land the swing foot before the plan, shorter ones after it."""
+    p = np.array(graphs.params)
+    layout = graphs.param_layout
+    for name in ("l_shank_l", "l_shank_r"):
+        p[layout.index(name)] *= scale
+    sc = Scenario((Phase("low", strides=1),), start="a0", name="one-step")
+    r = runtime.simulate(sc, model=model, graphs=graphs, plant_params=p)
+    assert len(r.events) == 1, r.failure
+    te, ev = r.events[0]
+    planned = r.segments[0][0] + r.segments[0][4]
+    assert (te < planned - 1e-3) if early else (te > planned + 1e-3), (te, planned)
+    i = int(np.flatnonzero(r.t == te)[0])
+    assert abs(clearance(fns, r.x[i], ev[0], p)) < 1e-10
+
+
+def test_waypoints_are_passed_within_the_discretization_error(model, graphs):
+    """The sampled law reaches every waypoint up to its hold's error, which falls as dt^2."""
+    errs = {}
+    for dt in (1e-3, 5e-4):
+        r = runtime.simulate(model=model, graphs=graphs, dt=dt)
+        assert r.success
+        errs[dt] = np.array([w[2] for w in r.waypoints])
+    assert errs[1e-3].max() < 5e-4
+    ratio = errs[1e-3][1:].max() / errs[5e-4][1:].max()
+    assert 3.0 < ratio < 5.0, ratio
+
+
+def test_controller_step_matches_the_compiled_loop(nominal, model, graphs):
+    """Controller.step, fed the logged states, gives the torques the compiled loop applied."""
+    r = nominal
+    c = runtime.Controller(model, graphs, graph="stand", hold=1e-3)
+    c.start(0.0, r.x[0], "L", "a0")
+    switches = {p.start: p.graph for p in r.phases[1:]}
+    checked = 0
+    for k in range(len(r.t) - 1):
+        for ts in [s for s in switches if s <= r.t[k]]:
+            c.set_graph(switches.pop(ts))
+        u = c.step(r.t[k], r.x[k], r.mode[k])
+        full_tick = r.t[k + 1] - r.t[k] > 1e-3 - 1e-12  # the last tick of a segment is shorter
+        if full_tick and r.t[k] != r.t[k - 1]:
+            assert np.abs(u - r.u[k]).max() < 1e-8, (k, r.t[k])
+            checked += 1
+    assert checked > 5000
+
+
+def test_noise_is_bounded_by_its_level(model, graphs, nominal):
+    r = runtime.simulate(model=model, graphs=graphs, noise=0.01, seed=3)
+    c = runtime.Controller(model, graphs, hold=1e-3)
+    # compare the first stand phase's torques with the law on the same states
+    seen = 0
+    for k in range(0, 200):  # from t = 0: the controller's first call fixes the segment's xs
+        u_law = c.step(r.t[k], r.x[k], r.mode[k])
+        d = np.abs(r.u[k] - u_law)
+        assert (d <= 0.01 * np.linalg.norm(u_law) + 1e-12).all()
+        seen += d.max() > 1e-6
+    assert seen > 150  # the noise is there
+    r2 = runtime.simulate(model=model, graphs=graphs, noise=0.01, seed=3)
+    np.testing.assert_array_equal(r.u, r2.u)
+
+
+def test_model_error_draws_each_parameter_on_its_own(graphs):
+    p = np.array(graphs.params)
+    q = perturbed_params(p, graphs.param_layout, 0.03, np.random.default_rng(5))
+    rel = q / p - 1
+    g = graphs.param_layout.index("g")
+    assert rel[g] == 0
+    others = np.delete(rel, g)
+    assert (np.abs(others) <= 0.03).all() and len(np.unique(np.round(others, 12))) == len(others)
+
+
+def test_a_push_that_must_topple_it_is_a_reported_fall(model, graphs):
+    r = runtime.simulate(model=model, graphs=graphs, pushes=[Push(0.3, -60.0)])
+    assert not r.success
+    t, cause = r.failure
+    assert 0.3 <= t < 1.0
+    assert cause and isinstance(cause, str)
+    for a in (r.x, r.u, r.margins):
+        assert np.isfinite(a).all()
+    assert r.summary()["failure"]["cause"] == cause
+    # the log stops at the fall
+    assert r.t[-1] == pytest.approx(t)
+
+
+def test_push_obeys_impulse_momentum(model, graphs, fns):
+    """Total linear momentum changes by the push plus the ground's impulse; the stance foot stays."""
+    import casadi as ca
+    from model import floating as fb
+    from model.stance import v_hat
+    x = np.array(graphs.waypoints[graphs.index("b1")])
+    p = np.array(graphs.params)
+    P = np.array([7.0, -2.0])
+    vp, lam = model.function("push_L")(x[:5], x[5:], P, p)
+    q = ca.SX.sym("q", 5)
+    v = ca.SX.sym("v", 5)
+    M = fb.lagrangian(q, ca.SX.zeros(7), p).M
+    mom = ca.Function("mom", [q, v], [(M @ v_hat(q, v, p, "L"))[:2]])
+    dp = np.array(mom(x[:5], vp) - mom(x[:5], x[5:])).ravel()
+    np.testing.assert_allclose(dp, P + lam, atol=1e-9)
+
+
+def test_bad_input_is_refused(model, graphs):
+    with pytest.raises(InputError, match="noise"):
+        runtime.simulate(model=model, graphs=graphs, noise=-0.1)
+    with pytest.raises(InputError, match="model_error"):
+        runtime.simulate(model=model, graphs=graphs, model_error=float("nan"))
+    with pytest.raises(InputError, match="seed"):
+        runtime.simulate(model=model, graphs=graphs, seed=-1)
+    with pytest.raises(runtime.ScenarioError, match="no graph 'fast'"):
+        runtime.simulate(Scenario((Phase("fast", strides=2),)), model=model, graphs=graphs)
+    with pytest.raises(runtime.ScenarioError, match="exactly one of strides"):
+        Phase("low")
+    with pytest.raises(InputError, match="plant_params"):
+        runtime.simulate(model=model, graphs=graphs, plant_params=np.ones(3))
+
+
+def test_scenario_toml(tmp_path, model, graphs):
+    from runtime import scenario as scm
+    f = tmp_path / "s.toml"
+    f.write_text('name = "short"\nstart = "a0"\n[[phase]]\ngraph = "low"\nstrides = 2\n'
+                 '[[phase]]\ngraph = "stand"\nrest = 0.27\n', encoding="utf-8")
+    sc = scm.load(f)
+    assert sc.phases == (Phase("low", strides=2), Phase("stand", rest=0.27))
+    r = runtime.simulate(f, model=model, graphs=graphs)
+    assert r.success and len(r.events) >= 2
+    f.write_text('[[phase]]\ngraph = "low"\nstrides = 2\nspeed = 3\n', encoding="utf-8")
+    with pytest.raises(scm.ScenarioError, match="unknown keys"):
+        scm.load(f)
+    f.write_text('[[phase]\n', encoding="utf-8")
+    with pytest.raises(scm.ScenarioError, match="not valid TOML"):
+        scm.load(f)
+    assert scm.resolve(None) is PAPER
+
+
+def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, capsys):
+    import json
+    from runtime import simulate as cli
+    monkeypatch.setenv("GBMPC_GRAPHS", str(graphs.path))
+    rc = cli.main(["--out", str(tmp_path), "--no-gif"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "completed; 10 impacts" in out
+    data = json.loads((tmp_path / "summary.json").read_text())
+    assert data["success"] and len(data["phases"]) == 5
+    for name in ("run_stick.png", "run_phase.png", "run_joints.png", "run_margins.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    assert not list(tmp_path.glob(".*"))  # no temporary files left
+    rc = cli.main(["--out", str(tmp_path), "--scenario", str(tmp_path / "missing.toml")])
+    assert rc == 2
+    assert "cannot read scenario file" in capsys.readouterr().err
