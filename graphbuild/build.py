@@ -16,7 +16,10 @@ import numpy as np
 from model.params import LAYOUT
 
 from . import config as cfgmod
-from . import dp, edges, feasibility as fz, gaits, graphfile, postures
+from . import dp, edges, feasibility as fz, gaits, graphfile, postures, robustness
+
+MARGIN_NAMES = fz.MARGIN_NAMES + ("absorbed_error",)
+MARGIN_UNITS = fz.MARGIN_UNITS + ("1 (scaled state: rad and 0.25 s x rad/s)",)
 from .errors import GraphBuildError
 
 
@@ -62,21 +65,23 @@ def limits_of(cfg, params, layout):
     weight = (P["m_body"] + P["m_thigh_l"] + P["m_thigh_r"] + P["m_shank_l"] + P["m_shank_r"]) * P["g"]
     m = cfg.margins
     return fz.Limits(lambda_y_min=m.lambda_y * weight, cop_fraction=m.cop, friction_max=m.friction,
-                     clearance_min=m.clearance)
+                     clearance_min=m.clearance, clearance_ramp=m.clearance_ramp, lift_off=m.lift_off,
+                     impulse=m.impulse)
 
 
 def design_limits(lim: fz.Limits, slack: float = 0.05):
     """Tighter limits for the gait design than for the edge check: an optimum sits on the boundary,
     and with no slack a gait would lose its own edges to a denser check grid or a rounding of h."""
     return fz.Limits(lambda_y_min=lim.lambda_y_min * (1 + slack), cop_fraction=lim.cop_fraction * (1 - slack),
-                     friction_max=lim.friction_max * (1 - slack), clearance_min=lim.clearance_min)
+                     friction_max=lim.friction_max * (1 - slack), clearance_min=lim.clearance_min * (1 + slack),
+                     clearance_ramp=lim.clearance_ramp, lift_off=lim.lift_off, impulse=lim.impulse)
 
 
 def _design_one(model, cfg, params, g):
     layout = list(model.param_layout)
     P = dict(zip(layout, params))
     leg = min(P["l_thigh_l"] + P["l_shank_l"], P["l_thigh_r"] + P["l_shank_r"])
-    lim = design_limits(limits_of(cfg, params, layout))
+    lim = design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack)
     o = cfg.optimizer
     hip_height = float(np.sqrt((g.extension * leg) ** 2 - (g.stride / 2) ** 2))
     return gaits.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), name=g.name, stride=g.stride,
@@ -170,6 +175,10 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     keep = ed.pop("feasible")
     ed = {k: v[keep] for k, v in ed.items()}
     t_edges = time.perf_counter()
+    # How large a state error each feasible edge absorbs under level 1 (an extra margins column).
+    ab = robustness.absorbed(model, X, durations, ed, lim, cfg.check_points, params)
+    ed["margins"] = np.column_stack([ed["margins"], ab])
+    t_robust = time.perf_counter()
 
     dest = dp.effective_targets(ed["target"], X.after_impact)
     n = len(X.names)
@@ -184,7 +193,8 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
         summaries.append(summarize(name, gamma, X, succ, dest))
     t_dp = time.perf_counter()
     result = BuildResult(out, X, durations, results, ed, n_candidates, graphs, summaries,
-                         dict(gaits=t_gaits - t0, edges=t_edges - t_gaits, dp=t_dp - t_edges))
+                         dict(gaits=t_gaits - t0, edges=t_edges - t_gaits, robustness=t_robust - t_edges,
+                              dp=t_dp - t_robust))
     result.params = params
     if out is not None:
         write(out, model, cfg, result)
@@ -227,13 +237,14 @@ def write(path, model, cfg, r: BuildResult):
         modes=r.waypoints.modes, after_impact=r.waypoints.after_impact, durations=r.durations,
         edges=dict(source=r.edges["source"], target=r.edges["target"], duration=r.edges["duration"],
                    jstar=r.edges["jstar"], travel=r.edges["travel"], margins=r.edges["margins"],
-                   margin_names=list(fz.MARGIN_NAMES)),
+                   margin_names=list(MARGIN_NAMES)),
         graphs={name: dict(gamma=float(g), n_steps=cfg.n_steps, successor=r.graphs[name][0],
                            value=r.graphs[name][1]) for name, g in cfg.graph_gammas().items()},
         params=params, param_layout=list(model.param_layout), R=cfg.R,
         library_hash=model.manifest_hash, config=cfgmod.to_toml(cfg),
         extra={"gait_summary": json.dumps(gait_table(r)), "margin_units": json.dumps(dict(
-            zip(fz.MARGIN_NAMES, fz.MARGIN_UNITS)))},
+            zip(MARGIN_NAMES, MARGIN_UNITS))), "absorbed_error": json.dumps(dict(
+                ladder=list(robustness.LADDER), samples=robustness.SAMPLES, v_scale=robustness.V_SCALE))},
     )
 
 

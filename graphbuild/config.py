@@ -57,7 +57,11 @@ class Margins:
     lambda_y: float = 0.2    # smallest lambda_y as a fraction of body weight
     cop: float = 0.8         # usable fraction of the heel and toe lengths
     friction: float = 0.8    # largest |lambda_x| / lambda_y
-    clearance: float = 0.0   # m, smallest swing-ankle height inside an edge
+    clearance: float = 0.0   # m, swing-ankle height kept inside an edge (runtime/feasibility.py's profile)
+    clearance_ramp: float = 0.1  # s, the profile's quadratic ramp from an end on the ground
+    lift_off: float = 1e-3   # m/s, smallest approach and lift-off speeds at a designed heel strike
+    impulse: float = 1e-3    # N s, smallest vertical impulse at a designed heel strike
+    design_slack: float = 0.05  # the gait design's limits are this much tighter than the edge check's
 
 
 @dataclass(frozen=True)
@@ -222,6 +226,8 @@ def validate(cfg: BuildConfig) -> BuildConfig:
         raise ConfigError(f"[margins]: cop is a fraction of the sole and must be <= 1, got {m.cop}")
     if not (isinstance(m.clearance, (int, float)) and m.clearance >= 0):
         raise ConfigError(f"[margins]: clearance must be >= 0, got {m.clearance!r}")
+    if not (isinstance(m.clearance_ramp, (int, float)) and math.isfinite(m.clearance_ramp) and m.clearance_ramp >= 0):
+        raise ConfigError(f"[margins]: clearance_ramp must be a number of seconds >= 0, got {m.clearance_ramp!r}")
     _positive(cfg.n_steps, "configuration", "n_steps", integer=True)
     _positive(cfg.check_points, "configuration", "check_points", integer=True)
     _positive(cfg.R_scale, "configuration", "R_scale")

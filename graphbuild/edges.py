@@ -85,7 +85,7 @@ def check(model, X: WaypointSet, durations, limits: fz.Limits, n_points, params,
         for lo in range(0, idx.size, chunk):
             sel = idx[lo:lo + chunk]
             xs, xf = X.states[src[sel]], X.states[dst[sel]]
-            margins[sel] = fz.edge_margins(model, mode, xs, xf, h[sel], s, params)
+            margins[sel] = fz.edge_margins(model, mode, xs, xf, h[sel], s, params, limits.clearance)
             jstar[sel] = model.batch("jstar_" + mode, xs=xs, xf=xf, h=h[sel], R=R, p=params)[0].ravel()
             if progress is not None:
                 progress(sel.size)

@@ -60,10 +60,11 @@ def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z):
     X = cycle_states(model, params, qb, qc, vb, vc)
     J = model.jstar("L", X["a"], X["b"], T1, R, params) + model.jstar("L", X["b"], X["c"], T - T1, R, params)
     mg = fz.edge_margins(model, "L", np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]),
-                         np.array([T1, T - T1]), s_grid, params)
+                         np.array([T1, T - T1]), s_grid, params, limits.clearance)
     bad = fz.violation(mg, limits).sum()
     ok_imp, imp = fz.impact_ok(model, "LR", qc, vc, params)
-    bad += np.sum(np.maximum(1e-3 - imp[1:], 0)) * 100
+    floor = np.array([limits.lift_off, limits.impulse, limits.lift_off])
+    bad += np.sum(np.maximum(floor - imp[1:], 0)) * 100
     if not np.isfinite(J):
         return PENALTY * 10, None
     return J + (PENALTY * (1 + bad) if (bad > 0 or not ok_imp) else 0.0), (X, J, mg, imp)
@@ -133,11 +134,11 @@ def _explain_failure(model, params, limits, s_grid, qb, qc, T, z, what):
     vb, vc, T1 = z[:5], z[5:10], z[10]
     X = cycle_states(model, params, qb, qc, vb, vc)
     mg = fz.edge_margins(model, "L", np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]),
-                         np.array([T1, T - T1]), s_grid, params)
+                         np.array([T1, T - T1]), s_grid, params, limits.clearance)
     ok, imp = fz.impact_ok(model, "LR", qc, vc, params)
     problems = []
     for seg, m in zip(("a->b", "b->c"), mg):
-        for nm, val, lim, bad in (("clearance", m[0], limits.clearance_min, m[0] <= limits.clearance_min),
+        for nm, val, lim, bad in (("clearance above its profile", m[0], 0.0, m[0] <= 0),
                                   ("lambda_y", m[1], limits.lambda_y_min, m[1] < limits.lambda_y_min),
                                   ("CoP use", m[2], limits.cop_fraction, m[2] > limits.cop_fraction),
                                   ("friction ratio", m[3], limits.friction_max, m[3] > limits.friction_max)):

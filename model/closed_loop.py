@@ -4,13 +4,26 @@ The controller holds its torque over a tick (zero-order hold, as a sampled contr
 plant's stance dynamics are integrated over the tick with classical RK4. The controller and the plant
 have their own parameter vectors, so the same code runs the nominal robot and a robot with model error.
 
-Control laws (selected by `replan`, so one compiled function serves every variant):
-  replan <= 0: level 1 of the paper (section 3.4): the cubic from the measured state at the segment's
-               start xs to the target xf in h, tracked by inverse dynamics on the measured state x.
-               Past h (a landing that comes late) u_hat holds its final value a + b h, so the torque
-               stays continuous and the swing foot keeps descending until it lands.
-  replan  > 0: re-planned every tick: the cubic from the measured x (now, segment time t) to xf at h;
-               its horizon is max(h - t, replan) so it never collapses in the last instants.
+Control laws, selected by fb = [replan, kp, kd, cop, late] so one compiled function serves every variant:
+  replan = 0, kp = kd = 0: level 1 of the paper (section 3.4): the cubic from the measured state at the
+               segment's start xs to the target xf in h, tracked by inverse dynamics on the measured
+               state x. Past h (a landing that comes late) u_hat holds its final value a + b h and the
+               reference moves on with xf's velocity, so the swing foot keeps descending until it lands.
+  kp, kd > 0:  the same plan tracked with joint-space feedback: u_hat + kp (q_ref - q) + kd (v_ref - v)
+               (computed torque: the error obeys e'' + kd e' + kp e = 0 on the nominal model).
+  replan > 0:  re-planned every tick: the cubic from the measured x (now, segment time t) to xf at the
+               same arrival time h, while more than `replan` seconds are left. In the last `replan`
+               seconds the law tracks the segment's plan from xs: the runtime re-anchors xs to the state
+               measured at h - replan (a re-planned cubic over a vanishing horizon has gains ~ 1/(h-t)^2).
+  cop > 0:     contact guard: the feedback (what tracking or re-planning adds to the plan's own
+               acceleration) is scaled down, as little as needed, so that the contact the controller's
+               model predicts keeps the CoP within that fraction of the heel and toe, lambda_y above
+               GUARD_LAMBDA of the weight and the friction ratio under GUARD_FRICTION. Scaling in u_hat
+               (not clamping the ankle torque alone) keeps torques and predicted contact consistent.
+  late:        past h of a late landing: 0 holds the plan's final acceleration (above); 1 zeroes the
+               stance ankle torque (the CoP stays at the ankle while the robot falls onto the swing
+               foot); 2 holds the plan's final torque (measured best: the contact it made at h changes
+               little over the few ms a late foot needs, docs/robustness.md).
 Signal noise enters as u = u_I + |u_I| w with w drawn by the caller (the 'controller-to-robot' signal).
 """
 from __future__ import annotations
@@ -22,10 +35,12 @@ from . import stance, waypoint
 from .params import LAYOUT
 
 NP = len(LAYOUT)
+GUARD_LAMBDA = 0.05    # the contact guard keeps lambda_y above this fraction of body weight
+GUARD_FRICTION = 0.9   # and the friction ratio below this
 TICK_OUTPUTS = ("x_next", "u", "lam", "margins", "clearance_next", "hip_height_next")
 
 
-def control_law(x, xs, xf, h, t, hold, replan, p, mode):
+def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     """u_I of the selected law (module doc) on the measured state x at segment time t.
 
     hold: how long the torque is held (the tick, s; 0 for a continuous law). Held, a torque computed at
@@ -34,27 +49,53 @@ def control_law(x, xs, xf, h, t, hold, replan, p, mode):
     there from the measured one with the planned acceleration. The hold then delivers the planned
     acceleration on average over the tick to second order.
     """
+    replan, kp, kd, cop, late = feedback[0], feedback[1], feedback[2], feedback[3], feedback[4]
     half = hold / 2
+    re = ca.logic_and(replan > 0, h - t > replan)
+    horizon = ca.if_else(re, h - t, 1.0)   # 1.0: any positive value where the branch is unused
+    # The plan the law follows: from xs over [0, h] (level 1), or from x now over [t, h] (re-planned).
     _, _, uh_now = waypoint.trajectory(xs, xf, h, ca.fmin(t, h))
-    # Level 1: the cubic from xs; past h it holds its final value.
-    _, _, uh_level1 = waypoint.trajectory(xs, xf, h, ca.fmin(t + half, h))
-    # Re-planned from the measured state now, horizon never below `replan`.
-    horizon = ca.fmax(h - t, replan)
     _, _, uh_re0 = waypoint.trajectory(x, xf, horizon, 0)
-    _, _, uh_re = waypoint.trajectory(x, xf, horizon, ca.fmin(half, horizon))
-    re = replan > 0
-    uh = ca.if_else(re, uh_re, uh_level1)
     a0 = ca.if_else(re, uh_re0, uh_now)
     q_mid = x[:5] + half * x[5:] + half**2 / 2 * a0
     v_mid = x[5:] + half * a0
-    return _inverse_dynamics(mode)(q_mid, v_mid, uh, p)
+    tm = t + half
+    q_l1, v_l1, uh_l1 = waypoint.trajectory(xs, xf, h, ca.fmin(tm, h))
+    q_l1 = q_l1 + ca.fmax(tm - h, 0) * xf[5:]   # past h the reference moves on with xf's velocity
+    uh_track = uh_l1 + kp * (q_l1 - q_mid) + kd * (v_l1 - v_mid)
+    _, _, uh_re = waypoint.trajectory(x, xf, horizon, ca.fmin(half, horizon))
+    uh = ca.if_else(re, uh_re, uh_track)
+    ident = _inverse_dynamics(mode)
+    u1, lam1 = ident(q_mid, v_mid, uh, p)
+    # Contact guard: u_I and lambda are affine in u_hat, so along u_hat(a) = uh_l1 + a (uh - uh_l1)
+    # every contact condition is a + b a >= 0; take the largest a in [0, 1] that keeps them all.
+    u0, lam0 = ident(q_mid, v_mid, uh_l1, p)
+    du, dl = u1 - u0, lam1 - lam0
+    P = fb.param_dict(p)
+    weight = (P["m_body"] + P["m_thigh_l"] + P["m_thigh_r"] + P["m_shank_l"] + P["m_shank_r"]) * P["g"]
+    conds = [(lam0[1] - GUARD_LAMBDA * weight, dl[1]),
+             (cop * P["w_toe"] * lam0[1] - u0[4], cop * P["w_toe"] * dl[1] - du[4]),
+             (u0[4] + cop * P["w_heel"] * lam0[1], du[4] + cop * P["w_heel"] * dl[1]),
+             (GUARD_FRICTION * lam0[1] - lam0[0], GUARD_FRICTION * dl[1] - dl[0]),
+             (GUARD_FRICTION * lam0[1] + lam0[0], GUARD_FRICTION * dl[1] + dl[0])]
+    alpha = 1
+    for a, b in conds:
+        alpha = ca.fmin(alpha, ca.if_else(b < -1e-12, ca.fmax(-a / ca.fmin(b, -1e-12), 0), 1))
+    u = ca.if_else(cop > 0, u0 + alpha * du, u1)
+    ankle = ca.if_else(ca.logic_and(ca.logic_and(late > 0.5, late < 1.5), t >= h), 0, u[4])
+    u = ca.vertcat(u[:4], ankle)
+    # Torque hold: past h, the plan's own torque at its end (at xf with u_hat(h)): the contact it made
+    # there changes little over the few ms a late foot needs.
+    _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
+    u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
+    return ca.if_else(ca.logic_and(late > 1.5, t >= h), u_end, u)
 
 
 def _inverse_dynamics(mode):
     """Inverse dynamics as a Function, so it can be applied to expressions (it differentiates in q)."""
     q, v, w, p = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("w", 5), ca.SX.sym("p", NP)
-    u, _ = stance.inverse_dynamics(q, v, w, p, mode)
-    return ca.Function("id_" + mode, [q, v, w, p], [u])
+    u, lam = stance.inverse_dynamics(q, v, w, p, mode)
+    return ca.Function("id_" + mode, [q, v, w, p], [u, lam])
 
 
 def _rhs(mode, solver):
@@ -66,7 +107,7 @@ def _rhs(mode, solver):
 
 
 def tick(mode: str, solver: str = "ldl") -> ca.Function:
-    """tick_<mode>(x, xs, xf, h, t, dt, hold, w, replan, pc, pp) -> x_next, u, lam, margins,
+    """tick_<mode>(x, xs, xf, h, t, dt, hold, w, fb, pc, pp) -> x_next, u, lam, margins,
     clearance_next, hip_height_next.
 
     The torque is the law's for a hold of `hold` seconds, integrated over dt: a caller locating an
@@ -77,10 +118,10 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
     (swing ankle above the stance ankle) and hip height (above the stance ankle) at its end.
     """
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
-    h, t, dt, replan = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("replan")
+    h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", 5)
     hold, w = ca.SX.sym("hold"), ca.SX.sym("w", 5)
     pc, pp = ca.SX.sym("pc", NP), ca.SX.sym("pp", NP)
-    u_ctrl = control_law(x, xs, xf, h, t, hold, replan, pc, mode)
+    u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode)
     u = u_ctrl + ca.norm_2(u_ctrl) * w
     rhs = _rhs(mode, solver)
 
@@ -102,18 +143,18 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
                          ca.fabs(lam[0]) / lam[1])
     ft1 = fb.feet(x_next[:5], pp)
     outs = [x_next, u, lam, margins, ft1[1 - k, 1] - ft1[k, 1], -ft1[k, 1]]
-    return ca.Function("tick_" + mode, [x, xs, xf, h, t, dt, hold, w, replan, pc, pp], ca.cse(outs),
-                       ["x", "xs", "xf", "h", "t", "dt", "hold", "w", "replan", "pc", "pp"], list(TICK_OUTPUTS))
+    return ca.Function("tick_" + mode, [x, xs, xf, h, t, dt, hold, w, fbk, pc, pp], ca.cse(outs),
+                       ["x", "xs", "xf", "h", "t", "dt", "hold", "w", "fb", "pc", "pp"], list(TICK_OUTPUTS))
 
 
 def law(mode: str) -> ca.Function:
-    """law_<mode>(x, xs, xf, h, t, hold, replan, p) -> u: the control law alone (Controller.step)."""
+    """law_<mode>(x, xs, xf, h, t, hold, fb, p) -> u: the control law alone (Controller.step)."""
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
-    h, t, hold, replan = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("replan")
+    h, t, hold, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("fb", 5)
     p = ca.SX.sym("p", NP)
-    u = control_law(x, xs, xf, h, t, hold, replan, p, mode)
-    return ca.Function("law_" + mode, [x, xs, xf, h, t, hold, replan, p], ca.cse([u]),
-                       ["x", "xs", "xf", "h", "t", "hold", "replan", "p"], ["u"])
+    u = control_law(x, xs, xf, h, t, hold, fbk, p, mode)
+    return ca.Function("law_" + mode, [x, xs, xf, h, t, hold, fbk, p], ca.cse([u]),
+                       ["x", "xs", "xf", "h", "t", "hold", "fb", "p"], ["u"])
 
 
 def push(mode: str, solver: str = "ldl") -> ca.Function:

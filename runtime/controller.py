@@ -21,15 +21,23 @@ ordinary waypoint of the new mode (state distance).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Optional
 
 import numpy as np
 
 from .errors import InputError
 
-LAWS = ("level1", "replan")
-REPLAN_MIN = 0.02   # s: the re-planning law's shortest horizon (its rule for a segment's last instants)
+LAWS = ("level1", "tracking", "replan", "level2", "level3")
+DEFAULT_LAW = "level3"   # docs/robustness.md: the variant that holds the most, measured
+LEVEL = {"level1": 1, "tracking": 1, "replan": 1, "level2": 2, "level3": 3}
+REPLAN_MIN = 0.1    # s: the re-planning law re-plans until this long before the arrival, then follows
+                    # the last plan (docs/closed-loop.md: the rule for a segment's last instants)
+# Past a heel strike's planned time (model/closed_loop.py): hold the plan's final acceleration, zero the
+# stance ankle torque, or hold the plan's final torque.
+LATE = {"acceleration": 0.0, "free-ankle": 1.0, "torque": 2.0}
+GUARD = 0.9             # the contact guard's usable fraction of the sole (model/closed_loop.py)
+TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
 
 
 class ControllerError(RuntimeError):
@@ -51,6 +59,7 @@ class Segment:
     xs: np.ndarray
     xf: np.ndarray
     graph: str
+    anchored: bool = False  # re-planning law: xs re-anchored for the segment's last REPLAN_MIN s
 
 
 class Controller:
@@ -58,13 +67,25 @@ class Controller:
 
     graph: the active graph at the start (default "stand" when the file has it).
     params: the controller's model of the robot (default: the graph file's parameters). law:
-    "level1" (the paper) or "replan" (re-plan every tick toward the same target and arrival time).
+    "level1" (the paper: feedback only at waypoints), "tracking" (the same plan tracked with joint-space
+    feedback of natural frequency `omega`, critically damped), "replan" (re-plan every tick toward
+    the same target and arrival time, until REPLAN_MIN before it), "level2" (tracking, and at each
+    waypoint another stored target/duration when the graph's edge from the measured state would leave
+    the region), "level3" (level 2, then sampled targets when no stored one is feasible);
+    runtime/replanning.py has the search, replanner_options its settings, seed its sampling.
     hold: how long the caller holds each torque (its control period, s); 0 for a continuous-time law.
     With a hold the law is evaluated at the hold's midpoint (model/closed_loop.py says why).
+    late: what the law does past a heel strike's planned time while the foot has not landed (LATE:
+    "acceleration" holds the plan's final acceleration, the default of level1; "torque" holds the
+    plan's final torque, the default of the others; "free-ankle" zeroes the stance ankle torque).
+    guard: the contact guard (model/closed_loop.py): the feedback is
+    scaled down where it would move the predicted CoP beyond this fraction of the sole (default GUARD
+    for every law but level1; 0 turns it off).
     """
 
-    def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = "level1",
-                 hold: float = 0.0):
+    def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = DEFAULT_LAW,
+                 hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
+                 late: Optional[str] = None, seed: int = 0, replanner_options: Optional[dict] = None):
         self.model = model
         self.graphs = graphs
         if law not in LAWS:
@@ -73,7 +94,21 @@ class Controller:
         if not (np.isfinite(hold) and hold >= 0):
             raise InputError(f"hold must be a finite number of seconds >= 0, got {hold!r}")
         self.hold = float(hold)
-        self.replan = REPLAN_MIN if law == "replan" else 0.0
+        if not (np.isfinite(omega) and omega >= 0):
+            raise InputError(f"omega must be a finite number of rad/s >= 0, got {omega!r}")
+        tracked = law in ("tracking", "level2", "level3")
+        kp, kd = (omega**2, 2 * omega) if tracked else (0.0, 0.0)
+        # fb = [replan, kp, kd, cop], the compiled law's selector (model/closed_loop.py)
+        # The paper's law as it is; the others guard the contact and let the foot fall in when late.
+        if late is None:
+            late = "acceleration" if law == "level1" else "torque"
+        if late not in LATE:
+            raise InputError(f"unknown late-landing rule {late!r}; expected one of {', '.join(LATE)}")
+        if guard is None:
+            guard = 0.0 if law == "level1" else GUARD
+        if not (np.isfinite(guard) and 0 <= guard <= 1):
+            raise InputError(f"guard must be a fraction of the sole in [0, 1] (0: off), got {guard!r}")
+        self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, float(guard), LATE[late]])
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
         # A robot starts standing: "stand" when the file has it, else its first graph.
@@ -82,12 +117,18 @@ class Controller:
         self.requested: Optional[str] = None
         self.node: Optional[int] = None
         self.segment: Optional[Segment] = None
-        self.history: list = []   # (time, waypoint index, how): "start", "arrive", "land", "land-early"
+        self.history: list = []   # (time, waypoint index, how): "start", "arrive", "land", "land-early",
+        #   "level2", "level3" (a continuation other than the graph's edge), "no-alternative"
         wp = graphs.waypoints
         self._impact = np.asarray(graphs.after_impact) >= 0
         self._modes = np.asarray(graphs.modes)
         self._wp = np.asarray(wp, dtype=np.float64)
         self._law = {m: model.function("law_" + m) for m in ("L", "R")}
+        self.level = LEVEL[law]
+        self.replanner = None
+        if self.level >= 2:
+            from .replanning import Replanner
+            self.replanner = Replanner(model, graphs, self.params, seed=seed, **(replanner_options or {}))
 
     # ---- graph switching --------------------------------------------------------------------
     def _check_graph(self, name):
@@ -134,13 +175,33 @@ class Controller:
             raise ControllerError(f"graph {self.active!r} has no edge from waypoint "
                                   f"{self.graphs.waypoint_names[node]}")
         E = self.graphs.edges
-        target = int(E.target[e])
+        target, h, xf = int(E.target[e]), float(E.duration[e]), self._wp[int(E.target[e])].copy()
+        mode = str(self._modes[node])
+        if self.replanner is not None:
+            choice = self._alternative(t, x, mode, target, h)
+            if choice is not None:
+                e = -1
+                target, h, xf = choice.target, choice.h, choice.xf
+        dest = int(self.graphs.after_impact[target]) if self._impact[target] else target
         self.node = node
-        self.segment = Segment(edge=e, source=node, target=target, dest=int(E.dest[e]),
-                               mode=str(self._modes[node]), impact=bool(self._impact[target]),
-                               h=float(E.duration[e]), t0=float(t), xs=np.array(x, dtype=np.float64),
-                               xf=self._wp[target].copy(), graph=self.active)
+        self.segment = Segment(edge=e, source=node, target=target, dest=dest, mode=mode,
+                               impact=bool(self._impact[target]), h=h, t0=float(t),
+                               xs=np.array(x, dtype=np.float64), xf=xf, graph=self.active)
         return self.segment
+
+    def _alternative(self, t, x, mode, target, h):
+        """Level 2/3: None when the graph's edge from the measured state stays in the region, else
+        the continuation found (module runtime.replanning), or None when there is none."""
+        rp = self.replanner
+        x = np.asarray(x, dtype=np.float64)
+        if rp.feasible(rp.margins(mode, x, self._wp[target], h))[0]:
+            return None
+        choice = rp.level2(self.active, mode, x)
+        if choice is None and self.level >= 3:
+            choice = rp.level3(self.active, mode, x)
+        self.history.append((float(t), -1 if choice is None else choice.target,
+                             "level%d" % choice.level if choice is not None else "no-alternative"))
+        return choice
 
     def arrive(self, t: float, x) -> Segment:
         """The segment's time has run out at an ordinary target: continue from it."""
@@ -202,4 +263,25 @@ class Controller:
         else:
             while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
                 seg = self.arrive(seg.t0 + seg.h, x)
-        return self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.replan, self.params)
+        if self.anchor_due(t):
+            seg = self.reanchor(t, x)
+        return self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
+
+    def anchor_time(self) -> Optional[float]:
+        """When the re-planning law stops re-planning in the current segment (None: it does not)."""
+        seg = self.segment
+        if seg is None or self.fb[0] <= 0 or seg.anchored or seg.h <= self.fb[0]:
+            return None
+        return seg.t0 + seg.h - self.fb[0]
+
+    def anchor_due(self, t) -> bool:
+        ta = self.anchor_time()
+        return ta is not None and t >= ta - 1e-12
+
+    def reanchor(self, t: float, x) -> Segment:
+        """The re-planning law's last instants: from now on follow the plan from the state measured
+        now to the same target and arrival time (no more re-planning in this segment)."""
+        seg = self._need()
+        self.segment = replace(seg, xs=np.array(x, dtype=np.float64), t0=float(t),
+                               h=float(seg.t0 + seg.h - t), anchored=True)
+        return self.segment

@@ -47,6 +47,9 @@ class GraphFileError(ValueError):
         where = f"graph file {self.path}: " if path is not None else "graph file: "
         super().__init__(f"{where}{reason}; {REBUILD}")
 
+    def __reduce__(self):  # crossing a process boundary (sweep workers) keeps reason and path apart
+        return (type(self), (self.reason, self.path))
+
 
 class _Invalid(Exception):
     """Internal: a problem found while checking a file's contents (turned into GraphFileError)."""

@@ -15,7 +15,7 @@ from .errors import EvaluationError
 
 # tick_<mode> inputs and outputs (model/closed_loop.py), in order, with their sizes.
 INPUTS = (("x", 10), ("xs", 10), ("xf", 10), ("h", 1), ("t", 1), ("dt", 1), ("hold", 1), ("w", 5),
-          ("replan", 1), ("pc", None), ("pp", None))
+          ("fb", 5), ("pc", None), ("pp", None))
 OUTPUTS = (("x_next", 10), ("u", 5), ("lam", 2), ("margins", 6), ("clearance_next", 1), ("hip_height_next", 1))
 PER_TICK = ("t", "dt", "hold", "w")
 
@@ -71,12 +71,12 @@ class TickLoop:
             for k, v in fixed.items():
                 self._fixed[k][...] = v
 
-    def set_segment(self, xs, xf, h, replan, pc, pp):
+    def set_segment(self, xs, xf, h, fb, pc, pp):
         F = self._fixed
         F["xs"][...] = xs
         F["xf"][...] = xf
         F["h"][0] = h
-        F["replan"][0] = replan
+        F["fb"][...] = fb
         F["pc"][...] = pc
         F["pp"][...] = pp
 

@@ -19,6 +19,7 @@ from typing import Optional, TextIO
 
 from .errors import InputError, LibraryMismatch, LibraryMissing
 from .graphs import GraphFileError
+from .controller import DEFAULT_LAW, LAWS
 from .simulator import simulate
 
 DEMO_NOISE = 0.01         # the paper's Fig. 10(a): +-1 % of the signal's norm
@@ -81,7 +82,7 @@ def success_counts(scenario, seeds: int, model, graphs, law: str, output: TextIO
     return counts
 
 
-def demo(out: Path, scenario=None, seeds: int = 20, law: str = "level1", gif: bool = True,
+def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif: bool = True,
          output: Optional[TextIO] = None) -> dict:
     """The main job: nominal, noise and model-error runs, figures, success counts. Returns the summary."""
     output = output or sys.stdout  # looked up per call: a test or caller may swap it
@@ -99,8 +100,10 @@ def demo(out: Path, scenario=None, seeds: int = 20, law: str = "level1", gif: bo
     }
     for name, r in runs.items():
         table(r, label=f"\n[{name}]", output=output)
-    print(f"\nsuccess over {seeds} seeds (law {law}):", file=output)
-    counts = success_counts(scenario, seeds, model, graphs, law, output)
+    counts = {}
+    for lw in dict.fromkeys(("level1", law)):   # the paper's feedback beside the one run here
+        print(f"\nsuccess over {seeds} seeds (law {lw}):", file=output)
+        counts[lw] = success_counts(scenario, seeds, model, graphs, lw, output)
     t_sim = time.perf_counter() - t0
     paths = []
     for name, r in runs.items():
@@ -127,7 +130,8 @@ def main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
     ap.add_argument("--noise", type=float, default=0.0, help="torque noise, fraction of its norm (0.01 = +-1 %%)")
     ap.add_argument("--model-error", type=float, default=0.0, help="plant parameter error, fraction (0.03 = +-3 %%)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--law", default="level1", help="control law: level1 (the paper) or replan")
+    ap.add_argument("--law", default=DEFAULT_LAW, choices=LAWS,
+                    help=f"controller variant (default {DEFAULT_LAW}; level1 is the paper's)")
     ap.add_argument("--out", type=Path, default=Path("out"), help="folder for the summary and figures")
     ap.add_argument("--demo", action="store_true", help="nominal + noise + model error runs, figures, counts")
     ap.add_argument("--seeds", type=int, default=20, help="seeds for the demo's success counts")

@@ -19,7 +19,7 @@ from typing import Optional
 
 import numpy as np
 
-from .controller import Controller
+from .controller import DEFAULT_LAW, Controller
 from .errors import InputError
 from .loop import TickLoop
 from .result import MARGIN_NAMES, PhaseResult, SimResult
@@ -89,7 +89,7 @@ class Simulator:
     """One run. Use `simulate()`; this class holds the loop's state."""
 
     def __init__(self, model, graphs, scenario, noise, model_error, seed, dt, law, plant_params,
-                 pushes, late_limit, hip_min, friction_limit, max_time):
+                 pushes, late_limit, hip_min, friction_limit, max_time, controller_options=None):
         self.m, self.g = model, graphs
         self.sc = scenario
         self.noise, self.dt = noise, dt
@@ -103,7 +103,8 @@ class Simulator:
             self.pp = perturbed_params(self.pc, graphs.param_layout, model_error, rng_p)
         else:
             self.pp = self.pc.copy()
-        self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, law=law, hold=dt)
+        self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, law=law, hold=dt,
+                               **(controller_options or {}))
         self.pushes = sorted(pushes, key=lambda p: p.t)
         self.loops = {m: TickLoop(model, m) for m in "LR"}
         self._segment_loaded = {}
@@ -134,6 +135,9 @@ class Simulator:
             end = seg.h if not seg.impact else seg.h + self.late_limit
             if push_i < len(self.pushes):
                 end = min(end, self.pushes[push_i].t - seg.t0)
+            anchor = ctrl.anchor_time()
+            if anchor is not None:
+                end = min(end, anchor - seg.t0)
             if self.t >= self.max_time:
                 self._fail(self.t, f"the scenario did not finish within max_time = {self.max_time} s")
                 break
@@ -147,6 +151,9 @@ class Simulator:
             if result == "fail":
                 break
             # Reached `end` without an event.
+            if ctrl.anchor_due(self.t):
+                ctrl.reanchor(self.t, self.x)
+                continue
             if push_i < len(self.pushes) and abs(self.t - self.pushes[push_i].t) < 1e-12:
                 self._push(self.pushes[push_i])
                 push_i += 1
@@ -187,7 +194,7 @@ class Simulator:
         else:
             w[:] = 0.0
         if self._segment_loaded.get(self.mode) is not seg:
-            loop.set_segment(seg.xs, seg.xf, seg.h, self.ctrl.replan, self.pc, self.pp)
+            loop.set_segment(seg.xs, seg.xf, seg.h, self.ctrl.fb, self.pc, self.pp)
             self._segment_loaded[self.mode] = seg
         loop.run(self.x, k)
         S, out = loop.S, loop.out
@@ -233,7 +240,7 @@ class Simulator:
         """Illinois root finding of the clearance over the tick's length s in (0, dt], the tick's torque
         held (its hold stays dt)."""
         tick = self.tick[self.mode]
-        args = lambda s: tick(x0, seg.xs, seg.xf, seg.h, tau, s, dt, w, self.ctrl.replan, self.pc, self.pp)
+        args = lambda s: tick(x0, seg.xs, seg.xf, seg.h, tau, s, dt, w, self.ctrl.fb, self.pc, self.pp)
         a, b = 0.0, dt
         fa = float(args(0.0)[3][4])
         out = args(b)
@@ -376,7 +383,7 @@ class Simulator:
         """The state the run ended in, with the law's torque there (noise-free)."""
         seg = self.ctrl.segment
         tk = self.tick[self.mode]
-        out = tk(self.x, seg.xs, seg.xf, seg.h, self.t - seg.t0, 0.0, self.dt, np.zeros(5), self.ctrl.replan,
+        out = tk(self.x, seg.xs, seg.xf, seg.h, self.t - seg.t0, 0.0, self.dt, np.zeros(5), self.ctrl.fb,
                  self.pc, self.pp)
         if self.log.t and self.log.t[-1][-1] == self.t and np.array_equal(self.log.x[-1][-1], self.x):
             return
@@ -456,15 +463,17 @@ class Simulator:
 
 
 def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: int = 0, *, model=None,
-             graphs=None, dt: float = 1e-3, law: str = "level1", plant_params=None, pushes=(),
+             graphs=None, dt: float = 1e-3, law: str = DEFAULT_LAW, plant_params=None, pushes=(),
              late_limit: float = 0.15, hip_min: float = 0.35, friction_limit: Optional[float] = None,
-             max_time: float = 120.0) -> SimResult:
+             max_time: float = 120.0, controller_options: Optional[dict] = None) -> SimResult:
     """Simulate a scenario (None: the paper's) in closed loop; see SimResult for what comes back.
 
     noise: uniform white noise on the controller-to-robot torque, +-noise times its norm, per tick.
     model_error: the plant's physical parameters each off by up to +-model_error (relative), drawn from
-    the seed; plant_params overrides it. dt: control tick (s). law: "level1" or "replan". pushes:
-    Push objects. Refused with InputError: bad numbers, an unknown graph or start waypoint.
+    the seed; plant_params overrides it. dt: control tick (s). law: a controller variant (runtime.Controller;
+    default DEFAULT_LAW, "level1" is the paper's);
+    controller_options: more keywords for runtime.Controller (omega, cop_clamp). pushes: Push objects.
+    Refused with InputError: bad numbers, an unknown graph or start waypoint.
     """
     from . import graphs as graphs_mod
     from .model import load_model
@@ -494,7 +503,7 @@ def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: 
             raise InputError(f"plant_params must be {graphs.params.shape[0]} finite positive numbers "
                              f"in the layout {', '.join(graphs.param_layout)}")
     sim = Simulator(model, graphs, sc, noise, model_error, int(seed), dt, law, plant_params, pushes,
-                    late_limit, hip_min, friction_limit, max_time)
+                    late_limit, hip_min, friction_limit, max_time, controller_options)
     sim.settings = {"scenario": sc.name, "noise": noise, "model_error": model_error, "seed": int(seed),
                     "dt": dt, "law": law, "late_limit": late_limit, "hip_min": hip_min,
                     "friction_limit": friction_limit,

@@ -77,8 +77,9 @@ def random_inputs(f, rng, p):
             x = rng.uniform(0, 2e-3, n)
         elif name == "w":
             x = rng.uniform(-0.02, 0.02, n)
-        elif name == "replan":
-            x = rng.choice([0.0, 0.02])
+        elif name == "fb":
+            x = [rng.choice([0.0, 0.05]), rng.choice([0.0, 400.0]), rng.choice([0.0, 40.0]),
+                 rng.choice([0.0, 0.9]), rng.choice([0.0, 1.0, 2.0])]
         elif name == "impulse":
             x = rng.uniform(-10, 10, 2)
         elif name == "s":

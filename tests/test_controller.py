@@ -37,7 +37,7 @@ def test_takes_the_active_graphs_edge_and_switches_at_the_next_waypoint(model, g
 
 def test_level1_law_is_inverse_dynamics_of_the_cubic_from_the_measured_start(model, graphs):
     g = graphs
-    c = Controller(model, g, graph="low")   # hold 0: the continuous-time law
+    c = Controller(model, g, graph="low", law="level1")   # hold 0: the continuous-time law
     a1 = np.array(g.waypoints[g.index("a1")])
     x_meas = a1 + 1e-3 * np.arange(10)
     seg = c.start(0.0, x_meas, "L", "a1")

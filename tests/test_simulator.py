@@ -137,11 +137,11 @@ def test_impacts_happen_when_the_swing_foot_reaches_the_ground(nominal, fns):
 
 @pytest.mark.parametrize("scale, early", [(1.02, True), (0.98, False)])
 def test_early_and_late_landings_are_found_by_the_foot_not_the_schedule(model, graphs, fns, scale, early):
-    """Longer shanks land the swing foot before the plan, shorter ones after it."""
+    """A longer swing shank lands the foot before the plan, a shorter one after it (the first step
+    from a0 swings the right leg; scaling both legs would cancel to first order)."""
     p = np.array(graphs.params)
     layout = graphs.param_layout
-    for name in ("l_shank_l", "l_shank_r"):
-        p[layout.index(name)] *= scale
+    p[layout.index("l_shank_r")] *= scale
     sc = Scenario((Phase("low", strides=1),), start="a0", name="one-step")
     r = runtime.simulate(sc, model=model, graphs=graphs, plant_params=p)
     assert len(r.events) == 1, r.failure

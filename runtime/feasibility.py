@@ -1,0 +1,115 @@
+"""Feasibility of explicit inter-waypoint trajectories, evaluated in the compiled code in batches.
+
+Used offline (graphbuild: every edge candidate) and online (the controller's level 2 and 3: a
+re-planned segment from the measured state).
+
+An edge (xs -> xf in time h, mode I) is feasible when along a dense grid of its cubic trajectory,
+under the inverse-dynamics torque:
+  - lambda_y >= lambda_min (N), the CoP within the allowed part of the sole, |lambda_x|/lambda_y <= mu,
+    at the grid points and at both ends (the torque just before a heel strike is where the CoP runs
+    furthest toward the toe: without the end points the closed loop met the toe at 0.997 of its
+    length in the high gait);
+  - the swing ankle stays above a clearance profile at every interior grid point (a touchdown on the
+    way is an unplanned impact): `clearance_min` away from the ground, ramping up quadratically over
+    `clearance_ramp` seconds from an end where the foot is on the ground (an impact's landing state, a
+    heel strike). A profile of 0 is the bare "above the ground"; with it, edges skimmed the ground at
+    0.5 mm for 0.15 s (the stop a1 -> a0) and any plant a little different scuffed there;
+  - when the target is an impact waypoint, the impact conditions of S_{I-I+} hold there (A.12).
+Margins are recorded for every checked edge: smallest clearance above the profile (the bare smallest
+clearance when the profile is 0), smallest lambda_y, largest CoP use (fraction of the sole), largest
+friction ratio.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+MARGIN_NAMES = ("clearance_min", "lambda_y_min", "cop_use_max", "friction_max")
+MARGIN_UNITS = ("m", "N", "1", "1")
+
+
+@dataclass(frozen=True)
+class Limits:
+    lambda_y_min: float   # N
+    cop_fraction: float   # usable fraction of heel and toe lengths
+    friction_max: float   # bound on |lambda_x| / lambda_y
+    clearance_min: float  # m, the clearance profile's height away from a ground end
+    clearance_ramp: float = 0.1  # s, its quadratic ramp from an end where the foot is on the ground
+    lift_off: float = 1e-3       # m/s, gait design only: approach and lift-off speeds at a heel strike
+    impulse: float = 1e-3        # N s, gait design only: vertical impulse at a heel strike
+
+    @property
+    def clearance(self):
+        return (self.clearance_min, self.clearance_ramp)
+
+
+def grid(n_points: int) -> np.ndarray:
+    """Normalized times of the check, interior points only (the ends are checked separately)."""
+    return (np.arange(1, n_points + 1) - 0.5) / n_points
+
+
+def clearance_profile(s, h, c_start, c_end, height, ramp):
+    """Required swing-ankle height at normalized times s (E, S) of edges of duration h (E,): `height`,
+    ramping up as (t / ramp)^2 from an end whose clearance (c_start, c_end: (E,)) is on the ground."""
+    t0 = np.where(np.abs(c_start)[:, None] < 1e-6, s * h[:, None], np.inf)
+    t1 = np.where(np.abs(c_end)[:, None] < 1e-6, (1 - s) * h[:, None], np.inf)
+    t = np.minimum(t0, t1)
+    return height * np.minimum(1.0, (t / ramp) ** 2) if ramp > 0 else np.full_like(t, height)
+
+
+def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
+    """Margins of many edges at once. xs, xf: (E, 10); h: (E,); s: (S,) normalized times;
+    clearance: the profile (height m, ramp s; Limits.clearance).
+
+    Returns (E, 4) margins in MARGIN_NAMES order.
+    """
+    xs, xf, h = np.atleast_2d(xs), np.atleast_2d(xf), np.atleast_1d(h)
+    n_grid = s.size
+    s = np.concatenate([s, [0.0, 1.0]])  # the ends: contact margins only (clearance is 0 at a touchdown)
+    E, S = xs.shape[0], s.size
+    rep = lambda a: np.repeat(a, S, axis=0)
+    u, lam, feet, _ = model.batch("probe_" + mode, xs=rep(xs), xf=rep(xf), h=np.repeat(h, S),
+                                  s=np.tile(s, E), p=params)
+    k = 0 if mode == "L" else 1
+    clr = (feet[:, 1 - k, 1] - feet[:, k, 1]).reshape(E, S)
+    lam = lam.reshape(E, S, 2)
+    lam_y = lam[..., 1]
+    lay = list(model.param_layout)
+    w_heel, w_toe = params[lay.index("w_heel")], params[lay.index("w_toe")]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cop = u[:, 4].reshape(E, S) / lam_y
+        cop_use = np.where(cop >= 0, cop / w_toe, -cop / w_heel)
+        cop_use = np.where(lam_y > 0, cop_use, np.inf)
+        fric = np.where(lam_y > 0, np.abs(lam[..., 0]) / lam_y, np.inf)
+    need = clearance_profile(np.broadcast_to(s[:n_grid], (E, n_grid)), h, clr[:, n_grid], clr[:, n_grid + 1],
+                             *clearance)
+    margins = np.stack([(clr[:, :n_grid] - need).min(1), lam_y.min(1), cop_use.max(1), fric.max(1)], axis=1)
+    return margins
+
+
+def satisfied(margins, limits: Limits):
+    """Boolean per edge: every recorded margin within its limit."""
+    m = np.atleast_2d(margins)
+    return ((m[:, 0] > 0) & (m[:, 1] >= limits.lambda_y_min)
+            & (m[:, 2] <= limits.cop_fraction) & (m[:, 3] <= limits.friction_max))
+
+
+def violation(margins, limits: Limits):
+    """A non-negative measure of how far each edge is outside the limits (0 when feasible)."""
+    m = np.atleast_2d(margins)
+    scale = np.array([0.01, 0.05 * max(limits.lambda_y_min, 1.0), 0.1, 0.1])
+    parts = np.stack([
+        np.maximum(-m[:, 0], 0) / scale[0],
+        np.maximum(limits.lambda_y_min - m[:, 1], 0) / scale[1],
+        np.maximum(m[:, 2] - limits.cop_fraction, 0) / scale[2],
+        np.maximum(m[:, 3] - limits.friction_max, 0) / scale[3],
+    ], axis=1)
+    return np.nan_to_num(parts, nan=1e6, posinf=1e6).sum(1)
+
+
+def impact_ok(model, event, q, v, params, lift_min=0.0):
+    """Impact conditions at a heel-strike waypoint (A.12): (ok, margins)."""
+    mg = model.impact_margins(event, q, v, params)
+    ok = abs(mg[0]) < 1e-9 and mg[1] > 0 and mg[2] > 0 and mg[3] > lift_min
+    return ok, mg

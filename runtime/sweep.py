@@ -1,0 +1,266 @@
+"""Robustness sweeps: success rate of a scenario over seeded Monte Carlo runs, per controller variant,
+versus signal noise, model error or a push.
+
+    python -m runtime.sweep --axis noise --seeds 100 --out out/sweeps
+    python -m runtime.sweep --all --scheduler tcp://host:8786      # on a Dask cluster
+
+Runs go through a concurrent.futures executor: local processes by default, a Dask distributed
+cluster's executor when a scheduler address is given (each worker loads the compiled library and the
+graph file once). A run succeeds when the scenario completes with the contact valid throughout
+(lambda_y > 0, the CoP on the sole, the friction ratio under `friction_limit`) and every planned
+impact landing (runtime.simulate's checks). A push is a horizontal impulse on the body at a set phase
+of a set step: `push_phase` of the way through step `push_step` of the nominal run (default: the
+middle of the second step at high speed), forward for a positive level.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from .errors import InputError, LibraryMismatch, LibraryMissing
+from .graphs import GraphFileError
+
+AXES = {
+    "noise": (0.0, 0.01, 0.02, 0.03, 0.04, 0.05),
+    "model_error": (0.0, 0.02, 0.03, 0.04, 0.06, 0.08, 0.10),
+    "push": (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0),
+}
+UNITS = {"noise": "fraction of |u|", "model_error": "fraction of each parameter", "push": "N s"}
+DEFAULT_LAWS = ("level1", "tracking", "replan", "level2", "level3")
+FRICTION_LIMIT = 1.0
+
+
+@dataclass(frozen=True)
+class Task:
+    axis: str
+    level: float
+    seed: int
+    law: str
+    build_dir: Optional[str]
+    graphs_path: Optional[str]
+    friction_limit: float
+    push_time: Optional[float] = None
+    push_sign: float = 1.0
+
+
+_CACHE: dict = {}
+
+
+def _loaded(build_dir, graphs_path):
+    """The model and graphs of this process (loaded once per worker)."""
+    key = (build_dir, graphs_path)
+    if key not in _CACHE:
+        from .graphs import load_graphs
+        from .model import load_model
+        model = load_model(build_dir)
+        _CACHE.clear()
+        _CACHE[key] = (model, load_graphs(graphs_path, model=model))
+    return _CACHE[key]
+
+
+def run_task(task: Task) -> dict:
+    """One run (top level, so process and Dask workers can import it)."""
+    from .simulator import Push, simulate
+    model, graphs = _loaded(task.build_dir, task.graphs_path)
+    kw = dict(model=model, graphs=graphs, law=task.law, seed=task.seed, friction_limit=task.friction_limit)
+    if task.axis == "noise":
+        kw["noise"] = task.level
+    elif task.axis == "model_error":
+        kw["model_error"] = task.level
+    elif task.axis == "push":
+        if task.level > 0:
+            kw["pushes"] = [Push(task.push_time, task.push_sign * task.level)]
+        # a push sweep varies the push alone; the seed then draws nothing, so one seed suffices
+    t0 = time.perf_counter()
+    r = simulate(**kw)
+    return {"axis": task.axis, "level": task.level, "seed": task.seed, "law": task.law,
+            "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure[0]), r.failure[1]],
+            "impacts": len(r.events), "seconds": time.perf_counter() - t0}
+
+
+def push_time(law, step: int = 2, phase: float = 0.5, graph: str = "high", build_dir=None, graphs_path=None) -> float:
+    """When the push lands: `phase` of the way through step `step` (1-based) of phase `graph`'s
+    first walking phase, in the nominal run of `law`."""
+    from .simulator import simulate
+    model, graphs = _loaded(build_dir, graphs_path)
+    r = simulate(model=model, graphs=graphs, law=law)
+    if not r.success:
+        raise InputError(f"the nominal run of law {law!r} fails ({r.failure}); no push phase to place")
+    ph = next((p for p in r.phases if p.graph == graph and p.strides > 0), None)
+    if ph is None:
+        raise InputError(f"the nominal run has no walking phase on graph {graph!r}")
+    # Step k of a phase runs from its (k-1)-th impact (the phase start for k = 1) to its k-th.
+    impacts = [t for t, _ in r.events if ph.start - 1e-9 <= t <= ph.end + 1e-9]
+    bounds = [ph.start] + [t for t in impacts if t > ph.start + 1e-9]
+    if step < 1 or step >= len(bounds):
+        raise InputError(f"phase {graph!r} has {len(bounds) - 1} steps; push_step must be 1..{len(bounds) - 1}")
+    return float(bounds[step - 1] + phase * (bounds[step] - bounds[step - 1]))
+
+
+@dataclass
+class SweepResult:
+    axis: str
+    levels: list
+    laws: list
+    seeds: int
+    successes: dict                   # law -> [successes per level]
+    runs: list = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
+
+    def rate(self, law):
+        n = 1 if self.axis == "push" else self.seeds
+        return [s / n for s in self.successes[law]]
+
+    def table(self) -> str:
+        n = 1 if self.axis == "push" else self.seeds
+        head = f"{self.axis} ({UNITS[self.axis]})"
+        lines = [f"{head:>28} " + " ".join(f"{lv:>7g}" for lv in self.levels)]
+        for law in self.laws:
+            lines.append(f"{law:>28} " + " ".join(f"{s:>3d}/{n:<3d}" for s in self.successes[law]))
+        return "\n".join(lines)
+
+    def to_dict(self):
+        return {"axis": self.axis, "units": UNITS[self.axis], "levels": self.levels, "laws": self.laws,
+                "seeds": self.seeds, "successes": self.successes, "settings": self.settings, "runs": self.runs}
+
+
+def executor_for(scheduler: Optional[str] = None, workers: Optional[int] = None):
+    """(executor, closer). scheduler: a Dask scheduler address ("tcp://host:8786"), or a
+    distributed.Client; None: local processes."""
+    if scheduler is None:
+        ex = ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1)
+        return ex, ex.shutdown
+    try:
+        from distributed import Client
+    except ImportError:
+        raise InputError("a Dask scheduler was given but dask.distributed is not installed: "
+                         "pip install -e '.[dask]'") from None
+    client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    ex = client.get_executor(pure=False)
+    close = (lambda: None) if isinstance(scheduler, Client) else client.close
+    return ex, close
+
+
+def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
+          laws: Sequence[str] = DEFAULT_LAWS, *, executor: Optional[Executor] = None,
+          scheduler=None, workers: Optional[int] = None, build_dir=None, graphs_path=None,
+          friction_limit: float = FRICTION_LIMIT, push_step: int = 2, push_phase: float = 0.5,
+          push_sign: float = 1.0, progress=None) -> SweepResult:
+    """Success counts of the paper's scenario per law and level (seeds 0..seeds-1; one run per
+    level for a push, which draws nothing random)."""
+    if axis not in AXES:
+        raise InputError(f"unknown sweep axis {axis!r}; expected one of {', '.join(AXES)}")
+    from .controller import LAWS
+    bad = [law for law in laws if law not in LAWS]
+    if bad:
+        raise InputError(f"unknown control law(s) {bad}; expected from {', '.join(LAWS)}")
+    levels = [float(v) for v in (AXES[axis] if levels is None else levels)]
+    if any(not np.isfinite(v) or v < 0 for v in levels):
+        raise InputError(f"sweep levels must be finite and >= 0, got {levels}")
+    if not (isinstance(seeds, int) and seeds >= 1):
+        raise InputError(f"seeds must be a positive integer, got {seeds!r}")
+    bd = None if build_dir is None else str(build_dir)
+    gp = None if graphs_path is None else str(graphs_path)
+    tasks = []
+    for law in laws:
+        pt = push_time(law, push_step, push_phase, build_dir=bd, graphs_path=gp) if axis == "push" else None
+        for lv in levels:
+            for seed in (range(1) if axis == "push" else range(seeds)):
+                tasks.append(Task(axis, lv, seed, law, bd, gp, friction_limit, pt, push_sign))
+    own = executor is None
+    if own:
+        executor, close = executor_for(scheduler, workers)
+    try:
+        futures = [executor.submit(run_task, t) for t in tasks]
+        runs = []
+        for f in futures:
+            runs.append(f.result())
+            if progress:
+                progress(1)
+    finally:
+        if own:
+            close()
+    succ = {law: [sum(r["success"] for r in runs if r["law"] == law and r["level"] == lv) for lv in levels]
+            for law in laws}
+    return SweepResult(axis, levels, list(laws), seeds, succ, runs,
+                       {"friction_limit": friction_limit, "push_step": push_step, "push_phase": push_phase,
+                        "push_sign": push_sign, "graphs": gp, "build_dir": bd})
+
+
+def plot(result: SweepResult, path):
+    """Success rate versus level, one curve per law (PNG, written atomically)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from .atomic import target
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for law in result.laws:
+        ax.plot(result.levels, np.array(result.rate(law)) * 100, marker="o", label=law)
+    ax.set_xlabel(f"{result.axis.replace('_', ' ')} ({UNITS[result.axis]})")
+    ax.set_ylabel("scenario completed (%)")
+    n = "one run per level" if result.axis == "push" else f"{result.seeds} seeds per level"
+    ax.set_title(f"success versus {result.axis.replace('_', ' ')} ({n})")
+    ax.set_ylim(-3, 103)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    with target(path, ".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def _floats(text):
+    try:
+        return [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m runtime.sweep", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--axis", choices=sorted(AXES), help="what to vary")
+    ap.add_argument("--all", action="store_true", help="every axis with its default levels")
+    ap.add_argument("--levels", type=_floats, help="comma-separated levels (default per axis)")
+    ap.add_argument("--seeds", type=int, default=20, help="seeds per level (noise, model error)")
+    ap.add_argument("--laws", default=",".join(DEFAULT_LAWS), help="comma-separated controller variants")
+    ap.add_argument("--friction-limit", type=float, default=FRICTION_LIMIT)
+    ap.add_argument("--push-step", type=int, default=2, help="push during this step of the high-speed phase")
+    ap.add_argument("--push-phase", type=float, default=0.5, help="fraction of that step")
+    ap.add_argument("--scheduler", help="Dask scheduler address (default: local processes)")
+    ap.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    ap.add_argument("--out", type=Path, default=Path("out") / "sweeps")
+    a = ap.parse_args(argv)
+    if not a.all and a.axis is None:
+        ap.error("give --axis or --all")
+    axes = sorted(AXES) if a.all else [a.axis]
+    try:
+        a.out.mkdir(parents=True, exist_ok=True)
+        from .atomic import write_text
+        for axis in axes:
+            t0 = time.perf_counter()
+            laws = [s.strip() for s in a.laws.split(",") if s.strip()]
+            res = sweep(axis, a.levels if not a.all else None, a.seeds, laws, scheduler=a.scheduler,
+                        workers=a.workers, friction_limit=a.friction_limit, push_step=a.push_step,
+                        push_phase=a.push_phase)
+            print(f"\n[{axis}] {len(res.runs)} runs in {time.perf_counter() - t0:.1f} s")
+            print(res.table())
+            write_text(a.out / f"sweep_{axis}.json", json.dumps(res.to_dict(), indent=1))
+            print(f"  -> {plot(res, a.out / f'sweep_{axis}.png')}")
+    except (InputError, GraphFileError, LibraryMissing, LibraryMismatch) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Feedback beyond level 1 and the robustness sweeps: the contact guard, levels 2 and 3 on constructed
+cases, the re-planning law's last instants, the offline absorbed-error margins, sweep counting, Dask."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import runtime
+from runtime import feasibility as fz
+from runtime.replanning import Replanner
+from runtime.sweep import sweep
+
+
+def _law(model, mode, x, xs, xf, h, t, fb, p):
+    return model.function("law_" + mode)(x, xs, xf, h, t, 0.0, np.asarray(fb, float), p)
+
+
+def _cop_use(model, mode, x, u, p):
+    lam = model.ground_force(mode, x[:5], x[5:], u, p)
+    lay = list(model.param_layout)
+    cop = u[4] / lam[1]
+    return cop / (p[lay.index("w_toe")] if cop >= 0 else p[lay.index("w_heel")]), lam
+
+
+def test_contact_guard_keeps_the_predicted_cop_on_the_sole(model, graphs):
+    """A large velocity error makes tracking ask for a torque that tips the foot; the guard scales the
+    feedback down until the predicted CoP is back within its fraction of the sole."""
+    g, p = graphs, np.array(graphs.params)
+    e = g.edge_of("low", g.index("a1"))
+    xs, xf, h = g.waypoints[g.edges.source[e]], g.waypoints[g.edges.target[e]], g.edges.duration[e]
+    x = xs.copy()
+    x[5] += 1.5   # body pitch rate off by 1.5 rad/s
+    fb = [0.0, 400.0, 40.0, 0.0, 0.0]
+    use_free, _ = _cop_use(model, "L", x, _law(model, "L", x, xs, xf, h, 0.0, fb, p), p)
+    assert abs(use_free) > 1.0   # the unguarded law would tip the foot
+    fb[3] = 0.8
+    use, lam = _cop_use(model, "L", x, _law(model, "L", x, xs, xf, h, 0.0, fb, p), p)
+    assert abs(use) <= 0.8 + 1e-9 and lam[1] > 0
+
+
+def test_guard_leaves_a_feasible_plan_alone(model, graphs):
+    g, p = graphs, np.array(graphs.params)
+    e = g.edge_of("high", g.index("a2"))
+    xs, xf, h = g.waypoints[g.edges.source[e]], g.waypoints[g.edges.target[e]], g.edges.duration[e]
+    for t in (0.0, 0.3 * h, 0.9 * h):
+        u0 = _law(model, "L", xs, xs, xf, h, t, [0, 0, 0, 0, 0], p)
+        u1 = _law(model, "L", xs, xs, xf, h, t, [0, 0, 0, 0.9, 0], p)
+        np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-9)
+
+
+def _broken_state(graphs):
+    """b1 with the body pitch rate off: the low graph's edge b1 -> c1 from it leaves the region."""
+    x = np.array(graphs.waypoints[graphs.index("b1")])
+    x[5] += 1.2
+    return x
+
+
+def test_level2_picks_the_best_feasible_stored_alternative(model, graphs):
+    rp = Replanner(model, graphs, graphs.params)
+    x = _broken_state(graphs)
+    e = graphs.edge_of("low", graphs.index("b1"))
+    own = rp.margins("L", x, graphs.waypoints[graphs.edges.target[e]], graphs.edges.duration[e])
+    assert not rp.feasible(own)[0]           # level 1 provably leaves the region here
+    choice = rp.level2("low", "L", x)
+    assert choice is not None and choice.level == 2
+    assert rp.feasible(rp.margins("L", x, choice.xf, choice.h))[0]
+    # brute force: every stored (target, duration) of the mode, the cheapest feasible by the graph
+    tt, hh, cc = rp.ranked("low", "L", x)
+    ok = rp.feasible(rp.margins("L", x, rp.wp[tt], hh)) & np.isfinite(cc)
+    best = np.flatnonzero(ok)[np.argmin(cc[ok])]
+    assert (choice.target, choice.h) == (tt[best], hh[best])
+    np.testing.assert_array_equal(choice.xf, graphs.waypoints[choice.target])
+
+
+def test_level3_finds_a_continuation_where_no_stored_target_works(model, graphs):
+    rp = Replanner(model, graphs, graphs.params, samples=256, seed=1)
+    x = _broken_state(graphs)
+    # Construct the case: every stored target of mode L moved off (velocities +1.5 rad/s on the
+    # body), so that no stored pair is feasible; the true waypoints are then what sampling must find.
+    tj = rp.targets["L"]
+    rp.wp = rp.wp.copy()
+    rp.wp[tj, 5] += 1.5
+    assert rp.level2("low", "L", x) is None
+    choice = rp.level3("low", "L", x)
+    assert choice is not None and choice.level == 3
+    assert rp.feasible(fz.edge_margins(model, "L", x[None], choice.xf[None], np.array([choice.h]),
+                                       fz.grid(40), np.array(graphs.params), rp.limits.clearance))[0]
+    assert not np.any(np.all(np.isclose(rp.wp[tj], choice.xf), axis=1))   # not a stored state
+    if rp.impact[choice.target]:
+        ok, _ = fz.impact_ok(model, "LR", choice.xf[:5], choice.xf[5:], np.array(graphs.params))
+        assert ok
+
+
+def test_level3_sampling_is_reproducible(model, graphs):
+    x = _broken_state(graphs)
+    out = []
+    for _ in range(2):
+        rp = Replanner(model, graphs, graphs.params, samples=64, seed=4)
+        rp.wp = rp.wp.copy()
+        rp.wp[rp.targets["L"], 5] += 1.5
+        c = rp.level3("low", "L", x)
+        out.append(None if c is None else (c.target, c.h, c.xf.tolist()))
+    assert out[0] == out[1]
+
+
+def test_replan_law_reanchors_for_the_last_instants(model, graphs):
+    from runtime.controller import REPLAN_MIN
+    r = runtime.simulate(model=model, graphs=graphs, law="replan")
+    assert r.success
+    c = runtime.Controller(model, graphs, law="replan", hold=1e-3)
+    c.start(0.0, r.x[0], "L", "a0")
+    h = c.segment.h
+    c.step(h - REPLAN_MIN - 1e-3, r.x[0], "L")
+    assert not c.segment.anchored
+    c.step(h - REPLAN_MIN + 1e-4, r.x[0], "L")
+    assert c.segment.anchored and abs(c.segment.t0 + c.segment.h - h) < 1e-12
+
+
+def test_every_edge_stores_the_error_it_absorbs(default_build, graphs):
+    from graphbuild import robustness
+    names = graphs.edges.margin_names
+    assert names[-1] == "absorbed_error"
+    col = graphs.edges.margins[:, -1]
+    assert set(np.unique(col)) <= set((0.0,) + robustness.LADDER)
+    assert (col > 0).mean() > 0.5   # most edges absorb at least the smallest error
+
+
+def test_absorbed_error_is_what_the_samples_show(model, default_build):
+    """Recompute one edge by hand: at its stored size all sampled plans are feasible, one rung up not."""
+    from graphbuild import build, config, robustness
+    r, _ = default_build
+    cfg = config.default()
+    lim = build.limits_of(cfg, r.params, list(model.param_layout))
+    X, ed = r.waypoints, r.edges
+    col = ed["margins"][:, -1]
+    e = int(np.flatnonzero((col > 0) & (col < robustness.LADDER[-1]))[0])
+    D = robustness.directions(model, X, ed["source"][e:e + 1], r.params)[0]
+    scale = np.r_[np.ones(5), np.full(5, 1 / robustness.V_SCALE)]
+    mode = X.modes[ed["source"][e]]
+    h = r.durations[ed["duration"][e]]
+
+    def all_ok(size):
+        xs = X.states[ed["source"][e]] + size * D * scale
+        xf = np.repeat(X.states[ed["target"][e]][None], len(D), axis=0)
+        mg = fz.edge_margins(model, mode, xs, xf, np.full(len(D), h), fz.grid(cfg.check_points), r.params,
+                             lim.clearance)
+        return fz.satisfied(mg, lim).all()
+
+    k = robustness.LADDER.index(col[e])
+    assert all_ok(col[e]) and not all_ok(robustness.LADDER[k + 1])
+
+
+def test_a_sweep_counts_a_planted_failure(default_build, model):
+    _, path = default_build
+    res = sweep("push", levels=[0.0, 60.0], laws=["level1"], graphs_path=path, workers=2)
+    assert res.successes == {"level1": [1, 0]}
+    fell = [r for r in res.runs if r["level"] == 60.0][0]
+    assert fell["failure"] is not None and not fell["success"]
+
+
+def test_dask_gives_the_same_counts_as_local_processes(default_build):
+    distributed = pytest.importorskip("distributed")
+    _, path = default_build
+    kw = dict(levels=[0.03], seeds=4, laws=["level1", "tracking"], graphs_path=path)
+    local = sweep("noise", workers=2, **kw)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        remote = sweep("noise", scheduler=client, **kw)
+    assert remote.successes == local.successes
+    key = lambda r: (r["law"], r["level"], r["seed"])
+    assert [(key(r), r["success"], r["failure"]) for r in sorted(remote.runs, key=key)] == \
+           [(key(r), r["success"], r["failure"]) for r in sorted(local.runs, key=key)]
+
+
+def test_sweep_refuses_bad_input(graphs):
+    from runtime.errors import InputError
+    with pytest.raises(InputError, match="unknown sweep axis"):
+        sweep("wind")
+    with pytest.raises(InputError, match="unknown control law"):
+        sweep("noise", laws=["level9"])
+    with pytest.raises(InputError, match="levels must be finite"):
+        sweep("noise", levels=[-0.1])
