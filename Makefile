@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install codegen graphs test bench demo clean
+.PHONY: install codegen graphs test bench demo sweeps clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,10 @@ bench: graphs
 # The main job: the paper's scenario nominal, under noise and under model error; figures in out/.
 demo: graphs
 	$(BIN)/python -m runtime.simulate --demo --out out
+
+# Robustness sweeps (docs/robustness.md): every variant versus noise, model error and a push.
+sweeps: graphs
+	$(BIN)/python -m runtime.sweep --all --seeds 20 --out out/sweeps
 
 clean:
 	rm -rf build out

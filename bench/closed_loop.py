@@ -137,7 +137,7 @@ def _controller_costs(m, g, output):
     xb[5] += 1.2
     for name, fn in (("one region check", lambda: rp.margins("L", xb, g.waypoints[g.index("c1")], 0.19)),
                      ("level-2 search", lambda: rp.level2("low", "L", xb)),
-                     ("level-3 search (64 samples)", lambda: rp.level3("low", "L", xb))):
+                     ("level-3 search (16 samples)", lambda: rp.level3("low", "L", xb))):
         ts = np.array([_median(fn, trials=1)[0] for _ in range(200)]) * 1e6
         print(f"    {name:<32} {np.median(ts):7.1f} / {np.percentile(ts, 99):7.1f}", file=output)
     print("    (budget of a 1 kHz loop: 1000 us)", file=output)

@@ -36,6 +36,8 @@ REPLAN_MIN = 0.1    # s: the re-planning law re-plans until this long before the
 # Past a heel strike's planned time (model/closed_loop.py): hold the plan's final acceleration, zero the
 # stance ankle torque, or hold the plan's final torque.
 LATE = {"acceleration": 0.0, "free-ankle": 1.0, "torque": 2.0}
+CHECK_PERIOD = 0.02     # s: levels 2 and 3 re-check the segment from the measured state this often
+CHECK_TAIL = 0.03       # s: and not in a segment's last instants (a short horizon's plan is no test)
 GUARD = 0.9             # the contact guard's usable fraction of the sole (model/closed_loop.py)
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
 
@@ -126,6 +128,7 @@ class Controller:
         self._law = {m: model.function("law_" + m) for m in ("L", "R")}
         self.level = LEVEL[law]
         self.replanner = None
+        self._next_check = np.inf
         if self.level >= 2:
             from .replanning import Replanner
             self.replanner = Replanner(model, graphs, self.params, seed=seed, **(replanner_options or {}))
@@ -187,6 +190,40 @@ class Controller:
         self.segment = Segment(edge=e, source=node, target=target, dest=dest, mode=mode,
                                impact=bool(self._impact[target]), h=h, t0=float(t),
                                xs=np.array(x, dtype=np.float64), xf=xf, graph=self.active)
+        self._next_check = float(t) + CHECK_PERIOD
+        return self.segment
+
+    def check_time(self) -> Optional[float]:
+        """When levels 2/3 next re-check the segment from the measured state (None: no more checks)."""
+        seg = self.segment
+        if self.replanner is None or seg is None or self._next_check > seg.t0 + seg.h - CHECK_TAIL:
+            return None
+        return self._next_check
+
+    def check_due(self, t) -> bool:
+        tc = self.check_time()
+        return tc is not None and t >= tc - 1e-12
+
+    def recheck(self, t: float, x) -> Segment:
+        """Levels 2/3 during a segment: the plan from the measured state to the same target and arrival
+        time; when it would leave the region, continue now toward the best feasible alternative."""
+        seg = self._need()
+        self._next_check = float(t) + CHECK_PERIOD
+        rp, x = self.replanner, np.asarray(x, dtype=np.float64)
+        left = seg.t0 + seg.h - t
+        if rp.feasible(rp.margins(seg.mode, x, seg.xf, left))[0]:
+            return seg
+        choice = rp.level2(self.active, seg.mode, x)
+        if choice is None and self.level >= 3:
+            choice = rp.level3(self.active, seg.mode, x)
+        self.history.append((float(t), -1 if choice is None else choice.target,
+                             "level%d-mid" % choice.level if choice is not None else "no-alternative-mid"))
+        if choice is None:
+            return seg
+        impact = bool(self._impact[choice.target])
+        dest = int(self.graphs.after_impact[choice.target]) if impact else choice.target
+        self.segment = Segment(edge=-1, source=seg.source, target=choice.target, dest=dest, mode=seg.mode,
+                               impact=impact, h=choice.h, t0=float(t), xs=x.copy(), xf=choice.xf, graph=self.active)
         return self.segment
 
     def _alternative(self, t, x, mode, target, h):
@@ -265,6 +302,8 @@ class Controller:
                 seg = self.arrive(seg.t0 + seg.h, x)
         if self.anchor_due(t):
             seg = self.reanchor(t, x)
+        if self.check_due(t):
+            seg = self.recheck(t, x)
         return self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
 
     def anchor_time(self) -> Optional[float]:

@@ -3,13 +3,15 @@ measured state when the graph's own edge would leave the mode's region.
 
 At a waypoint the controller plans the cubic from the measured state x to the edge's target. Level 2
 checks that segment in the compiled code (runtime.feasibility: lambda_y, CoP, friction on a grid and at
-both ends, the swing ankle above the ground inside) and, when it fails, takes the best feasible other
-target of the mode from X and duration from T, ranked by the active graph's values:
+both ends, the swing ankle above the ground inside) and, when it fails, takes the best feasible one of
+the `candidates` cheapest other targets of the mode from X and durations from T, ranked by the active
+graph's values:
     J*(x, x_j, h) - gamma * travel(x, x_j) + V(j)        (V of an impact target: of its landing)
 Level 3, when no stored pair is feasible, samples targets near the best-ranked stored ones (velocities,
 and positions for ordinary targets; a heel-strike target keeps its posture, the foot on the ground, and
 must pass the impact conditions) and durations near the stored ones, until a feasible one turns up or
-the sample budget is spent. The sampling is seeded: runs are reproducible.
+the sample budget is spent. The sampling is seeded: runs are reproducible. The budgets (16 candidates,
+16 samples, in batches of 8 segments per compiled call) keep a search within a 1 kHz tick.
 """
 from __future__ import annotations
 
@@ -48,12 +50,13 @@ class Replanner:
     """Level-2/3 search for one graph file and one controller model (params)."""
 
     def __init__(self, model, graphs, params, limits: Optional[fz.Limits] = None, n_grid: int = 12,
-                 samples: int = 64, batch: int = 8, seed: int = 0):
+                 candidates: int = 16, samples: int = 16, batch: int = 8, seed: int = 0):
         self.m, self.g = model, graphs
         self.params = np.asarray(params, dtype=np.float64)
         self.limits = limits or default_limits(graphs, self.params)
         self.s = fz.grid(n_grid)
-        self.samples, self.batch = int(samples), int(batch)
+        # Budgets: a search must fit a 1 kHz tick (docs/robustness.md has the measured costs).
+        self.candidates, self.samples, self.batch = int(candidates), int(samples), int(batch)
         self.rng = np.random.default_rng([seed, 3])
         self.wp = np.asarray(graphs.waypoints, dtype=np.float64)
         impact = np.asarray(graphs.after_impact) >= 0
@@ -104,6 +107,7 @@ class Replanner:
     def level2(self, graph_name, mode, x, skip=None) -> Optional[Choice]:
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
+        tt, hh, cc = tt[:self.candidates], hh[:self.candidates], cc[:self.candidates]
         checked = 0
         for lo in range(0, tt.size, self.batch):
             sl = slice(lo, lo + self.batch)

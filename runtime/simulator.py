@@ -135,9 +135,9 @@ class Simulator:
             end = seg.h if not seg.impact else seg.h + self.late_limit
             if push_i < len(self.pushes):
                 end = min(end, self.pushes[push_i].t - seg.t0)
-            anchor = ctrl.anchor_time()
-            if anchor is not None:
-                end = min(end, anchor - seg.t0)
+            for tc in (ctrl.anchor_time(), ctrl.check_time()):
+                if tc is not None:
+                    end = min(end, tc - seg.t0)
             if self.t >= self.max_time:
                 self._fail(self.t, f"the scenario did not finish within max_time = {self.max_time} s")
                 break
@@ -154,9 +154,17 @@ class Simulator:
             if ctrl.anchor_due(self.t):
                 ctrl.reanchor(self.t, self.x)
                 continue
+            if ctrl.check_due(self.t):
+                if ctrl.recheck(self.t, self.x) is not seg:
+                    self._note_segment(ctrl.segment)
+                continue
             if push_i < len(self.pushes) and abs(self.t - self.pushes[push_i].t) < 1e-12:
                 self._push(self.pushes[push_i])
                 push_i += 1
+                # The measured velocity jumps: levels 2/3 re-check at this tick, not at the next period.
+                if self.failure is None and ctrl.check_time() is not None:
+                    if ctrl.recheck(self.t, self.x) is not seg:
+                        self._note_segment(ctrl.segment)
                 continue
             if seg.impact:
                 self._fail(self.t, f"no landing within {self.late_limit} s after the planned "

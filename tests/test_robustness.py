@@ -56,7 +56,7 @@ def _broken_state(graphs):
 
 
 def test_level2_picks_the_best_feasible_stored_alternative(model, graphs):
-    rp = Replanner(model, graphs, graphs.params)
+    rp = Replanner(model, graphs, graphs.params, candidates=10**6)   # no budget: compare with brute force
     x = _broken_state(graphs)
     e = graphs.edge_of("low", graphs.index("b1"))
     own = rp.margins("L", x, graphs.waypoints[graphs.edges.target[e]], graphs.edges.duration[e])
@@ -180,3 +180,35 @@ def test_sweep_refuses_bad_input(graphs):
         sweep("noise", laws=["level9"])
     with pytest.raises(InputError, match="levels must be finite"):
         sweep("noise", levels=[-0.1])
+
+
+def test_level2_rechecks_during_a_segment_and_switches(model, graphs):
+    """Mid-segment, a measured state whose plan to the target leaves the region makes level 2 take
+    another target at once; a state on the plan keeps the segment."""
+    from runtime.controller import CHECK_PERIOD
+    c = runtime.Controller(model, graphs, graph="low", law="level2", hold=1e-3)
+    x = np.array(graphs.waypoints[graphs.index("a1")])
+    seg = c.start(0.0, x, "L", "a1")
+    q, v, _ = model.trajectory(seg.xs, seg.xf, seg.h, CHECK_PERIOD)
+    on_plan = np.r_[q, v]
+    c.step(CHECK_PERIOD, on_plan, "L")
+    assert c.segment is seg
+    # Construct the case: a velocity error that takes the plan out of the region while some stored
+    # alternative stays feasible (searched over joints and sizes, then checked by the controller).
+    rp = Replanner(model, graphs, graphs.params)
+    left = seg.h - 2 * CHECK_PERIOD
+    bad = None
+    for j in range(5, 10):
+        for dv in (0.5, 1.0, 1.5, -0.5, -1.0, -1.5):
+            trial = on_plan.copy()
+            trial[j] += dv
+            if not rp.feasible(rp.margins("L", trial, seg.xf, left))[0] and rp.level2("low", "L", trial):
+                bad = trial
+                break
+        if bad is not None:
+            break
+    assert bad is not None, "no constructed case found"
+    c.step(2 * CHECK_PERIOD, bad, "L")
+    assert c.segment is not seg and c.segment.edge == -1 and c.segment.t0 == 2 * CHECK_PERIOD
+    assert c.history[-1][2] == "level2-mid"
+    assert c.replanner.feasible(c.replanner.margins("L", bad, c.segment.xf, c.segment.h))[0]
