@@ -171,9 +171,50 @@ def push(mode: str, solver: str = "ldl") -> ca.Function:
                        ["q", "v", "impulse", "p"], ["v_plus", "ground_impulse"])
 
 
+REGION_GRID = 12   # interior points of the online region check (plus both ends)
+
+
+def region(mode: str) -> ca.Function:
+    """region_<mode>(xs, xf, h, clearance, p) -> margins: the online region check of levels 2 and 3 in
+    one call, the same margins as runtime.feasibility.edge_margins on its grid of REGION_GRID interior
+    points and both ends (clearance = [profile height, ramp]: the swing ankle's required height)."""
+    xs, xf, h = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h")
+    clr, p = ca.SX.sym("clearance", 2), ca.SX.sym("p", NP)
+    q, v, w = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("w", 5)
+    u_id, lam_id = stance.inverse_dynamics(q, v, w, p, mode)
+    probe = ca.Function("probe", [q, v, w, p], [u_id, lam_id, fb.feet(q, p)])
+    P = fb.param_dict(p)
+    k = fb.LEG[mode]
+    grid = [(i + 0.5) / REGION_GRID for i in range(REGION_GRID)]
+    pts = []
+    for s in grid + [0.0, 1.0]:
+        qq, vv, uu = waypoint.trajectory(xs, xf, h, s * h)
+        u, lam, ft = probe(qq, vv, uu, p)
+        pts.append((s, u, lam, ft[1 - k, 1] - ft[k, 1]))
+    c0, c1 = pts[-2][3], pts[-1][3]
+    big = 1e300
+    clearance, lam_min, cop_max, fric_max = big, big, -big, -big
+    for s, u, lam, c in pts:
+        lam_y = lam[1]
+        pos = lam_y > 0
+        cop = u[4] / ca.if_else(pos, lam_y, 1)
+        use = ca.if_else(pos, ca.if_else(cop >= 0, cop / P["w_toe"], -cop / P["w_heel"]), ca.inf)
+        fric = ca.if_else(pos, ca.fabs(lam[0]) / ca.if_else(pos, lam_y, 1), ca.inf)
+        lam_min, cop_max, fric_max = ca.fmin(lam_min, lam_y), ca.fmax(cop_max, use), ca.fmax(fric_max, fric)
+        if 0 < s < 1:
+            t0 = ca.if_else(ca.fabs(c0) < 1e-6, s * h, ca.inf)
+            t1 = ca.if_else(ca.fabs(c1) < 1e-6, (1 - s) * h, ca.inf)
+            tg = ca.fmin(t0, t1)
+            ramp = ca.if_else(clr[1] > 0, ca.fmin(1, (tg / ca.if_else(clr[1] > 0, clr[1], 1)) ** 2), 1)
+            clearance = ca.fmin(clearance, c - clr[0] * ramp)
+    out = ca.vertcat(clearance, lam_min, cop_max, fric_max)
+    return ca.Function("region_" + mode, [xs, xf, h, clr, p], ca.cse([out]),
+                       ["xs", "xf", "h", "clearance", "p"], ["margins"])
+
+
 def build(solver: str = "ldl") -> list[ca.Function]:
     out = []
     for mode in fb.MODES:
         tk = tick(mode, solver)
-        out += [law(mode), tk, push(mode, solver)]
+        out += [law(mode), tk, push(mode, solver), region(mode)]
     return out

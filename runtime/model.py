@@ -66,6 +66,7 @@ def _signatures(n_p: int) -> dict:
         sig["law_" + m] = (tick_in[:5] + (tick_in[6], tick_in[8], ("p", (n_p, 1))), (u,))
         sig["tick_" + m] = (tick_in, tick_out)
         sig["push_" + m] = ((q, v, ("impulse", (2, 1)), p), (("v_plus", (5, 1)), ("ground_impulse", (2, 1))))
+        sig["region_" + m] = ((xs, xf, h, ("clearance", (2, 1)), p), (("margins", (4, 1)),))
     for e in EVENTS:
         sig.update({
             "H_" + e: ((q, p), (("H", (5, 5)),)),

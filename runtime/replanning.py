@@ -49,12 +49,13 @@ def default_limits(graphs, params) -> fz.Limits:
 class Replanner:
     """Level-2/3 search for one graph file and one controller model (params)."""
 
-    def __init__(self, model, graphs, params, limits: Optional[fz.Limits] = None, n_grid: int = 12,
+    def __init__(self, model, graphs, params, limits: Optional[fz.Limits] = None,
                  candidates: int = 16, samples: int = 16, batch: int = 8, seed: int = 0):
         self.m, self.g = model, graphs
         self.params = np.asarray(params, dtype=np.float64)
         self.limits = limits or default_limits(graphs, self.params)
-        self.s = fz.grid(n_grid)
+        self._region = {m: model.function("region_" + m) for m in ("L", "R")}
+        self._clr = np.array(self.limits.clearance, dtype=np.float64)
         # Budgets: a search must fit a 1 kHz tick (docs/robustness.md has the measured costs).
         self.candidates, self.samples, self.batch = int(candidates), int(samples), int(batch)
         self.rng = np.random.default_rng([seed, 3])
@@ -72,12 +73,15 @@ class Replanner:
 
     # ---- checks -----------------------------------------------------------------------------
     def margins(self, mode, x, xf, h) -> np.ndarray:
-        """(E, 4) margins of segments from x (one state) to xf (E, 10) in h (E,)."""
+        """(E, 4) margins of segments from x (one state) to xf (E, 10) in h (E,): the compiled
+        region_<mode> (feasibility.edge_margins on a 12-point grid and both ends), one C call."""
         xf = np.atleast_2d(xf)
-        h = np.broadcast_to(np.asarray(h, float), (xf.shape[0],))
-        xs = np.broadcast_to(np.asarray(x, float), xf.shape)
         self.stats["checks"] += xf.shape[0]
-        return fz.edge_margins(self.m, mode, xs, xf, h, self.s, self.params, self.limits.clearance)
+        if xf.shape[0] == 1:
+            return self._region[mode](x, xf[0], float(np.ravel(h)[0]), self._clr, self.params)[None]
+        h = np.broadcast_to(np.asarray(h, float), (xf.shape[0],))
+        return self.m.batch("region_" + mode, check=False, xs=np.asarray(x, float), xf=xf, h=h,
+                            clearance=self._clr, p=self.params)[0]
 
     def feasible(self, margins) -> np.ndarray:
         return fz.satisfied(margins, self.limits)

@@ -80,6 +80,8 @@ def random_inputs(f, rng, p):
         elif name == "fb":
             x = [rng.choice([0.0, 0.05]), rng.choice([0.0, 400.0]), rng.choice([0.0, 40.0]),
                  rng.choice([0.0, 0.9]), rng.choice([0.0, 1.0, 2.0])]
+        elif name == "clearance":
+            x = [rng.choice([0.0, 0.005]), rng.choice([0.0, 0.1])]
         elif name == "impulse":
             x = rng.uniform(-10, 10, 2)
         elif name == "s":

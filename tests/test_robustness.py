@@ -55,6 +55,22 @@ def _broken_state(graphs):
     return x
 
 
+def test_compiled_region_check_matches_the_edge_check(model, graphs, make_rng):
+    """region_<mode> (one C call, levels 2/3 online) gives edge_margins' numbers on its grid."""
+    from model.closed_loop import REGION_GRID
+    rng = make_rng(7)
+    p = np.array(graphs.params)
+    E = graphs.edges
+    for e in rng.choice(len(E), 12, replace=False):
+        mode = graphs.modes[E.source[e]]
+        xs = graphs.waypoints[E.source[e]] + rng.normal(0, 0.02, 10)
+        xf, h = graphs.waypoints[E.target[e]], E.duration[e]
+        for clr in ((0.0, 0.1), (0.005, 0.1)):
+            want = fz.edge_margins(model, mode, xs[None], xf[None], np.array([h]), fz.grid(REGION_GRID), p, clr)[0]
+            got = model.function("region_" + mode)(xs, xf, h, np.array(clr), p)
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+
+
 def test_level2_picks_the_best_feasible_stored_alternative(model, graphs):
     rp = Replanner(model, graphs, graphs.params, candidates=10**6)   # no budget: compare with brute force
     x = _broken_state(graphs)
