@@ -378,9 +378,9 @@ class Simulator:
         if mar[0] <= 0:
             return f"lambda_y = {mar[0]:.3g} N <= 0: the stance foot lifts off"
         if mar[2] < 0:
-            return f"centre of pressure {mar[1]:.3f} m beyond the toe"
+            return f"centre of pressure at {mar[1]:+.3f} m from the ankle, beyond the toe ({self.w_toe:.3f} m)"
         if mar[3] < 0:
-            return f"centre of pressure {mar[1]:.3f} m behind the heel"
+            return f"centre of pressure at {mar[1]:+.3f} m from the ankle, behind the heel ({-self.w_heel:.3f} m)"
         return f"friction ratio {mar[5]:.3f} over the limit {self.friction_limit}"
 
     def _fail(self, t, cause):
