@@ -98,9 +98,13 @@ def random_inputs(f, rng, p):
 
 
 def close(a, b, rtol=1e-12):
+    """Equal to rtol of the largest finite magnitude; infinities (a margin where lambda_y <= 0) must
+    sit in the same places with the same sign."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    scale = max(1.0, float(np.abs(b).max()))
-    np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * scale)
+    fin = np.isfinite(b)
+    np.testing.assert_array_equal(a[~fin], b[~fin])
+    scale = max(1.0, float(np.abs(b[fin]).max())) if fin.any() else 1.0
+    np.testing.assert_allclose(a[fin], b[fin], rtol=rtol, atol=rtol * scale)
 
 
 def as_numpy(dm, shape):
