@@ -1,12 +1,14 @@
 """Closed-loop speed: the paper's scenario as a real-time factor, the cost of one control tick, and the
-controller's per-call cost from Python.
+controller's per-tick cost from Python for every variant.
 
 Rows, each beside a named alternative measured in the same run:
-- real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz and 500 Hz control;
+- real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz with level1 and the
+  default law, and at 500 Hz;
 - per tick: the chained C loop (runtime.loop, one C call per segment) against one Python call per tick
   of the same compiled tick_L, and against MuJoCo's mj_step (bench.mujoco_biped) when installed;
-- Controller.step (checks, waypoint bookkeeping, the compiled law) against the raw compiled law_L and
-  the same law evaluated by CasADi.
+- Controller.step per variant over its own nominal run (median, 99th percentile, max) beside the raw
+  compiled law, the same law evaluated by CasADi, and the level-2/3 pieces (one region check, one
+  search), against the 1 ms budget of a 1 kHz loop.
 """
 from __future__ import annotations
 

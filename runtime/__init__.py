@@ -4,6 +4,7 @@ graph-following controller and the hybrid simulator.
     m = runtime.load_model()      # build/libgbmpc.so from `make codegen`
     gs = runtime.load_graphs()    # build/graphs.h5 from `make graphs`
     r = runtime.simulate()        # the paper's scenario in closed loop (runtime.simulator)
+    from runtime.sweep import sweep   # robustness sweeps (local processes or Dask)
 """
 from .errors import EvaluationError, InputError, LibraryMismatch, LibraryMissing
 from .graphs import GraphFileError, GraphSet, load_graphs
