@@ -61,10 +61,8 @@ def _progress(total, desc, enabled):
 
 
 def limits_of(cfg, params, layout):
-    P = dict(zip(layout, params))
-    weight = (P["m_body"] + P["m_thigh_l"] + P["m_thigh_r"] + P["m_shank_l"] + P["m_shank_r"]) * P["g"]
     m = cfg.margins
-    return fz.Limits(lambda_y_min=m.lambda_y * weight, cop_fraction=m.cop, friction_max=m.friction,
+    return fz.Limits(lambda_y_min=m.lambda_y * fz.body_weight(params, layout), cop_fraction=m.cop, friction_max=m.friction,
                      clearance_min=m.clearance, clearance_ramp=m.clearance_ramp, lift_off=m.lift_off,
                      impulse=m.impulse)
 

@@ -181,16 +181,19 @@ class Controller:
         target, h, xf = int(E.target[e]), float(E.duration[e]), self._wp[int(E.target[e])].copy()
         mode = str(self._modes[node])
         if self.replanner is not None:
-            choice = self._alternative(t, x, mode, target, h)
+            choice = self._search(t, x, mode, xf, h, "")
             if choice is not None:
-                e = -1
-                target, h, xf = choice.target, choice.h, choice.xf
-        dest = int(self.graphs.after_impact[target]) if self._impact[target] else target
+                e, target, h, xf = -1, choice.target, choice.h, choice.xf
         self.node = node
-        self.segment = Segment(edge=e, source=node, target=target, dest=dest, mode=mode,
-                               impact=bool(self._impact[target]), h=h, t0=float(t),
-                               xs=np.array(x, dtype=np.float64), xf=xf, graph=self.active)
         self._next_check = float(t) + CHECK_PERIOD
+        return self._set_segment(e, node, target, mode, h, t, x, xf)
+
+    def _set_segment(self, edge, source, target, mode, h, t, x, xf) -> Segment:
+        impact = bool(self._impact[target])
+        dest = int(self.graphs.after_impact[target]) if impact else int(target)
+        self.segment = Segment(edge=edge, source=source, target=int(target), dest=dest, mode=mode,
+                               impact=impact, h=float(h), t0=float(t), xs=np.array(x, dtype=np.float64),
+                               xf=xf, graph=self.active)
         return self.segment
 
     def check_time(self) -> Optional[float]:
@@ -209,35 +212,24 @@ class Controller:
         time; when it would leave the region, continue now toward the best feasible alternative."""
         seg = self._need()
         self._next_check = float(t) + CHECK_PERIOD
-        rp, x = self.replanner, np.asarray(x, dtype=np.float64)
-        left = seg.t0 + seg.h - t
-        if rp.feasible(rp.margins(seg.mode, x, seg.xf, left))[0]:
-            return seg
-        choice = rp.level2(self.active, seg.mode, x)
-        if choice is None and self.level >= 3:
-            choice = rp.level3(self.active, seg.mode, x)
-        self.history.append((float(t), -1 if choice is None else choice.target,
-                             "level%d-mid" % choice.level if choice is not None else "no-alternative-mid"))
+        choice = self._search(t, x, seg.mode, seg.xf, seg.t0 + seg.h - t, "-mid")
         if choice is None:
             return seg
-        impact = bool(self._impact[choice.target])
-        dest = int(self.graphs.after_impact[choice.target]) if impact else choice.target
-        self.segment = Segment(edge=-1, source=seg.source, target=choice.target, dest=dest, mode=seg.mode,
-                               impact=impact, h=choice.h, t0=float(t), xs=x.copy(), xf=choice.xf, graph=self.active)
-        return self.segment
+        return self._set_segment(-1, seg.source, choice.target, seg.mode, choice.h, t, x, choice.xf)
 
-    def _alternative(self, t, x, mode, target, h):
-        """Level 2/3: None when the graph's edge from the measured state stays in the region, else
-        the continuation found (module runtime.replanning), or None when there is none."""
+    def _search(self, t, x, mode, xf, h, tag):
+        """Level 2/3: None when the plan from the measured state to xf in h stays in the region, else
+        the continuation found (module runtime.replanning), or None when there is none. History
+        entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment)."""
         rp = self.replanner
         x = np.asarray(x, dtype=np.float64)
-        if rp.feasible(rp.margins(mode, x, self._wp[target], h))[0]:
+        if rp.feasible(rp.margins(mode, x, xf, h))[0]:
             return None
         choice = rp.level2(self.active, mode, x)
         if choice is None and self.level >= 3:
             choice = rp.level3(self.active, mode, x)
-        self.history.append((float(t), -1 if choice is None else choice.target,
-                             "level%d" % choice.level if choice is not None else "no-alternative"))
+        how = "no-alternative" if choice is None else "level%d" % choice.level
+        self.history.append((float(t), -1 if choice is None else choice.target, how + tag))
         return choice
 
     def arrive(self, t: float, x) -> Segment:

@@ -44,6 +44,12 @@ class Limits:
         return (self.clearance_min, self.clearance_ramp)
 
 
+def body_weight(params, layout) -> float:
+    """The robot's weight (N): the contact limits are fractions of it."""
+    P = dict(zip(layout, params))
+    return float((P["m_body"] + P["m_thigh_l"] + P["m_thigh_r"] + P["m_shank_l"] + P["m_shank_r"]) * P["g"])
+
+
 def grid(n_points: int) -> np.ndarray:
     """Normalized times of the check, interior points only (the ends are checked separately)."""
     return (np.arange(1, n_points + 1) - 0.5) / n_points

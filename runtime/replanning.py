@@ -41,8 +41,7 @@ class Choice:
 def default_limits(graphs, params) -> fz.Limits:
     """The online region: looser than the build's design margins (0.2 W, 0.8 of the sole, 0.8) since it
     judges a segment about to be flown, yet with room for the plant's differences."""
-    P = dict(zip(graphs.param_layout, params))
-    weight = (P["m_body"] + P["m_thigh_l"] + P["m_thigh_r"] + P["m_shank_l"] + P["m_shank_r"]) * P["g"]
+    weight = fz.body_weight(params, graphs.param_layout)
     return fz.Limits(lambda_y_min=0.1 * weight, cop_fraction=0.9, friction_max=0.9, clearance_min=0.0)
 
 

@@ -155,16 +155,14 @@ class Simulator:
                 ctrl.reanchor(self.t, self.x)
                 continue
             if ctrl.check_due(self.t):
-                if ctrl.recheck(self.t, self.x) is not seg:
-                    self._note_segment(ctrl.segment)
+                self._recheck(seg)
                 continue
             if push_i < len(self.pushes) and abs(self.t - self.pushes[push_i].t) < 1e-12:
                 self._push(self.pushes[push_i])
                 push_i += 1
                 # The measured velocity jumps: levels 2/3 re-check at this tick, not at the next period.
                 if self.failure is None and ctrl.check_time() is not None:
-                    if ctrl.recheck(self.t, self.x) is not seg:
-                        self._note_segment(ctrl.segment)
+                    self._recheck(seg)
                 continue
             if seg.impact:
                 self._fail(self.t, f"no landing within {self.late_limit} s after the planned "
@@ -366,6 +364,11 @@ class Simulator:
         if Lam[1] < 0:
             self._fail(self.t, f"the push ({push.impulse_x:g}, {push.impulse_y:g}) N s lifts the stance foot")
         self.x = np.concatenate([q, v_plus])
+
+    def _recheck(self, seg):
+        """Levels 2/3 re-check now; a new continuation is logged as a segment."""
+        if self.ctrl.recheck(self.t, self.x) is not seg:
+            self._note_segment(self.ctrl.segment)
 
     def _note_segment(self, seg):
         g = self.g
