@@ -16,7 +16,7 @@ import numpy as np
 from model.params import LAYOUT
 
 from . import config as cfgmod
-from . import dp, edges, feasibility as fz, gaits, graphfile, postures, robustness
+from . import dp, edges, feasibility as fz, gaits, graphfile, postures, robustness, stop as stopmod
 
 MARGIN_NAMES = fz.MARGIN_NAMES + ("absorbed_error",)
 MARGIN_UNITS = fz.MARGIN_UNITS + ("1 (scaled state: rad and 0.25 s x rad/s)",)
@@ -45,6 +45,7 @@ class BuildResult:
     summaries: list
     timings: dict = field(default_factory=dict)
     params: np.ndarray | None = None
+    stop: stopmod.StopResult | None = None
 
     @property
     def ok(self):
@@ -131,11 +132,42 @@ def design_gaits(model, cfg, params, progress=True, log=print, workers=None):
     return np.r_[q0, np.zeros(5)], results
 
 
-def durations_of(cfg, gait_results):
-    """T: the union of the gaits' transition times, the stand self-loop's and the extra ones."""
+def stop_gait(cfg, gait_results):
+    """The gait the designed stop starts from (None: no designed stop)."""
+    s = cfg.stand.stop_from
+    if s == "none":
+        return None
+    if s == "slowest":
+        walking = [g for g, c in zip(gait_results, cfg.gaits) if c.gamma is not None]
+        return min(walking, key=lambda g: g.speed)
+    return next(g for g in gait_results if g.name == s)
+
+
+def design_stop(model, cfg, params, stand_state, gait_results):
+    """The stop waypoint x_s from the chosen gait's landing x_a to x_a0 (graphbuild/stop.py)."""
+    g = stop_gait(cfg, gait_results)
+    if g is None:
+        return None
+    layout = list(model.param_layout)
+    P = dict(zip(layout, params))
+    leg = min(P["l_thigh_l"] + P["l_shank_l"], P["l_thigh_r"] + P["l_shank_r"])
+    lim = design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack)
+    lim = fz.Limits(lim.lambda_y_min, lim.cop_fraction, lim.friction_max, cfg.stand.stop_clearance,
+                    cfg.margins.clearance_ramp)
+    o = cfg.optimizer
+    return stopmod.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), gait=g.name,
+                          xa=g.states["a"], x0=stand_state, hip_height=cfg.stand.extension * leg,
+                          lift=cfg.stand.lift, restarts=o.restarts, max_evals=o.max_evals, seed=o.seed)
+
+
+def durations_of(cfg, gait_results, stop=None):
+    """T: the union of the gaits' transition times, the stand self-loop's, the designed stop's and
+    the extra ones."""
     T = {cfg.stand.duration, *cfg.extra_durations}
     for g in gait_results:
         T |= {g.T1, g.T - g.T1}
+    if stop is not None:
+        T |= {stop.h1, stop.h2}
     return np.array(sorted(T))
 
 
@@ -145,10 +177,15 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     if tuple(model.param_layout) != tuple(LAYOUT):
         raise GraphBuildError("the compiled library's parameter layout differs from the model's: run `make codegen`")
     stand_state, results = design_gaits(model, cfg, params, progress=progress, log=log)
-    t_gaits = time.perf_counter()
     labels = [g.label or str(i + 1) for i, g in enumerate(cfg.gaits)]
-    X = edges.assemble(stand_state, results, labels)
-    durations = durations_of(cfg, results)
+    stop = design_stop(model, cfg, params, stand_state, results)
+    t_gaits = time.perf_counter()
+    extra = []
+    if stop is not None:
+        label = labels[[g.name for g in results].index(stop.gait)]
+        extra.append(("s" + label, "stand", "L", stop.state))
+    X = edges.assemble(stand_state, results, labels, extra)
+    durations = durations_of(cfg, results, stop)
     lim = limits_of(cfg, params, list(model.param_layout))
     src, _, _ = edges.candidates(X, durations)
     update, close = _progress(src.size, "edge checks", progress)
@@ -194,6 +231,7 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
                          dict(gaits=t_gaits - t0, edges=t_edges - t_gaits, robustness=t_robust - t_edges,
                               dp=t_dp - t_robust))
     result.params = params
+    result.stop = stop
     if out is not None:
         write(out, model, cfg, result)
     result.timings["total"] = time.perf_counter() - t0
@@ -240,7 +278,7 @@ def write(path, model, cfg, r: BuildResult):
                            value=r.graphs[name][1]) for name, g in cfg.graph_gammas().items()},
         params=params, param_layout=list(model.param_layout), R=cfg.R,
         library_hash=model.manifest_hash, config=cfgmod.to_toml(cfg),
-        extra={"gait_summary": json.dumps(gait_table(r)), "margin_units": json.dumps(dict(
+        extra={"gait_summary": json.dumps(gait_table(r)), "stop_summary": json.dumps(stop_row(r)), "margin_units": json.dumps(dict(
             zip(MARGIN_NAMES, MARGIN_UNITS))), "absorbed_error": json.dumps(dict(
                 ladder=list(robustness.LADDER), samples=robustness.SAMPLES, v_scale=robustness.V_SCALE))},
     )
@@ -257,6 +295,18 @@ def gait_table(r: BuildResult):
     return rows
 
 
+def stop_row(r: BuildResult):
+    """The designed stop for the file and the report (None when the build has none)."""
+    if r.stop is None:
+        return None
+    st = r.stop
+    name = r.waypoints.names[-1]
+    return dict(waypoint=name, gait=st.gait, h1=st.h1, h2=st.h2, jstar=st.jstar,
+                clearance_above_profile=float(st.margins[:, 0].min()), lambda_y_min=float(st.margins[:, 1].min()),
+                cop_use_max=float(st.margins[:, 2].max()), friction_max=float(st.margins[:, 3].max()),
+                evaluations=st.evaluations)
+
+
 def report(r: BuildResult, out=print):
     out("Gaits (one step; J* and the torque-cost quadrature in (N m)^2 s with R):")
     out(f"{'gait':>6} {'T1 s':>7} {'speed':>6} {'J*':>8} {'J*/m':>8} {'quad':>8} {'clear m':>8} "
@@ -265,6 +315,11 @@ def report(r: BuildResult, out=print):
         out(f"{row['gait']:>6} {row['T1']:7.4f} {row['speed']:6.3f} {row['jstar']:8.1f} {row['jstar_per_m']:8.0f} "
             f"{row['torque_cost']:8.1f} {row['clearance_min']:8.4f} {row['lambda_y_min']:8.1f} "
             f"{row['cop_use_max']:5.2f} {row['friction_max']:5.2f} {row['simplex_spread']:8.1e}")
+    st = stop_row(r)
+    if st is not None:
+        out(f"Stop from {st['gait']}: {st['waypoint']} ({st['h1']:.3f} s + {st['h2']:.3f} s), J* {st['jstar']:.1f}, "
+            f"clear of its profile by {st['clearance_above_profile'] * 1000:.2f} mm, CoP {st['cop_use_max']:.2f}, "
+            f"friction {st['friction_max']:.2f}")
     out(f"Waypoints {len(r.waypoints.names)}, durations {len(r.durations)}, "
         f"edges {r.edges['source'].size} feasible of {r.n_candidates} candidates")
     out("Graphs:")

@@ -48,6 +48,11 @@ class Stand:
     lift: float = 0.03       # m, swing ankle height
     duration: float = 0.27   # s, the self-loop's duration
     gamma: float = 0.0
+    # The designed stop (graphbuild/stop.py): one more waypoint between a gait's landing and x_a0,
+    # found with the swing ankle `stop_clearance` clear. "slowest": from the slowest gait with a
+    # gamma; a gait's name; "none": no designed stop (only direct edges into x_a0).
+    stop_from: str = "slowest"
+    stop_clearance: float = 0.01  # m
 
 
 @dataclass(frozen=True)
@@ -219,6 +224,15 @@ def validate(cfg: BuildConfig) -> BuildConfig:
         raise ConfigError("[stand]: extension must be below 1 (a straight leg is singular)")
     if s.lift >= s.extension * leg:
         raise ConfigError(f"[stand]: lift {s.lift} m is above the leg length")
+    if not isinstance(s.stop_from, str) or (s.stop_from not in ("slowest", "none") and s.stop_from not in names):
+        raise ConfigError(f"[stand]: stop_from must be \"slowest\", \"none\" or a gait's name "
+                          f"({sorted(names)}), got {s.stop_from!r}")
+    if s.stop_from == "slowest" and not any(g.gamma is not None for g in cfg.gaits):
+        raise ConfigError("[stand]: stop_from = \"slowest\" needs a gait with a gamma; name a gait or use \"none\"")
+    if not (isinstance(s.stop_clearance, (int, float)) and not isinstance(s.stop_clearance, bool)
+            and math.isfinite(s.stop_clearance) and 0 <= s.stop_clearance < s.extension * leg):
+        raise ConfigError(f"[stand]: stop_clearance must be a height in metres >= 0 and below the leg length, "
+                          f"got {s.stop_clearance!r}")
     m = cfg.margins
     for fname in ("lambda_y", "cop", "friction"):
         _positive(getattr(m, fname), "[margins]", fname)

@@ -29,8 +29,9 @@ class WaypointSet:
         return self.names.index(name)
 
 
-def assemble(stand_state, gait_results, labels):
-    """X = {x_a0} and the six waypoints of every gait, in that order."""
+def assemble(stand_state, gait_results, labels, extra=()):
+    """X = {x_a0}, the six waypoints of every gait, then `extra` (name, gait, mode, state) ordinary
+    waypoints (the designed stop), in that order."""
     states, names, gaits, modes = [stand_state], ["a0"], ["stand"], ["L"]
     for g, label in zip(gait_results, labels):
         for letter in LETTERS:
@@ -38,9 +39,14 @@ def assemble(stand_state, gait_results, labels):
             names.append(letter + label)
             gaits.append(g.name)
             modes.append(MODE_OF_LETTER[letter])
+    for name, gait, mode, state in extra:
+        states.append(np.asarray(state, float))
+        names.append(name)
+        gaits.append(gait)
+        modes.append(mode)
     after = np.full(len(names), -1, dtype=np.int64)
     for i, nm in enumerate(names):
-        if nm[0] in IMPACT_LANDING and nm != "a0":
+        if nm[0] in IMPACT_LANDING and nm[1:] in labels:
             after[i] = names.index(IMPACT_LANDING[nm[0]] + nm[1:])
     return WaypointSet(np.array(states), names, gaits, modes, after)
 

@@ -29,7 +29,7 @@ import numpy as np
 from .errors import InputError
 
 LAWS = ("level1", "tracking", "replan", "level2", "level3")
-DEFAULT_LAW = "level3"   # docs/robustness.md: the variant that holds the most, measured
+DEFAULT_LAW = "level2"   # docs/robustness.md: the variant that holds the most, measured (level 3 less under model error)
 LEVEL = {"level1": 1, "tracking": 1, "replan": 1, "level2": 2, "level3": 3}
 REPLAN_MIN = 0.1    # s: the re-planning law re-plans until this long before the arrival, then follows
                     # the last plan (docs/closed-loop.md: the rule for a segment's last instants)

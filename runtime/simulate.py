@@ -20,7 +20,7 @@ from typing import Optional, TextIO
 from .errors import InputError, LibraryMismatch, LibraryMissing
 from .graphs import GraphFileError
 from .controller import DEFAULT_LAW, LAWS
-from .simulator import simulate
+from .simulator import LEGS, simulate
 
 DEMO_NOISE = 0.01         # the paper's Fig. 10(a): +-1 % of the signal's norm
 DEMO_MODEL_ERROR = 0.03   # the paper's Fig. 10(b): parameters off by up to +-3 %
@@ -49,9 +49,10 @@ def table(result, label: str = "", output: Optional[TextIO] = None) -> None:
     for r in rows:
         print(line(r), file=output)
     s = result.settings
+    legs = f" (legs {s['model_error_legs']})" if s.get("model_error") and s.get("model_error_legs") else ""
     state = "completed" if result.success else f"FELL at t = {result.failure[0]:.3f} s: {result.failure[1]}"
     print(f"{state}; {len(result.events)} impacts in {result.duration:.2f} s (noise {s.get('noise')}, "
-          f"model error {s.get('model_error')}, seed {s.get('seed')}, law {s.get('law')})", file=output)
+          f"model error {s.get('model_error')}{legs}, seed {s.get('seed')}, law {s.get('law')})", file=output)
 
 
 def figures(result, out: Path, stem: str, gif: bool = True) -> list:
@@ -67,10 +68,12 @@ def figures(result, out: Path, stem: str, gif: bool = True) -> list:
     return paths
 
 
-def success_counts(scenario, seeds: int, model, graphs, law: str, output: TextIO) -> dict:
-    """Success over seeds 0..seeds-1 under the demo's noise and model error."""
+def success_counts(scenario, seeds: int, model, graphs, law: str, output: TextIO, legs: str = "alike") -> dict:
+    """Success over seeds 0..seeds-1 under the demo's noise and model error (legs: as in simulate's
+    model_error_legs)."""
     counts = {}
-    for name, kw in (("noise", {"noise": DEMO_NOISE}), ("model_error", {"model_error": DEMO_MODEL_ERROR})):
+    for name, kw in (("noise", {"noise": DEMO_NOISE}),
+                     ("model_error", {"model_error": DEMO_MODEL_ERROR, "model_error_legs": legs})):
         ok, falls = 0, []
         for seed in range(seeds):
             r = simulate(scenario, seed=seed, model=model, graphs=graphs, law=law, **kw)
@@ -83,7 +86,7 @@ def success_counts(scenario, seeds: int, model, graphs, law: str, output: TextIO
 
 
 def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif: bool = True,
-         output: Optional[TextIO] = None) -> dict:
+         output: Optional[TextIO] = None, legs: str = "alike") -> dict:
     """The main job: nominal, noise and model-error runs, figures, success counts. Returns the summary."""
     output = output or sys.stdout  # looked up per call: a test or caller may swap it
     from . import figures as fig
@@ -96,14 +99,15 @@ def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif:
     runs = {
         "nominal": simulate(scenario, model=model, graphs=graphs, law=law),
         "noise": simulate(scenario, noise=DEMO_NOISE, seed=0, model=model, graphs=graphs, law=law),
-        "model_error": simulate(scenario, model_error=DEMO_MODEL_ERROR, seed=0, model=model, graphs=graphs, law=law),
+        "model_error": simulate(scenario, model_error=DEMO_MODEL_ERROR, seed=0, model=model, graphs=graphs, law=law,
+                                model_error_legs=legs),
     }
     for name, r in runs.items():
         table(r, label=f"\n[{name}]", output=output)
     counts = {}
     for lw in dict.fromkeys(("level1", law)):   # the paper's feedback beside the one run here
         print(f"\nsuccess over {seeds} seeds (law {lw}):", file=output)
-        counts[lw] = success_counts(scenario, seeds, model, graphs, lw, output)
+        counts[lw] = success_counts(scenario, seeds, model, graphs, lw, output, legs)
     t_sim = time.perf_counter() - t0
     paths = []
     for name, r in runs.items():
@@ -129,6 +133,8 @@ def main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
     ap.add_argument("--scenario", default=None, help="a scenario TOML file (default: the paper's)")
     ap.add_argument("--noise", type=float, default=0.0, help="torque noise, fraction of its norm (0.01 = +-1 %%)")
     ap.add_argument("--model-error", type=float, default=0.0, help="plant parameter error, fraction (0.03 = +-3 %%)")
+    ap.add_argument("--legs", choices=LEGS, default="alike",
+                    help="model error: both legs off alike (default, the paper's symmetric robot) or apart")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--law", default=DEFAULT_LAW, choices=LAWS,
                     help=f"controller variant (default {DEFAULT_LAW}; level1 is the paper's)")
@@ -140,9 +146,11 @@ def main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
     a = ap.parse_args(argv)
     try:
         if a.demo:
-            demo(a.out, scenario=a.scenario, seeds=a.seeds, law=a.law, gif=not a.no_gif, output=output)
+            demo(a.out, scenario=a.scenario, seeds=a.seeds, law=a.law, gif=not a.no_gif, output=output,
+                 legs=a.legs)
             return 0
-        r = simulate(a.scenario, noise=a.noise, model_error=a.model_error, seed=a.seed, law=a.law)
+        r = simulate(a.scenario, noise=a.noise, model_error=a.model_error, seed=a.seed, law=a.law,
+                     model_error_legs=a.legs)
         table(r, output=output)
         r.to_json(a.out / "summary.json")
         if not a.no_figures:

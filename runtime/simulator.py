@@ -41,11 +41,30 @@ class Push:
     impulse_y: float = 0.0
 
 
-def perturbed_params(nominal: np.ndarray, layout, level: float, rng) -> np.ndarray:
-    """Each physical parameter off by a factor uniform in [1 - level, 1 + level], on its own; gravity
-    is not a property of the robot and stays."""
+LEGS = ("alike", "apart")   # how model error treats the two legs (perturbed_params)
+
+
+def _legs(value, name="legs"):
+    if not isinstance(value, str) or value not in LEGS:
+        raise InputError(f"{name} must be one of {', '.join(map(repr, LEGS))}, got {value!r}")
+    return value
+
+
+def perturbed_params(nominal: np.ndarray, layout, level: float, rng, legs: str = "alike") -> np.ndarray:
+    """Each physical parameter off by a factor uniform in [1 - level, 1 + level]; gravity is not a
+    property of the robot and stays. legs="alike" (the paper's Table 1, one row per link kind): a right
+    leg's entry (name ending _r) takes its left counterpart's factor, so the robot stays symmetric;
+    "apart": every entry on its own. One draw for the whole vector either way, so that "apart"
+    repeats the runs made before the choice existed, seed for seed."""
+    legs = _legs(legs)
+    layout = list(layout)
     p = np.array(nominal, dtype=np.float64)
     f = 1.0 + rng.uniform(-level, level, size=p.shape)
+    if legs == "alike":
+        idx = {n: i for i, n in enumerate(layout)}
+        for i, name in enumerate(layout):
+            if name.endswith("_r") and name[:-2] + "_l" in idx:
+                f[i] = f[idx[name[:-2] + "_l"]]
     for i, name in enumerate(layout):
         if name != "g":
             p[i] *= f[i]
@@ -89,7 +108,8 @@ class Simulator:
     """One run. Use `simulate()`; this class holds the loop's state."""
 
     def __init__(self, model, graphs, scenario, noise, model_error, seed, dt, law, plant_params,
-                 pushes, late_limit, hip_min, friction_limit, max_time, controller_options=None):
+                 pushes, late_limit, hip_min, friction_limit, max_time, controller_options=None,
+                 model_error_legs="alike"):
         self.m, self.g = model, graphs
         self.sc = scenario
         self.noise, self.dt = noise, dt
@@ -100,7 +120,7 @@ class Simulator:
         if plant_params is not None:
             self.pp = np.array(plant_params, dtype=np.float64)
         elif model_error > 0:
-            self.pp = perturbed_params(self.pc, graphs.param_layout, model_error, rng_p)
+            self.pp = perturbed_params(self.pc, graphs.param_layout, model_error, rng_p, model_error_legs)
         else:
             self.pp = self.pc.copy()
         self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, law=law, hold=dt,
@@ -476,21 +496,25 @@ class Simulator:
 def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: int = 0, *, model=None,
              graphs=None, dt: float = 1e-3, law: str = DEFAULT_LAW, plant_params=None, pushes=(),
              late_limit: float = 0.15, hip_min: float = 0.35, friction_limit: Optional[float] = None,
-             max_time: float = 120.0, controller_options: Optional[dict] = None) -> SimResult:
+             max_time: float = 120.0, controller_options: Optional[dict] = None,
+             model_error_legs: str = "alike") -> SimResult:
     """Simulate a scenario (None: the paper's) in closed loop; see SimResult for what comes back.
 
     noise: uniform white noise on the controller-to-robot torque, +-noise times its norm, per tick.
     model_error: the plant's physical parameters each off by up to +-model_error (relative), drawn from
-    the seed; plant_params overrides it. dt: control tick (s). law: a controller variant (runtime.Controller;
+    the seed; plant_params overrides it. model_error_legs: "alike" (default, the paper's symmetric
+    robot: both legs off by the same factors) or "apart" (each leg on its own; the draw before this
+    choice existed). dt: control tick (s). law: a controller variant (runtime.Controller;
     default DEFAULT_LAW, "level1" is the paper's);
     controller_options: more keywords for runtime.Controller (omega, cop_clamp). pushes: Push objects.
-    Refused with InputError: bad numbers, an unknown graph or start waypoint.
+    Refused with InputError: bad numbers, an unknown model_error_legs, graph or start waypoint.
     """
     from . import graphs as graphs_mod
     from .model import load_model
 
     noise = _number(noise, "noise", 0.0, 0.5)
     model_error = _number(model_error, "model_error", 0.0, 0.5)
+    model_error_legs = _legs(model_error_legs, "model_error_legs")
     dt = _number(dt, "dt", 0.0, 0.02, lo_open=True)
     late_limit = _number(late_limit, "late_limit", 0.0, 5.0)
     hip_min = _number(hip_min, "hip_min", 0.0, 2.0)
@@ -514,8 +538,9 @@ def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: 
             raise InputError(f"plant_params must be {graphs.params.shape[0]} finite positive numbers "
                              f"in the layout {', '.join(graphs.param_layout)}")
     sim = Simulator(model, graphs, sc, noise, model_error, int(seed), dt, law, plant_params, pushes,
-                    late_limit, hip_min, friction_limit, max_time, controller_options)
-    sim.settings = {"scenario": sc.name, "noise": noise, "model_error": model_error, "seed": int(seed),
+                    late_limit, hip_min, friction_limit, max_time, controller_options, model_error_legs)
+    sim.settings = {"scenario": sc.name, "noise": noise, "model_error": model_error,
+                    "model_error_legs": model_error_legs, "seed": int(seed),
                     "dt": dt, "law": law, "late_limit": late_limit, "hip_min": hip_min,
                     "friction_limit": friction_limit,
                     "pushes": [[p.t, p.impulse_x, p.impulse_y] for p in pushes]}

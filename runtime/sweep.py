@@ -1,5 +1,6 @@
 """Robustness sweeps: success rate of a scenario over seeded Monte Carlo runs, per controller variant,
-versus signal noise, model error or a push.
+versus signal noise, model error (both legs off alike, the paper's symmetric robot; or
+"model_error_apart", each leg on its own) or a push.
 
     python -m runtime.sweep --axis noise --seeds 100 --out out/sweeps
     python -m runtime.sweep --all --scheduler tcp://host:8786      # on a Dask cluster
@@ -29,14 +30,25 @@ import numpy as np
 from .errors import InputError, LibraryMismatch, LibraryMissing
 from .graphs import GraphFileError
 
+MODEL_ERROR_LEVELS = (0.0, 0.02, 0.03, 0.04, 0.06, 0.08, 0.10)
 AXES = {
     "noise": (0.0, 0.01, 0.02, 0.03, 0.04, 0.05),
-    "model_error": (0.0, 0.02, 0.03, 0.04, 0.06, 0.08, 0.10),
+    "model_error": MODEL_ERROR_LEVELS,
+    "model_error_apart": MODEL_ERROR_LEVELS,
     "push": (0.0, 2.5, 5.0, 7.5, 10.0, 12.5, 15.0, 17.5, 20.0),
 }
-UNITS = {"noise": "fraction of |u|", "model_error": "fraction of each parameter", "push": "N s"}
+UNITS = {"noise": "fraction of |u|", "model_error": "fraction of each parameter",
+         "model_error_apart": "fraction of each parameter", "push": "N s"}
+# The model-error axes and how each treats the legs (simulate's model_error_legs).
+MODEL_ERROR_LEGS = {"model_error": "alike", "model_error_apart": "apart"}
+TITLES = {"model_error": "model error, legs alike", "model_error_apart": "model error, legs apart"}
 DEFAULT_LAWS = ("level1", "tracking", "replan", "level2", "level3")
 FRICTION_LIMIT = 1.0
+
+
+def _title(axis: str) -> str:
+    """The axis as tables and plots name it (which legs a model error moves)."""
+    return TITLES.get(axis, axis.replace("_", " "))
 
 
 @dataclass(frozen=True)
@@ -74,8 +86,9 @@ def run_task(task: Task) -> dict:
     kw = dict(model=model, graphs=graphs, law=task.law, seed=task.seed, friction_limit=task.friction_limit)
     if task.axis == "noise":
         kw["noise"] = task.level
-    elif task.axis == "model_error":
+    elif task.axis in MODEL_ERROR_LEGS:
         kw["model_error"] = task.level
+        kw["model_error_legs"] = MODEL_ERROR_LEGS[task.axis]
     elif task.axis == "push":
         if task.level > 0:
             kw["pushes"] = [Push(task.push_time, task.push_sign * task.level)]
@@ -122,10 +135,11 @@ class SweepResult:
 
     def table(self) -> str:
         n = 1 if self.axis == "push" else self.seeds
-        head = f"{self.axis} ({UNITS[self.axis]})"
-        lines = [f"{head:>28} " + " ".join(f"{lv:>7g}" for lv in self.levels)]
+        head = f"{_title(self.axis)} ({UNITS[self.axis]})"
+        w = max(28, len(head))
+        lines = [f"{head:>{w}} " + " ".join(f"{lv:>7g}" for lv in self.levels)]
         for law in self.laws:
-            lines.append(f"{law:>28} " + " ".join(f"{s:>3d}/{n:<3d}" for s in self.successes[law]))
+            lines.append(f"{law:>{w}} " + " ".join(f"{s:>3d}/{n:<3d}" for s in self.successes[law]))
         return "\n".join(lines)
 
     def to_dict(self):
@@ -193,7 +207,8 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
             for law in laws}
     return SweepResult(axis, levels, list(laws), seeds, succ, runs,
                        {"friction_limit": friction_limit, "push_step": push_step, "push_phase": push_phase,
-                        "push_sign": push_sign, "graphs": gp, "build_dir": bd})
+                        "push_sign": push_sign, "model_error_legs": MODEL_ERROR_LEGS.get(axis),
+                        "graphs": gp, "build_dir": bd})
 
 
 def plot(result: SweepResult, path):
@@ -205,10 +220,10 @@ def plot(result: SweepResult, path):
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for law in result.laws:
         ax.plot(result.levels, np.array(result.rate(law)) * 100, marker="o", label=law)
-    ax.set_xlabel(f"{result.axis.replace('_', ' ')} ({UNITS[result.axis]})")
+    ax.set_xlabel(f"{_title(result.axis)} ({UNITS[result.axis]})")
     ax.set_ylabel("scenario completed (%)")
     n = "one run per level" if result.axis == "push" else f"{result.seeds} seeds per level"
-    ax.set_title(f"success versus {result.axis.replace('_', ' ')} ({n})")
+    ax.set_title(f"success versus {_title(result.axis)} ({n})")
     ax.set_ylim(-3, 103)
     ax.grid(alpha=0.3)
     ax.legend()

@@ -157,3 +157,53 @@ def test_infeasible_gait_is_an_error_naming_gait_and_condition(model):
     cfg = config.from_mapping({"margins": {"cop": 0.02}, "optimizer": {"restarts": 0, "max_evals": 300}})
     with pytest.raises(GraphBuildError, match=r"gait 'low'.*(CoP use|lambda_y|friction|clearance)"):
         build.design_gaits(model, cfg, model.params, progress=False)
+
+
+def _swing_heights(model, xs, xf, h, n=400):
+    """Swing-ankle height above the stance ankle (mode L) along the edge's cubic, computed here
+    pose by pose (not by the batch probe the build uses)."""
+    t = np.linspace(0.0, h, n + 1)
+    out = []
+    for ti in t:
+        q = model.trajectory(xs, xf, h, ti)[0]
+        f = model.feet(q)
+        out.append(f[1, 1] - f[0, 1])
+    return t, np.array(out)
+
+
+def test_designed_stop_lifts_the_foot_clear_and_the_stand_graph_takes_it(built, model):
+    r, path = built
+    cfg = config.default()
+    gs = runtime.load_graphs(path, model=model)
+    assert r.stop is not None and r.stop.gait == "low"
+    s, a1, a0 = gs.index("s1"), gs.index("a1"), gs.index("a0")
+    assert gs.modes[s] == "L" and gs.after_impact[s] == -1
+    np.testing.assert_array_equal(gs.waypoints[s], r.stop.state)
+    stand = gs.graphs["stand"]
+    e1, e2 = stand.successor[a1], stand.successor[s]
+    assert gs.edges.target[e1] == s and gs.edges.target[e2] == a0
+    assert gs.edges.duration[e1] == pytest.approx(r.stop.h1) and gs.edges.duration[e2] == pytest.approx(r.stop.h2)
+    # the swing ankle follows the stop's clearance profile along both edges (5 % of slack for the
+    # denser grid here), and the direct edge it replaces did not
+    c, ramp = cfg.stand.stop_clearance, cfg.margins.clearance_ramp
+    for xs, xf, h, ground_start in ((gs.waypoints[a1], gs.waypoints[s], r.stop.h1, True),
+                                    (gs.waypoints[s], gs.waypoints[a0], r.stop.h2, False)):
+        t, y = _swing_heights(model, xs, xf, h)
+        need = c * np.minimum(1.0, (t / ramp) ** 2) if ground_start else np.full_like(t, c)
+        assert (y[1:-1] >= 0.95 * need[1:-1] - 1e-6).all(), (y - need).min()
+    _, y_direct = _swing_heights(model, gs.waypoints[a1], gs.waypoints[a0], 0.9)
+    assert y_direct[1:-1].min() < 0.2 * c
+    # cheaper than the direct stop too, so the DP needs no special rule to take it
+    direct = model.jstar("L", gs.waypoints[a1], gs.waypoints[a0], 0.9, R=gs.R)
+    assert r.stop.jstar < direct
+
+
+def test_stop_configuration_is_checked(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[stand]\nstop_from = "sprint"\n')
+    with pytest.raises(ConfigError, match="stop_from.*sprint"):
+        config.load(bad)
+    bad.write_text('[stand]\nstop_clearance = -0.01\n')
+    with pytest.raises(ConfigError, match="stop_clearance"):
+        config.load(bad)
+    assert config.load(None, {"stand": {"stop_from": "none"}}).stand.stop_from == "none"

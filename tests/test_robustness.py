@@ -174,6 +174,27 @@ def test_a_sweep_counts_a_planted_failure(default_build, model):
     assert fell["failure"] is not None and not fell["success"]
 
 
+def test_model_error_axes_run_what_simulate_runs_with_those_legs(default_build, model, graphs):
+    """Per run, a sweep on model_error (legs alike) and on model_error_apart gives what simulate gives
+    directly with model_error_legs alike and apart; the two readings differ on these seeds."""
+    from runtime.sweep import FRICTION_LIMIT
+    _, path = default_build
+    outcome = {}
+    for axis, legs in (("model_error", "alike"), ("model_error_apart", "apart")):
+        res = sweep(axis, levels=[0.03], seeds=2, laws=["level1"], graphs_path=path, workers=1)
+        assert res.settings["model_error_legs"] == legs
+        got = sorted((r["seed"], r["success"], r["failure"], r["impacts"]) for r in res.runs)
+        want = []
+        for seed in range(2):
+            d = runtime.simulate(model=model, graphs=graphs, law="level1", seed=seed, model_error=0.03,
+                                 model_error_legs=legs, friction_limit=FRICTION_LIMIT)
+            want.append((seed, bool(d.success), None if d.failure is None else [float(d.failure[0]), d.failure[1]],
+                         len(d.events)))
+        assert got == want
+        outcome[legs] = got
+    assert outcome["alike"] != outcome["apart"]
+
+
 def test_dask_gives_the_same_counts_as_local_processes(default_build):
     distributed = pytest.importorskip("distributed")
     _, path = default_build
@@ -196,6 +217,8 @@ def test_sweep_refuses_bad_input(graphs):
         sweep("noise", laws=["level9"])
     with pytest.raises(InputError, match="levels must be finite"):
         sweep("noise", levels=[-0.1])
+    with pytest.raises(InputError, match="model_error_apart"):
+        sweep("model_error_legs")   # the message lists every axis, the new one too
 
 
 def test_level2_rechecks_during_a_segment_and_switches(model, graphs):

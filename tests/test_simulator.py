@@ -197,14 +197,64 @@ def test_noise_is_bounded_by_its_level(model, graphs, nominal):
     np.testing.assert_array_equal(r.u, r2.u)
 
 
-def test_model_error_draws_each_parameter_on_its_own(graphs):
+def _asymmetric(graphs):
+    """The nominal vector with the right leg made unlike the left: a factor, not a value, is shared."""
+    lay = list(graphs.param_layout)
+    p = np.array(graphs.params, dtype=float)
+    for i, name in enumerate(lay):
+        if name.endswith("_r"):
+            p[i] *= 1.25
+    return lay, p
+
+
+def test_model_error_moves_the_legs_alike_by_default(graphs):
+    lay, p = _asymmetric(graphs)
+    q = perturbed_params(p, lay, 0.03, np.random.default_rng(5))
+    f = q / p
+    assert f[lay.index("g")] == 1.0
+    for name in ("m_thigh", "m_shank", "l_thigh", "l_shank"):
+        assert f[lay.index(name + "_r")] == pytest.approx(f[lay.index(name + "_l")], rel=1e-15, abs=0)
+    # One factor per Table 1 parameter, each within the level, each its own.
+    table1 = np.array([f[i] for i, n in enumerate(lay) if n != "g" and not n.endswith("_r")]) - 1
+    assert len(table1) == 8
+    assert (np.abs(table1) <= 0.03).all() and len(np.unique(np.round(table1, 12))) == len(table1)
+    # The same draw as "apart": the left leg and the rest get the factors they had before.
+    q_apart = perturbed_params(p, lay, 0.03, np.random.default_rng(5), legs="apart")
+    keep = [i for i, n in enumerate(lay) if not n.endswith("_r")]
+    np.testing.assert_array_equal(q[keep], q_apart[keep])
+
+
+def test_model_error_with_the_legs_apart_is_the_old_draw(graphs):
+    lay, p = _asymmetric(graphs)
+    q = perturbed_params(p, lay, 0.03, np.random.default_rng(5), legs="apart")
+    f = 1.0 + np.random.default_rng(5).uniform(-0.03, 0.03, size=p.shape)
+    want = p * f
+    g = lay.index("g")
+    want[g] = p[g]
+    np.testing.assert_array_equal(q, want)
+    rel = np.delete(q / p - 1, g)
+    assert (np.abs(rel) <= 0.03).all() and len(np.unique(np.round(rel, 12))) == len(rel)
+
+
+def test_simulate_draws_the_plant_with_the_legs_asked_for(model, graphs):
+    pc = np.array(graphs.params)
+    lay = graphs.param_layout
+    short = Scenario((Phase("stand", rest=0.05),))
+    for legs in ("alike", "apart"):
+        r = runtime.simulate(short, model=model, graphs=graphs, model_error=0.03, seed=4, model_error_legs=legs)
+        assert r.settings["model_error_legs"] == legs
+        want = perturbed_params(pc, lay, 0.03, np.random.default_rng([4, 1]), legs)
+        np.testing.assert_array_equal(r.params_plant, want)
+    assert runtime.simulate(short, model=model, graphs=graphs).settings["model_error_legs"] == "alike"
+
+
+def test_bad_legs_are_refused(model, graphs):
     p = np.array(graphs.params)
-    q = perturbed_params(p, graphs.param_layout, 0.03, np.random.default_rng(5))
-    rel = q / p - 1
-    g = graphs.param_layout.index("g")
-    assert rel[g] == 0
-    others = np.delete(rel, g)
-    assert (np.abs(others) <= 0.03).all() and len(np.unique(np.round(others, 12))) == len(others)
+    for bad in ("both", "Apart", None, 1):
+        with pytest.raises(InputError, match="legs must be one of 'alike', 'apart'"):
+            perturbed_params(p, graphs.param_layout, 0.03, np.random.default_rng(0), legs=bad)
+        with pytest.raises(InputError, match="model_error_legs must be one of 'alike', 'apart'"):
+            runtime.simulate(model=model, graphs=graphs, model_error=0.03, model_error_legs=bad)
 
 
 def test_a_push_that_must_topple_it_is_a_reported_fall(model, graphs):

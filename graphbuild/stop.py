@@ -1,0 +1,83 @@
+"""A designed stop: walking -> stand-still through one more waypoint, with swing-foot clearance.
+
+The direct edge from a gait's landing waypoint x_a to the stand-still waypoint x_a0 has no design
+freedom: both ends are fixed, so the cubic's swing-ankle path is whatever the interpolation gives.
+In the default build it leaves the ground at the impact's small lift-off speed and stays within
+0.5 mm of it for 0.15 s (only its 0.9 s version passes the check), and a plant a few percent off
+the model scuffs there. A stop waypoint x_s (mode L, the swing foot up) splits the stop into
+x_a -(h1)-> x_s -(h2)-> x_a0; its posture, velocity and both durations are found by Nelder-Mead on
+J*(x_a, x_s, h1) + J*(x_s, x_a0, h2) with both edges inside the design limits and the swing ankle
+above a clearance profile of `clearance` (ramping up from the lift-off as the edge check's).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize
+
+from . import feasibility as fz
+from . import postures
+from .errors import GraphBuildError
+from .gaits import PENALTY
+
+
+@dataclass
+class StopResult:
+    gait: str
+    state: np.ndarray       # x_s (10,)
+    h1: float               # x_a -> x_s (s)
+    h2: float               # x_s -> x_a0 (s)
+    jstar: float            # J* of both edges, (N m)^2 s
+    direct_jstar: float     # J* of the direct x_a -> x_a0 at the direct duration, for the report
+    margins: np.ndarray     # (2, 4), fz.MARGIN_NAMES order, with the stop's clearance profile
+    evaluations: int
+
+
+def _evaluate(model, params, R, limits, s_grid, xa, x0, z):
+    q, v, h1, h2 = np.r_[0.0, z[:4]], z[4:9], z[9], z[10]
+    if not (0.1 < h1 < 1.5 and 0.1 < h2 < 1.5) or q[3] >= 0 or q[4] >= 0:
+        return PENALTY * (10 + abs(h1) + abs(h2)), None
+    xs = np.r_[q, v]
+    J = model.jstar("L", xa, xs, h1, R, params) + model.jstar("L", xs, x0, h2, R, params)
+    mg = fz.edge_margins(model, "L", np.stack([xa, xs]), np.stack([xs, x0]), np.array([h1, h2]), s_grid,
+                         params, limits.clearance)
+    if not np.isfinite(J):
+        return PENALTY * 10, None
+    bad = fz.violation(mg, limits).sum()
+    return J + (PENALTY * (1 + bad) if bad > 0 else 0.0), (xs, J, mg)
+
+
+def design(model, params, R, limits, s_grid, *, gait, xa, x0, hip_height, lift, restarts=3, max_evals=4000,
+           xatol=1e-6, fatol=1e-6, seed=0):
+    """x_s between x_a (a gait's landing, mode L) and x_a0; `limits.clearance` is the stop's profile.
+    Raise GraphBuildError naming the violated condition when no feasible stop is found."""
+    q0 = postures.mid_swing(model, params, hip_height, lift, what=f"stop from gait {gait!r}")
+    h1, h2 = 0.35, 0.45
+    z = np.r_[q0[1:], (x0[:5] - xa[:5]) / (h1 + h2), h1, h2]
+    rng = np.random.default_rng(seed)
+    fun = lambda zz: _evaluate(model, params, R, limits, s_grid, xa, x0, zz)[0]
+    best, evals = None, 0
+    for k in range(restarts + 1):
+        scale = np.r_[np.full(4, 0.1), np.full(5, 0.5), 0.05, 0.05] * (1.0 if k == 0 else 0.4)
+        simplex = np.tile(z, (z.size + 1, 1))
+        for i in range(z.size):
+            simplex[i + 1, i] += scale[i] * (1 if rng.random() < 0.5 else -1)
+        res = minimize(fun, z, method="Nelder-Mead", options=dict(
+            initial_simplex=simplex, maxfev=max_evals, xatol=xatol, fatol=fatol, adaptive=True))
+        evals += res.nfev
+        if best is None or res.fun < best.fun - 1e-9:
+            best = res
+        if k > 0 and abs(res.fun - best.fun) <= fatol * max(1.0, abs(best.fun)) and best.fun < PENALTY:
+            break  # a restart from the optimum found it again: converged
+        z = best.x
+    value, detail = _evaluate(model, params, R, limits, s_grid, xa, x0, best.x)
+    if detail is None or value >= PENALTY:
+        mg = None if detail is None else detail[2]
+        raise GraphBuildError(
+            f"the stop from gait {gait!r} found no waypoint with both edges feasible and the swing ankle "
+            f"{limits.clearance_min} m clear (margins {None if mg is None else np.round(mg, 4).tolist()}); "
+            f"lower [stand] stop_clearance or set stop_from = \"none\"")
+    xs, J, mg = detail
+    return StopResult(gait=gait, state=xs, h1=float(best.x[9]), h2=float(best.x[10]), jstar=float(J),
+                      direct_jstar=float("nan"), margins=mg, evaluations=evals)
