@@ -5,6 +5,7 @@ the same code the controller runs.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -78,8 +79,7 @@ def design_limits(lim: fz.Limits, slack: float = 0.05):
 
 def _design_one(model, cfg, params, g):
     layout = list(model.param_layout)
-    P = dict(zip(layout, params))
-    leg = min(P["l_thigh_l"] + P["l_shank_l"], P["l_thigh_r"] + P["l_shank_r"])
+    leg = min(postures.leg_lengths(model, params))
     lim = design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack)
     o = cfg.optimizer
     hip_height = float(np.sqrt((g.extension * leg) ** 2 - (g.stride / 2) ** 2))
@@ -126,8 +126,7 @@ def design_gaits(model, cfg, params, progress=True, log=print, workers=None):
                     update(1)
     finally:
         close()
-    P = dict(zip(model.param_layout, params))
-    leg = min(P["l_thigh_l"] + P["l_shank_l"], P["l_thigh_r"] + P["l_shank_r"])
+    leg = min(postures.leg_lengths(model, params))
     q0 = postures.stand_still(model, params, cfg.stand.extension * leg, cfg.stand.lift)
     return np.r_[q0, np.zeros(5)], results
 
@@ -149,11 +148,9 @@ def design_stop(model, cfg, params, stand_state, gait_results):
     if g is None:
         return None
     layout = list(model.param_layout)
-    P = dict(zip(layout, params))
-    leg = min(P["l_thigh_l"] + P["l_shank_l"], P["l_thigh_r"] + P["l_shank_r"])
-    lim = design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack)
-    lim = fz.Limits(lim.lambda_y_min, lim.cop_fraction, lim.friction_max, cfg.stand.stop_clearance,
-                    cfg.margins.clearance_ramp)
+    leg = min(postures.leg_lengths(model, params))
+    lim = dataclasses.replace(design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack),
+                              clearance_min=cfg.stand.stop_clearance)
     o = cfg.optimizer
     return stopmod.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), gait=g.name,
                           xa=g.states["a"], x0=stand_state, hip_height=cfg.stand.extension * leg,

@@ -93,22 +93,9 @@ def design(model, params, R, limits, s_grid, *, name, stride, period, clearance,
     vb0 = (qc - qa) / T
     vc0 = (qc - qb) / (T / 2)
     z0 = np.r_[vb0, vc0, T / 2]
-    rng = np.random.default_rng(seed)
     fun = lambda z: _evaluate(model, params, R, limits, s_grid, qb, qc, T, z)[0]
-    best, evals, spread, n_restarts = None, 0, np.inf, 0
-    start = z0
-    for k in range(restarts + 1):
-        simplex = _initial_simplex(start, rng, scale=0.5 if k == 0 else 0.2)
-        res = minimize(fun, start, method="Nelder-Mead", options=dict(
-            initial_simplex=simplex, maxfev=max_evals, xatol=xatol, fatol=fatol, adaptive=True))
-        evals += res.nfev
-        if best is None or res.fun < best.fun - 1e-9:
-            best = res
-            spread = float(np.max(np.abs(res.final_simplex[0] - res.final_simplex[0][0])))
-        n_restarts = k
-        if k > 0 and abs(res.fun - best.fun) <= fatol * max(1.0, abs(best.fun)) and best.fun < PENALTY:
-            break  # a restart from the optimum found it again: converged
-        start = best.x
+    steps = lambda k, z: np.r_[np.full(10, 0.5 if k == 0 else 0.2), 0.05 * z[10] / 0.25]
+    best, evals, n_restarts, spread = minimize_restarts(fun, z0, steps, restarts, max_evals, xatol, fatol, seed)
     value, detail = _evaluate(model, params, R, limits, s_grid, qb, qc, T, best.x)
     if detail is None or value >= PENALTY:
         _explain_failure(model, params, limits, s_grid, qb, qc, T, best.x, what)
@@ -121,13 +108,29 @@ def design(model, params, R, limits, s_grid, *, name, stride, period, clearance,
                       restarts=n_restarts, speed=stride / period, stride=stride)
 
 
-def _initial_simplex(z, rng, scale):
-    n = z.size
-    steps = np.r_[np.full(10, scale), 0.05 * z[10] / 0.25]
-    S = np.tile(z, (n + 1, 1))
-    for i in range(n):
-        S[i + 1, i] += steps[i] * (1 if rng.random() < 0.5 else -1)
-    return S
+def minimize_restarts(fun, z0, steps, restarts, max_evals, xatol, fatol, seed):
+    """Nelder-Mead from z0, restarted from its optimum until a restart finds it again (or `restarts`
+    run out). steps(k, z): the initial simplex's step per variable for run k from z, each step's sign
+    drawn from the seed. Returns (best OptimizeResult, evaluations, restarts used, simplex spread)."""
+    rng = np.random.default_rng(seed)
+    best, evals, spread, n_restarts = None, 0, np.inf, 0
+    start = np.asarray(z0, float)
+    for k in range(restarts + 1):
+        step = steps(k, start)
+        simplex = np.tile(start, (start.size + 1, 1))
+        for i in range(start.size):
+            simplex[i + 1, i] += step[i] * (1 if rng.random() < 0.5 else -1)
+        res = minimize(fun, start, method="Nelder-Mead", options=dict(
+            initial_simplex=simplex, maxfev=max_evals, xatol=xatol, fatol=fatol, adaptive=True))
+        evals += res.nfev
+        if best is None or res.fun < best.fun - 1e-9:
+            best = res
+            spread = float(np.max(np.abs(res.final_simplex[0] - res.final_simplex[0][0])))
+        n_restarts = k
+        if k > 0 and abs(res.fun - best.fun) <= fatol * max(1.0, abs(best.fun)) and best.fun < PENALTY:
+            break  # a restart from the optimum found it again: converged
+        start = best.x
+    return best, evals, n_restarts, spread
 
 
 def _explain_failure(model, params, limits, s_grid, qb, qc, T, z, what):

@@ -14,12 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
-
 from . import feasibility as fz
 from . import postures
 from .errors import GraphBuildError
-from .gaits import PENALTY
+from .gaits import PENALTY, minimize_restarts
 
 
 @dataclass
@@ -29,7 +27,6 @@ class StopResult:
     h1: float               # x_a -> x_s (s)
     h2: float               # x_s -> x_a0 (s)
     jstar: float            # J* of both edges, (N m)^2 s
-    direct_jstar: float     # J* of the direct x_a -> x_a0 at the direct duration, for the report
     margins: np.ndarray     # (2, 4), fz.MARGIN_NAMES order, with the stop's clearance profile
     evaluations: int
 
@@ -55,22 +52,9 @@ def design(model, params, R, limits, s_grid, *, gait, xa, x0, hip_height, lift, 
     q0 = postures.mid_swing(model, params, hip_height, lift, what=f"stop from gait {gait!r}")
     h1, h2 = 0.35, 0.45
     z = np.r_[q0[1:], (x0[:5] - xa[:5]) / (h1 + h2), h1, h2]
-    rng = np.random.default_rng(seed)
     fun = lambda zz: _evaluate(model, params, R, limits, s_grid, xa, x0, zz)[0]
-    best, evals = None, 0
-    for k in range(restarts + 1):
-        scale = np.r_[np.full(4, 0.1), np.full(5, 0.5), 0.05, 0.05] * (1.0 if k == 0 else 0.4)
-        simplex = np.tile(z, (z.size + 1, 1))
-        for i in range(z.size):
-            simplex[i + 1, i] += scale[i] * (1 if rng.random() < 0.5 else -1)
-        res = minimize(fun, z, method="Nelder-Mead", options=dict(
-            initial_simplex=simplex, maxfev=max_evals, xatol=xatol, fatol=fatol, adaptive=True))
-        evals += res.nfev
-        if best is None or res.fun < best.fun - 1e-9:
-            best = res
-        if k > 0 and abs(res.fun - best.fun) <= fatol * max(1.0, abs(best.fun)) and best.fun < PENALTY:
-            break  # a restart from the optimum found it again: converged
-        z = best.x
+    steps = lambda k, _: np.r_[np.full(4, 0.1), np.full(5, 0.5), 0.05, 0.05] * (1.0 if k == 0 else 0.4)
+    best, evals, _, _ = minimize_restarts(fun, z, steps, restarts, max_evals, xatol, fatol, seed)
     value, detail = _evaluate(model, params, R, limits, s_grid, xa, x0, best.x)
     if detail is None or value >= PENALTY:
         mg = None if detail is None else detail[2]
@@ -80,4 +64,4 @@ def design(model, params, R, limits, s_grid, *, gait, xa, x0, hip_height, lift, 
             f"lower [stand] stop_clearance or set stop_from = \"none\"")
     xs, J, mg = detail
     return StopResult(gait=gait, state=xs, h1=float(best.x[9]), h2=float(best.x[10]), jstar=float(J),
-                      direct_jstar=float("nan"), margins=mg, evaluations=evals)
+                      margins=mg, evaluations=evals)
