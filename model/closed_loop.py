@@ -4,7 +4,8 @@ The controller holds its torque over a tick (zero-order hold, as a sampled contr
 plant's stance dynamics are integrated over the tick with classical RK4. The controller and the plant
 have their own parameter vectors, so the same code runs the nominal robot and a robot with model error.
 
-Control laws, selected by fb = [replan, kp, kd, cop, late] so one compiled function serves every variant:
+Control laws, selected by fb = [replan, kp, kd, cop, late, clamp] so one compiled function serves every
+variant:
   replan = 0, kp = kd = 0: level 1 of the paper (section 3.4): the cubic from the measured state at the
                segment's start xs to the target xf in h, tracked by inverse dynamics on the measured
                state x. Past h (a landing that comes late) u_hat holds its final value a + b h and the
@@ -24,6 +25,9 @@ Control laws, selected by fb = [replan, kp, kd, cop, late] so one compiled funct
                stance ankle torque (the CoP stays at the ankle while the robot falls onto the swing
                foot); 2 holds the plan's final torque (measured best: the contact it made at h changes
                little over the few ms a late foot needs, docs/robustness.md).
+  clamp > 0:   ankle clamp, last: the stance ankle torque limited so that the predicted CoP stays within
+               that fraction of the heel and toe (_ankle_clamp), where the guard cannot help: the plan
+               itself asks for a torque that tips the foot (a state far off the graph after an impact).
 Signal noise enters as u = u_I + |u_I| w with w drawn by the caller (the 'controller-to-robot' signal).
 """
 from __future__ import annotations
@@ -49,7 +53,7 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     there from the measured one with the planned acceleration. The hold then delivers the planned
     acceleration on average over the tick to second order.
     """
-    replan, kp, kd, cop, late = feedback[0], feedback[1], feedback[2], feedback[3], feedback[4]
+    replan, kp, kd, cop, late, clamp = (feedback[i] for i in range(6))
     half = hold / 2
     re = ca.logic_and(replan > 0, h - t > replan)
     horizon = ca.if_else(re, h - t, 1.0)   # 1.0: any positive value where the branch is unused
@@ -88,7 +92,31 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     # there changes little over the few ms a late foot needs.
     _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
     u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
-    return ca.if_else(ca.logic_and(late > 1.5, t >= h), u_end, u)
+    u = ca.if_else(ca.logic_and(late > 1.5, t >= h), u_end, u)
+    return ca.if_else(clamp > 0, _ankle_clamp(u, q_mid, v_mid, p, P, clamp, mode), u)
+
+
+def _ankle_clamp(u, q, v, p, P, frac, mode):
+    """The stance ankle torque limited so that the CoP the model predicts stays within `frac` of the
+    heel and toe. Where the plan itself asks for more (a state far off the graph, the other torques
+    fixed), the foot would roll over its edge; limited, the robot follows the plan less closely and
+    the next re-check plans from where it is. lambda_y is affine in the ankle torque:
+    lambda_y(u4) = la + lb u4, so CoP = u4 / lambda_y(u4) in [-frac w_heel, frac w_toe] is linear."""
+    fwd = _forward(mode)
+    la = fwd(q, v, ca.vertcat(u[:4], 0), p)
+    lb = fwd(q, v, ca.vertcat(u[:4], 1), p) - la
+    ct, ch = frac * P["w_toe"], frac * P["w_heel"]
+    dt, dh = 1 - ct * lb, 1 + ch * lb
+    hi = ca.if_else(dt > 1e-9, ct * la / ca.fmax(dt, 1e-9), ca.inf)
+    lo = ca.if_else(dh > 1e-9, -ch * la / ca.fmax(dh, 1e-9), -ca.inf)
+    ok = ca.logic_and(la > 0, lo <= hi)
+    return ca.vertcat(u[:4], ca.if_else(ok, ca.fmin(ca.fmax(u[4], lo), hi), u[4]))
+
+
+def _forward(mode):
+    """lambda (x, y) of the stance dynamics for torque u, as a Function."""
+    q, v, u, p = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("u", 5), ca.SX.sym("p", NP)
+    return ca.Function("lam_" + mode, [q, v, u, p], [stance.forward_reduced(q, v, u, p, mode)[1][1]])
 
 
 def _inverse_dynamics(mode):
@@ -118,7 +146,7 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
     (swing ankle above the stance ankle) and hip height (above the stance ankle) at its end.
     """
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
-    h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", 5)
+    h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", 6)
     hold, w = ca.SX.sym("hold"), ca.SX.sym("w", 5)
     pc, pp = ca.SX.sym("pc", NP), ca.SX.sym("pp", NP)
     u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode)
@@ -150,7 +178,7 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
 def law(mode: str) -> ca.Function:
     """law_<mode>(x, xs, xf, h, t, hold, fb, p) -> u: the control law alone (Controller.step)."""
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
-    h, t, hold, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("fb", 5)
+    h, t, hold, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("fb", 6)
     p = ca.SX.sym("p", NP)
     u = control_law(x, xs, xf, h, t, hold, fbk, p, mode)
     return ca.Function("law_" + mode, [x, xs, xf, h, t, hold, fbk, p], ca.cse([u]),

@@ -39,6 +39,7 @@ LATE = {"acceleration": 0.0, "free-ankle": 1.0, "torque": 2.0}
 CHECK_PERIOD = 0.02     # s: levels 2 and 3 re-check the segment from the measured state this often
 CHECK_TAIL = 0.03       # s: and not in a segment's last instants (a short horizon's plan is no test)
 GUARD = 0.9             # the contact guard's usable fraction of the sole (model/closed_loop.py)
+CLAMP = 0.85            # the ankle clamp's (docs/robustness.md: measured over 0.8..1.0)
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
 
 
@@ -83,11 +84,14 @@ class Controller:
     guard: the contact guard (model/closed_loop.py): the feedback is
     scaled down where it would move the predicted CoP beyond this fraction of the sole (default GUARD
     for every law but level1; 0 turns it off).
+    clamp: the ankle clamp (model/closed_loop.py): the stance ankle torque limited so that the
+    predicted CoP stays within this fraction of the sole, where the plan itself would tip the foot
+    (default CLAMP for every law but level1; 0 turns it off).
     """
 
     def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = DEFAULT_LAW,
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
-                 late: Optional[str] = None, seed: int = 0, replanner_options: Optional[dict] = None):
+                 clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0, replanner_options: Optional[dict] = None):
         self.model = model
         self.graphs = graphs
         if law not in LAWS:
@@ -100,7 +104,7 @@ class Controller:
             raise InputError(f"omega must be a finite number of rad/s >= 0, got {omega!r}")
         tracked = law in ("tracking", "level2", "level3")
         kp, kd = (omega**2, 2 * omega) if tracked else (0.0, 0.0)
-        # fb = [replan, kp, kd, cop], the compiled law's selector (model/closed_loop.py)
+        # fb = [replan, kp, kd, cop, late, clamp], the compiled law's selector (model/closed_loop.py)
         # The paper's law as it is; the others guard the contact and let the foot fall in when late.
         if late is None:
             late = "acceleration" if law == "level1" else "torque"
@@ -110,7 +114,12 @@ class Controller:
             guard = 0.0 if law == "level1" else GUARD
         if not (np.isfinite(guard) and 0 <= guard <= 1):
             raise InputError(f"guard must be a fraction of the sole in [0, 1] (0: off), got {guard!r}")
-        self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, float(guard), LATE[late]])
+        if clamp is None:
+            clamp = 0.0 if law == "level1" else CLAMP
+        if not (np.isfinite(clamp) and 0 <= clamp <= 1):
+            raise InputError(f"clamp must be a fraction of the sole in [0, 1] (0: off), got {clamp!r}")
+        self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, float(guard), LATE[late],
+                            float(clamp)])
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
         # A robot starts standing: "stand" when the file has it, else its first graph.

@@ -12,10 +12,11 @@ import ctypes
 import numpy as np
 
 from .errors import EvaluationError
+from .model import FB_SIZE
 
 # tick_<mode> inputs and outputs (model/closed_loop.py), in order, with their sizes.
 INPUTS = (("x", 10), ("xs", 10), ("xf", 10), ("h", 1), ("t", 1), ("dt", 1), ("hold", 1), ("w", 5),
-          ("fb", 5), ("pc", None), ("pp", None))
+          ("fb", FB_SIZE), ("pc", None), ("pp", None))
 OUTPUTS = (("x_next", 10), ("u", 5), ("lam", 2), ("margins", 6), ("clearance_next", 1), ("hip_height_next", 1))
 PER_TICK = ("t", "dt", "hold", "w")
 

@@ -27,6 +27,7 @@ from .errors import FIX, EvaluationError, InputError, LibraryMismatch, LibraryMi
 MODES = ("L", "R")
 EVENTS = ("LR", "RL")
 NQ = 5
+FB_SIZE = 6   # the control law's selector fb = [replan, kp, kd, cop, late, clamp] (model/closed_loop.py)
 _P = "p"  # the parameter input's name in every function
 _F64 = np.dtype(np.float64)
 
@@ -59,7 +60,7 @@ def _signatures(n_p: int) -> dict:
                                                           ("feet", (2, 2)), ("feet_velocity", (2, 2)))),
         })
     tick_in = (("x", (10, 1)), xs, ("xf", (10, 1)), h, t, ("dt", (1, 1)), ("hold", (1, 1)), ("w", (5, 1)),
-               ("fb", (5, 1)), ("pc", (n_p, 1)), ("pp", (n_p, 1)))
+               ("fb", (FB_SIZE, 1)), ("pc", (n_p, 1)), ("pp", (n_p, 1)))
     tick_out = (("x_next", (10, 1)), u, ("lam", (2, 1)), ("margins", (6, 1)), ("clearance_next", (1, 1)),
                 ("hip_height_next", (1, 1)))
     for m in MODES:

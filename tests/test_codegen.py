@@ -79,7 +79,7 @@ def random_inputs(f, rng, p):
             x = rng.uniform(-0.02, 0.02, n)
         elif name == "fb":
             x = [rng.choice([0.0, 0.05]), rng.choice([0.0, 400.0]), rng.choice([0.0, 40.0]),
-                 rng.choice([0.0, 0.9]), rng.choice([0.0, 1.0, 2.0])]
+                 rng.choice([0.0, 0.9]), rng.choice([0.0, 1.0, 2.0]), rng.choice([0.0, 0.85])]
         elif name == "clearance":
             x = [rng.choice([0.0, 0.005]), rng.choice([0.0, 0.1])]
         elif name == "impulse":

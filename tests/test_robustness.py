@@ -30,7 +30,7 @@ def test_contact_guard_keeps_the_predicted_cop_on_the_sole(model, graphs):
     xs, xf, h = g.waypoints[g.edges.source[e]], g.waypoints[g.edges.target[e]], g.edges.duration[e]
     x = xs.copy()
     x[5] += 1.5   # body pitch rate off by 1.5 rad/s
-    fb = [0.0, 400.0, 40.0, 0.0, 0.0]
+    fb = [0.0, 400.0, 40.0, 0.0, 0.0, 0.0]
     use_free, _ = _cop_use(model, "L", x, _law(model, "L", x, xs, xf, h, 0.0, fb, p), p)
     assert abs(use_free) > 1.0   # the unguarded law would tip the foot
     fb[3] = 0.8
@@ -43,9 +43,47 @@ def test_guard_leaves_a_feasible_plan_alone(model, graphs):
     e = g.edge_of("high", g.index("a2"))
     xs, xf, h = g.waypoints[g.edges.source[e]], g.waypoints[g.edges.target[e]], g.edges.duration[e]
     for t in (0.0, 0.3 * h, 0.9 * h):
-        u0 = _law(model, "L", xs, xs, xf, h, t, [0, 0, 0, 0, 0], p)
-        u1 = _law(model, "L", xs, xs, xf, h, t, [0, 0, 0, 0.9, 0], p)
+        u0 = _law(model, "L", xs, xs, xf, h, t, [0, 0, 0, 0, 0, 0], p)
+        u1 = _law(model, "L", xs, xs, xf, h, t, [0, 0, 0, 0.9, 0, 0], p)
         np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-9)
+
+
+def test_ankle_clamp_leaves_the_graphs_plans_alone(model, graphs):
+    """On the plan's own states the edges keep the design's CoP margin (0.8 of the sole), so the
+    clamp at its default changes nothing on any edge a graph uses."""
+    from runtime.controller import CLAMP
+    g, p, E = graphs, np.array(graphs.params), graphs.edges
+    used = {g.edge_of(name, int(s)) for name in g.graphs for s in E.source} - {-1}
+    assert len(used) > 20
+    for e in sorted(used):
+        xs, xf, h = g.waypoints[E.source[e]], g.waypoints[E.target[e]], float(E.duration[e])
+        mode = g.modes[E.source[e]]
+        for t in np.linspace(0, h, 9):
+            q, v, _ = model.trajectory(xs, xf, h, t)
+            x = np.concatenate([np.ravel(q), np.ravel(v)])
+            u0 = _law(model, mode, x, xs, xf, h, t, [0, 0, 0, 0, 0, 0], p)
+            u1 = _law(model, mode, x, xs, xf, h, t, [0, 0, 0, 0.9, 0, CLAMP], p)
+            np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-7)
+
+
+def test_ankle_clamp_keeps_the_cop_on_the_sole_where_the_plan_itself_tips_the_foot(model, graphs):
+    """From a state far off the graph the plan's own torque tips the foot: the guard (which scales
+    only the feedback) cannot help, the clamp limits the ankle torque to the clamp's fraction of the
+    sole; the other torques are left as they were."""
+    g, p = graphs, np.array(graphs.params)
+    e = g.edge_of("low", g.index("a1"))
+    xf, h = g.waypoints[g.edges.target[e]], 0.12
+    x = g.waypoints[g.edges.source[e]].copy()
+    x[5:] += [1.5, -1.0, 1.0, 0.5, -0.5]
+    bare = _law(model, "L", x, x, xf, h, 0.0, [0, 400, 40, 0.9, 2, 0], p)
+    use_bare, _ = _cop_use(model, "L", x, bare, p)
+    assert abs(use_bare) > 1.0
+    for clamp in (0.85, 0.6):
+        u = _law(model, "L", x, x, xf, h, 0.0, [0, 400, 40, 0.9, 2, clamp], p)
+        use, lam = _cop_use(model, "L", x, u, p)
+        assert lam[1] > 0
+        np.testing.assert_allclose(abs(use), clamp, rtol=0, atol=1e-9)   # at the bound, no further
+        np.testing.assert_allclose(u[:4], bare[:4], rtol=0, atol=1e-9)
 
 
 def _broken_state(graphs):
