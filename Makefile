@@ -33,7 +33,7 @@ demo: graphs
 
 # Robustness sweeps (docs/robustness.md): every variant versus noise, model error and a push.
 sweeps: graphs
-	$(BIN)/python -m runtime.sweep --all --seeds 20 --out out/sweeps
+	$(BIN)/python -m runtime.sweep --all --seeds 100 --out out/sweeps
 
 clean:
 	rm -rf build out

@@ -151,10 +151,12 @@ def _mujoco_rows(repeats: int) -> list:
 def _ours_rows(repeats: int) -> list:
     import runtime
     from runtime.loop import TickLoop
+    from runtime.model import FB_SIZE
     m = runtime.load_model()
+    level1 = np.zeros(FB_SIZE)   # the paper's level 1: every feedback term off
     p, x0 = m.params, np.r_[Q_STANCE, np.zeros(5)]
     loop = TickLoop(m, "L")
-    loop.set_segment(x0, x0, 0.27, np.zeros(5), p, p)   # the paper's level 1 (fb = 0)
+    loop.set_segment(x0, x0, 0.27, level1, p, p)
     loop.reserve(TICKS)
     loop.per["t"][:TICKS] = np.arange(TICKS) * 1e-3
     loop.per["dt"][:TICKS] = 1e-3
@@ -170,7 +172,7 @@ def _ours_rows(repeats: int) -> list:
         from bench import model as bm
         with tempfile.TemporaryDirectory(prefix="gbmpc-bench-") as tmp:
             exe = bm._compile_c_loop(Path(tmp))
-            args = (x0, x0, x0, 0.27, 0.0, 1e-3, 1e-3, np.zeros(5), np.zeros(5), p, p)
+            args = (x0, x0, x0, 0.27, 0.0, 1e-3, 1e-3, np.zeros(5), level1, p, p)
             rows.append({"name": "ours tick_L, pure C",
                          "us_per_step": bm.c_cost_us(exe, m.build_dir, "tick_L", args, iterations=20_000)})
     except Exception as exc:  # noqa: BLE001 - the row is optional

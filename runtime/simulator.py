@@ -506,7 +506,7 @@ def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: 
     robot: both legs off by the same factors) or "apart" (each leg on its own; the draw before this
     choice existed). dt: control tick (s). law: a controller variant (runtime.Controller;
     default DEFAULT_LAW, "level1" is the paper's);
-    controller_options: more keywords for runtime.Controller (omega, cop_clamp). pushes: Push objects.
+    controller_options: more keywords for runtime.Controller (omega, guard, clamp, late, ...). pushes: Push objects.
     Refused with InputError: bad numbers, an unknown model_error_legs, graph or start waypoint.
     """
     from . import graphs as graphs_mod
