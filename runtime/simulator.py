@@ -329,6 +329,10 @@ class Simulator:
         if ph.strides is not None and self.phase_impacts >= ph.strides:
             if not self._next_phase():
                 return False
+        # A rest phase that still steps: caught here too (a robot walking on may never arrive at an
+        # ordinary waypoint by time, only land).
+        if self._unsettled():
+            return False
         seg2 = self.ctrl.land(self.t, self.x, new)
         node = seg2.source
         err = float(np.linalg.norm(self.x - self.g.waypoints[node]))
@@ -351,13 +355,19 @@ class Simulator:
                         return True
             else:
                 self.rest_since = None
-                if self.t - self.phase_start() > ph.settle:
-                    self._fail(self.t, f"phase {self.phase + 1} ({ph.graph}) did not come to rest "
-                                       f"within {ph.settle} s")
+                if self._unsettled():
                     return True
         seg2 = self.ctrl.arrive(self.t, self.x)
         self._note_segment(seg2)
         return False
+
+    def _unsettled(self) -> bool:
+        """True (and a failure) when a rest phase has not come to rest within its settle time."""
+        ph = self.sc.phases[self.phase]
+        if ph.rest is None or self.t - self.phase_start() <= ph.settle:
+            return False
+        self._fail(self.t, f"phase {self.phase + 1} ({ph.graph}) did not come to rest within {ph.settle} s")
+        return True
 
     def phase_start(self) -> float:
         return self.phase_marks[-1][1]

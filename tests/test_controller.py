@@ -90,6 +90,11 @@ def test_input_checks(model, graphs):
         c.step(0.0, np.full(10, np.nan), "L")
     with pytest.raises(ControllerError, match="has not started"):
         c.arrive(0.0, g.waypoints[0])
+    for name in ("guard", "clamp"):
+        with pytest.raises(InputError, match=f"{name} must be a fraction of the sole"):
+            Controller(model, g, **{name: 1.5})
+    assert Controller(model, g, law="level1").fb[5] == 0     # the paper's law: no clamp
+    assert Controller(model, g).fb[5] > 0
 
 
 def test_the_shipped_paper_scenario_file_is_the_default():

@@ -93,6 +93,22 @@ def _broken_state(graphs):
     return x
 
 
+def test_the_clamp_is_what_carries_a_landing_far_off_its_waypoint(model, graphs):
+    """Model error +-3 %, seed 7 (docs/robustness.md): a landing far off its waypoint, no stored
+    continuation, the plan's first tick tips the foot. Without the clamp that is a fall there; with
+    it the run completes and the plant's CoP stays on its sole at every tick."""
+    kw = dict(model_error=0.03, seed=7, model=model, graphs=graphs, law="level2")
+    bare = runtime.simulate(controller_options={"clamp": 0.0}, **kw)
+    assert not bare.success and "beyond the toe" in bare.failure[1]
+    r = runtime.simulate(**kw)
+    assert r.success, r.failure
+    lay = list(graphs.param_layout)
+    w_toe, w_heel = r.params_plant[lay.index("w_toe")], r.params_plant[lay.index("w_heel")]
+    cop = r.u[:, 4] / r.lam[:, 1]
+    assert (r.lam[:, 1] > 0).all() and (cop < w_toe).all() and (cop > -w_heel).all()
+    assert bare.failure[0] < r.t[-1]
+
+
 def test_compiled_region_check_matches_the_edge_check(model, graphs, make_rng):
     """region_<mode> (one C call, levels 2/3 online) gives edge_margins' numbers on its grid."""
     from model.closed_loop import REGION_GRID

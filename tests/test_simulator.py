@@ -320,6 +320,23 @@ def test_scenario_toml(tmp_path, model, graphs):
     assert scm.resolve(None) is PAPER
 
 
+def test_a_rest_phase_that_keeps_walking_is_a_failure_within_its_settle_time(model, graphs):
+    """The high graph never comes to rest: the run fails within one edge after `settle`, whether
+    the next event is an arrival or a landing (a robot that only lands is caught too)."""
+    from runtime.scenario import Scenario
+    sc = Scenario(phases=(Phase("low", strides=2), Phase("high", rest=0.5, settle=0.4)), start="a0")
+    r = runtime.simulate(sc, model=model, graphs=graphs)
+    assert not r.success and "did not come to rest within 0.4 s" in r.failure[1]
+    start = r.phases[1].start
+    assert start + 0.4 < r.failure[0] <= start + 0.4 + max(graphs.edges.duration) + 1e-9
+    assert len(r.events) >= 3
+    # Model error +-10 %, seed 0 (docs/robustness.md): in the last stand phase the braking edge is
+    # infeasible at every step and level 2 continues to a heel strike each time: landings only.
+    r = runtime.simulate(model_error=0.1, seed=0, model=model, graphs=graphs, max_time=30)
+    assert not r.success and "phase 5 (stand) did not come to rest within 6.0 s" in r.failure[1]
+    assert r.failure[0] < r.phases[4].start + 6.0 + 0.6
+
+
 def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, capsys):
     import json
     from runtime import simulate as cli
