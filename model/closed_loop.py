@@ -102,21 +102,22 @@ def _ankle_clamp(u, q, v, p, P, frac, mode):
     fixed), the foot would roll over its edge; limited, the robot follows the plan less closely and
     the next re-check plans from where it is. lambda_y is affine in the ankle torque:
     lambda_y(u4) = la + lb u4, so CoP = u4 / lambda_y(u4) in [-frac w_heel, frac w_toe] is linear."""
-    fwd = _forward(mode)
-    la = fwd(q, v, ca.vertcat(u[:4], 0), p)
-    lb = fwd(q, v, ca.vertcat(u[:4], 1), p) - la
+    lam_y = _lambda_y(mode)
+    la = lam_y(q, v, ca.vertcat(u[:4], 0), p)
+    lb = lam_y(q, v, ca.vertcat(u[:4], 1), p) - la
     ct, ch = frac * P["w_toe"], frac * P["w_heel"]
-    dt, dh = 1 - ct * lb, 1 + ch * lb
-    hi = ca.if_else(dt > 1e-9, ct * la / ca.fmax(dt, 1e-9), ca.inf)
-    lo = ca.if_else(dh > 1e-9, -ch * la / ca.fmax(dh, 1e-9), -ca.inf)
-    ok = ca.logic_and(la > 0, lo <= hi)
+    # u4 <= ct (la + lb u4) and u4 >= -ch (la + lb u4); at either bound lambda_y = la / (1 -+ ...) > 0.
+    den_t, den_h = 1 - ct * lb, 1 + ch * lb
+    hi = ca.if_else(den_t > 1e-9, ct * la / ca.fmax(den_t, 1e-9), ca.inf)
+    lo = ca.if_else(den_h > 1e-9, -ch * la / ca.fmax(den_h, 1e-9), -ca.inf)
+    ok = ca.logic_and(la > 0, lo <= hi)   # else no ankle torque alone keeps the contact: leave it
     return ca.vertcat(u[:4], ca.if_else(ok, ca.fmin(ca.fmax(u[4], lo), hi), u[4]))
 
 
-def _forward(mode):
-    """lambda (x, y) of the stance dynamics for torque u, as a Function."""
+def _lambda_y(mode):
+    """The stance dynamics' normal force lambda_y for torque u, as a Function."""
     q, v, u, p = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("u", 5), ca.SX.sym("p", NP)
-    return ca.Function("lam_" + mode, [q, v, u, p], [stance.forward_reduced(q, v, u, p, mode)[1][1]])
+    return ca.Function("lam_y_" + mode, [q, v, u, p], [stance.forward_reduced(q, v, u, p, mode)[1][1]])
 
 
 def _inverse_dynamics(mode):
