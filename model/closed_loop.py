@@ -93,15 +93,16 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
     u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
     u = ca.if_else(ca.logic_and(late > 1.5, t >= h), u_end, u)
-    return ca.if_else(clamp > 0, _ankle_clamp(u, q_mid, v_mid, p, P, clamp, mode), u)
+    return ca.if_else(clamp > 0, _ankle_clamp(u, q_mid, v_mid, p, clamp, mode), u)
 
 
-def _ankle_clamp(u, q, v, p, P, frac, mode):
+def _ankle_clamp(u, q, v, p, frac, mode):
     """The stance ankle torque limited so that the CoP the model predicts stays within `frac` of the
     heel and toe. Where the plan itself asks for more (a state far off the graph, the other torques
     fixed), the foot would roll over its edge; limited, the robot follows the plan less closely and
     the next re-check plans from where it is. lambda_y is affine in the ankle torque:
     lambda_y(u4) = la + lb u4, so CoP = u4 / lambda_y(u4) in [-frac w_heel, frac w_toe] is linear."""
+    P = fb.param_dict(p)
     lam_y = _lambda_y(mode)
     la = lam_y(q, v, ca.vertcat(u[:4], 0), p)
     lb = lam_y(q, v, ca.vertcat(u[:4], 1), p) - la

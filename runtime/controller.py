@@ -43,6 +43,16 @@ CLAMP = 0.85            # the ankle clamp's (docs/robustness.md: measured over 0
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
 
 
+def _sole_fraction(value, name, default) -> float:
+    """A fraction of the sole in [0, 1] (0: off); None takes the law's default."""
+    if value is None:
+        return float(default)
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not (
+            np.isfinite(value) and 0 <= value <= 1):
+        raise InputError(f"{name} must be a fraction of the sole in [0, 1] (0: off), got {value!r}")
+    return float(value)
+
+
 class ControllerError(RuntimeError):
     """The controller cannot continue: no edge from a waypoint in the active graph."""
 
@@ -91,7 +101,8 @@ class Controller:
 
     def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = DEFAULT_LAW,
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
-                 clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0, replanner_options: Optional[dict] = None):
+                 clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0,
+                 replanner_options: Optional[dict] = None):
         self.model = model
         self.graphs = graphs
         if law not in LAWS:
@@ -110,16 +121,9 @@ class Controller:
             late = "acceleration" if law == "level1" else "torque"
         if late not in LATE:
             raise InputError(f"unknown late-landing rule {late!r}; expected one of {', '.join(LATE)}")
-        if guard is None:
-            guard = 0.0 if law == "level1" else GUARD
-        if not (np.isfinite(guard) and 0 <= guard <= 1):
-            raise InputError(f"guard must be a fraction of the sole in [0, 1] (0: off), got {guard!r}")
-        if clamp is None:
-            clamp = 0.0 if law == "level1" else CLAMP
-        if not (np.isfinite(clamp) and 0 <= clamp <= 1):
-            raise InputError(f"clamp must be a fraction of the sole in [0, 1] (0: off), got {clamp!r}")
-        self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, float(guard), LATE[late],
-                            float(clamp)])
+        guard = _sole_fraction(guard, "guard", 0.0 if law == "level1" else GUARD)
+        clamp = _sole_fraction(clamp, "clamp", 0.0 if law == "level1" else CLAMP)
+        self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, guard, LATE[late], clamp])
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
         # A robot starts standing: "stand" when the file has it, else its first graph.

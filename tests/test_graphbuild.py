@@ -99,25 +99,20 @@ def test_feasibility_catches_planted_violations(built, model):
     assert m[1] < 0 and not fz.satisfied(m, lim).all()
 
 
-def test_config_rejects_bad_values(tmp_path):
+@pytest.mark.parametrize("text, match", [
+    ('[[gait]]\nname = "x"\nstride = 2.0\nperiod = 0.4\nclearance = 0.03\n', "gait 'x'.*stride"),
+    ('[[gait]]\nname = "x"\nstride = 0.2\nperiod = -0.4\nclearance = 0.03\n', "gait 'x'.*period"),
+    ('[[gait]]\nname = "x"\nstride = 0.2\nperiod = 0.4\nclearance = 0.9\n', "gait 'x'.*clearance"),
+    ('n_stepz = 3\n', "n_stepz"),
+    ('[margins]\ncop = 1.5\n', "cop"),
+    ('[robot]\nm_body = -1\n', "m_body"),
+    ('[stand]\nstop_from = "sprint"\n', "stop_from.*sprint"),
+    ('[stand]\nstop_clearance = -0.01\n', "stop_clearance"),
+])
+def test_config_rejects_bad_values(tmp_path, text, match):
     bad = tmp_path / "bad.toml"
-    bad.write_text('[[gait]]\nname = "x"\nstride = 2.0\nperiod = 0.4\nclearance = 0.03\n')
-    with pytest.raises(ConfigError, match="gait 'x'.*stride"):
-        config.load(bad)
-    bad.write_text('[[gait]]\nname = "x"\nstride = 0.2\nperiod = -0.4\nclearance = 0.03\n')
-    with pytest.raises(ConfigError, match="gait 'x'.*period"):
-        config.load(bad)
-    bad.write_text('[[gait]]\nname = "x"\nstride = 0.2\nperiod = 0.4\nclearance = 0.9\n')
-    with pytest.raises(ConfigError, match="gait 'x'.*clearance"):
-        config.load(bad)
-    bad.write_text('n_stepz = 3\n')
-    with pytest.raises(ConfigError, match="n_stepz"):
-        config.load(bad)
-    bad.write_text('[margins]\ncop = 1.5\n')
-    with pytest.raises(ConfigError, match="cop"):
-        config.load(bad)
-    bad.write_text('[robot]\nm_body = -1\n')
-    with pytest.raises(ConfigError, match="m_body"):
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match=match):
         config.load(bad)
 
 
@@ -198,12 +193,5 @@ def test_designed_stop_lifts_the_foot_clear_and_the_stand_graph_takes_it(built, 
     assert r.stop.jstar < direct
 
 
-def test_stop_configuration_is_checked(tmp_path):
-    bad = tmp_path / "bad.toml"
-    bad.write_text('[stand]\nstop_from = "sprint"\n')
-    with pytest.raises(ConfigError, match="stop_from.*sprint"):
-        config.load(bad)
-    bad.write_text('[stand]\nstop_clearance = -0.01\n')
-    with pytest.raises(ConfigError, match="stop_clearance"):
-        config.load(bad)
+def test_stop_can_be_turned_off():
     assert config.load(None, {"stand": {"stop_from": "none"}}).stand.stop_from == "none"
