@@ -102,7 +102,8 @@ class Controller:
     def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = DEFAULT_LAW,
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
                  clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0,
-                 replanner_options: Optional[dict] = None):
+                 replanner_options: Optional[dict] = None, estimate=None, targets=None,
+                 adapt_checks: bool = True):
         self.model = model
         self.graphs = graphs
         if law not in LAWS:
@@ -145,6 +146,19 @@ class Controller:
         if self.level >= 2:
             from .replanning import Replanner
             self.replanner = Replanner(model, graphs, self.params, seed=seed, **(replanner_options or {}))
+        # Online identification (runtime/estimation.py, docs/robustness.md): the law, the checks and the
+        # targets run on the estimate, adopted at waypoints. Default on for levels 2 and 3.
+        from .adaptation import make_estimator
+        self.estimator = make_estimator(model, self.params, graphs.param_layout, estimate,
+                                        default=self.level >= 2)
+        # Target correction: None/False off (the measured default, docs/robustness.md), "swing"/"all".
+        self.correct_targets = targets if targets in ("swing", "all") else None
+        if targets not in (None, False, "swing", "all"):
+            raise InputError(f"targets must be None, False, 'swing' or 'all', got {targets!r}")
+        self._nominal_params = self.params.copy()
+        self.adapt_checks = bool(adapt_checks)
+        if self.correct_targets and params is not None:
+            self.set_params(self.params, force=True)
 
     # ---- graph switching --------------------------------------------------------------------
     def _check_graph(self, name):
@@ -184,6 +198,8 @@ class Controller:
         return self._begin(t, x, node)
 
     def _begin(self, t, x, node) -> Segment:
+        if self.estimator is not None:
+            self.set_params(self.estimator.estimate())
         if self.requested is not None:
             self.active, self.requested = self.requested, None
         e = self.graphs.edge_of(self.active, node)
@@ -285,6 +301,20 @@ class Controller:
             raise ControllerError("the controller has not started; call start() or step()")
         return self.segment
 
+    def set_params(self, params, force: bool = False) -> bool:
+        """Run on another model of the robot from the next segment on: the law, the region checks and
+        (when target correction is on) the impact waypoints' postures (runtime/targets.py). Adopted
+        only when some entry moved by more than ADOPT (relative) from the vector in use, or `force`.
+        True when adopted."""
+        from .adaptation import adopt
+        return adopt(self, np.asarray(params, dtype=np.float64), force)
+
+    def observe(self, t, x, u, mode) -> None:
+        """Measurements for the estimator: rows t (K,), x (K, 10), u (K, 5) applied from t on, mode
+        (a string or (K,)); a no-op without an estimator."""
+        if self.estimator is not None:
+            self.estimator.add(t, x, u, mode)
+
     # ---- one step at a time -----------------------------------------------------------------
     def step(self, t: float, x, mode: str) -> np.ndarray:
         """u_I for the measured state x in stance mode `mode` at time t, for a user's own loop.
@@ -309,7 +339,10 @@ class Controller:
             seg = self.reanchor(t, x)
         if self.check_due(t):
             seg = self.recheck(t, x)
-        return self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
+        u = self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
+        if self.estimator is not None:
+            self.estimator.observe(t, x, u, mode)
+        return u
 
     def anchor_time(self) -> Optional[float]:
         """When the re-planning law stops re-planning in the current segment (None: it does not)."""

@@ -52,6 +52,7 @@ class Replanner:
                  candidates: int = 16, samples: int = 16, batch: int = 8, seed: int = 0):
         self.m, self.g = model, graphs
         self.params = np.asarray(params, dtype=np.float64)
+        self._own_limits = limits is None
         self.limits = limits or default_limits(graphs, self.params)
         self._region = {m: model.function("region_" + m) for m in ("L", "R")}
         self._clr = np.array(self.limits.clearance, dtype=np.float64)
@@ -69,6 +70,14 @@ class Replanner:
         self.durations = np.asarray(graphs.durations, dtype=np.float64)
         self.R = np.asarray(graphs.R, dtype=np.float64)
         self.stats = {"checks": 0, "level2": 0, "level3": 0, "failed": 0}
+
+    def set_params(self, params, waypoints=None) -> None:
+        """Check and rank on another model of the robot (and, given, corrected waypoint states)."""
+        self.params = np.asarray(params, dtype=np.float64)
+        if self._own_limits:
+            self.limits = default_limits(self.g, self.params)
+        if waypoints is not None:
+            self.wp = np.asarray(waypoints, dtype=np.float64)
 
     # ---- checks -----------------------------------------------------------------------------
     def margins(self, mode, x, xf, h) -> np.ndarray:

@@ -86,10 +86,13 @@ class _Log:
 
     def __init__(self):
         self.t, self.x, self.mode, self.u, self.lam, self.mar, self.sx = [], [], [], [], [], [], []
+        self.listener = None   # called with (t, x, u, mode) of every row: the controller's measurements
 
     def add(self, t, x, mode, u, lam, mar, sx):
         """Copies: the arrays may be views of the hot loop's buffers, which the next run overwrites."""
         n = len(t)
+        if self.listener is not None:
+            self.listener(t, x, u, mode)
         self.t.append(np.array(t, float))
         self.x.append(np.array(x, float).reshape(n, 10))
         self.mode.append(np.full(n, mode))
@@ -130,6 +133,8 @@ class Simulator:
         self._segment_loaded = {}
         self.tick = {m: model.function("tick_" + m) for m in "LR"}
         self.log = _Log()
+        if getattr(self.ctrl, "estimator", None) is not None:
+            self.log.listener = self.ctrl.observe
         self.events, self.waypoints, self.segments = [], [], []
         self.phase_marks = []   # (phase index, start time)
         self.failure: Optional[tuple] = None
@@ -220,7 +225,7 @@ class Simulator:
         else:
             w[:] = 0.0
         if self._segment_loaded.get(self.mode) is not seg:
-            loop.set_segment(seg.xs, seg.xf, seg.h, self.ctrl.fb, self.pc, self.pp)
+            loop.set_segment(seg.xs, seg.xf, seg.h, self.ctrl.fb, self.ctrl.params, self.pp)
             self._segment_loaded[self.mode] = seg
         loop.run(self.x, k)
         S, out = loop.S, loop.out
@@ -266,7 +271,7 @@ class Simulator:
         """Illinois root finding of the clearance over the tick's length s in (0, dt], the tick's torque
         held (its hold stays dt)."""
         tick = self.tick[self.mode]
-        args = lambda s: tick(x0, seg.xs, seg.xf, seg.h, tau, s, dt, w, self.ctrl.fb, self.pc, self.pp)
+        args = lambda s: tick(x0, seg.xs, seg.xf, seg.h, tau, s, dt, w, self.ctrl.fb, self.ctrl.params, self.pp)
         a, b = 0.0, dt
         fa = float(args(0.0)[3][4])
         out = args(b)
@@ -425,7 +430,7 @@ class Simulator:
         seg = self.ctrl.segment
         tk = self.tick[self.mode]
         out = tk(self.x, seg.xs, seg.xf, seg.h, self.t - seg.t0, 0.0, self.dt, np.zeros(5), self.ctrl.fb,
-                 self.pc, self.pp)
+                 self.ctrl.params, self.pp)
         if self.log.t and self.log.t[-1][-1] == self.t and np.array_equal(self.log.x[-1][-1], self.x):
             return
         self.log.add([self.t], self.x[None], self.mode, out[1][None], out[2][None], out[3][None], self.sx)
@@ -450,7 +455,7 @@ class Simulator:
         return SimResult(t=t, x=x, mode=mode, u=u, lam=lam, margins=mar, hip=hip, ankles=ankles,
                          kinetic=kin, events=list(self.events), waypoints=list(self.waypoints),
                          segments=list(self.segments), phases=phases, success=success,
-                         failure=self.failure, params_plant=pp.copy(), params_controller=self.pc.copy(),
+                         failure=self.failure, params_plant=pp.copy(), params_controller=np.array(self.ctrl.params, dtype=np.float64),
                          settings=dict(self.settings))
 
     def _phases(self, t, x, mode, u, mar, hip, ankles) -> list:

@@ -1,0 +1,44 @@
+"""The controller on an estimate of the robot: building its estimator and adopting new parameters.
+
+Kept apart from runtime/controller.py (which calls these two functions): the estimator is
+runtime/estimation.py, the target correction runtime/targets.py; docs/robustness.md ("Walking at the
+commanded speed") has what each contributes, measured.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InputError
+
+ADOPT = 0.002   # relative change of some entry before the controller adopts a new estimate
+
+
+def make_estimator(model, params, layout, estimate, default: bool):
+    """None (no estimation), or an Estimator: `estimate` None (the law's default), a bool, an
+    Estimator, or a dict of Estimator keywords."""
+    from .estimation import Estimator
+    if estimate is None:
+        estimate = default
+    if isinstance(estimate, Estimator):
+        return estimate
+    if isinstance(estimate, dict):
+        return Estimator(model, params, layout, **estimate)
+    if isinstance(estimate, bool):
+        return Estimator(model, params, layout) if estimate else None
+    raise InputError(f"estimate must be a bool, an Estimator or a dict of its options, got {estimate!r}")
+
+
+def adopt(ctrl, params, force: bool = False) -> bool:
+    """Give controller `ctrl` parameter vector `params` (module doc of runtime.controller.set_params)."""
+    p = np.asarray(params, dtype=np.float64)
+    if p.shape != ctrl.params.shape or not np.isfinite(p).all() or (p <= 0).any():
+        raise InputError(f"params must be {ctrl.params.size} finite positive numbers")
+    if not force and np.max(np.abs(p - ctrl.params) / np.abs(ctrl._nominal_params)) <= ADOPT:
+        return False
+    ctrl.params = p
+    if ctrl.correct_targets:
+        from .targets import corrected_waypoints
+        ctrl._wp = corrected_waypoints(ctrl.model, ctrl.graphs, p, joints=ctrl.correct_targets)
+    if ctrl.replanner is not None and ctrl.adapt_checks:
+        ctrl.replanner.set_params(p, ctrl._wp)
+    return True
