@@ -42,3 +42,24 @@ def adopt(ctrl, params, force: bool = False) -> bool:
     if ctrl.replanner is not None and ctrl.adapt_checks:
         ctrl.replanner.set_params(p, ctrl._wp)
     return True
+
+
+PATH_DEPTH = 6   # edges of the active graph's path whose targets level 2 may take instead
+
+
+def path_targets(ctrl, graph, node, depth: int = PATH_DEPTH) -> frozenset:
+    """Targets of the first `depth` edges of graph `graph`'s path from waypoint `node` (cached): the
+    alternatives that keep the robot on the way the graph is taking it (back into its cycle)."""
+    key = (graph, int(node))
+    out = ctrl._paths.get(key)
+    if out is None:
+        g, E = ctrl.graphs, ctrl.graphs.edges
+        targets, w = [], int(node)
+        for _ in range(depth):
+            e = g.edge_of(graph, w)
+            if e < 0:
+                break
+            targets.append(int(E.target[e]))
+            w = int(E.dest[e])
+        out = ctrl._paths[key] = frozenset(targets)
+    return out

@@ -103,7 +103,7 @@ class Controller:
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
                  clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0,
                  replanner_options: Optional[dict] = None, estimate=None, targets=None,
-                 adapt_checks: bool = True):
+                 adapt_checks: bool = True, scope: str = "path"):
         self.model = model
         self.graphs = graphs
         if law not in LAWS:
@@ -157,6 +157,10 @@ class Controller:
             raise InputError(f"targets must be None, False, 'swing' or 'all', got {targets!r}")
         self._nominal_params = self.params.copy()
         self.adapt_checks = bool(adapt_checks)
+        if scope not in ("path", "all"):
+            raise InputError(f"scope must be 'path' or 'all', got {scope!r}")
+        self.scope = scope   # level 2's alternatives: on the active graph's path ("path") or any ("all")
+        self._paths = {}
         if self.correct_targets and params is not None:
             self.set_params(self.params, force=True)
 
@@ -210,7 +214,7 @@ class Controller:
         target, h, xf = int(E.target[e]), float(E.duration[e]), self._wp[int(E.target[e])].copy()
         mode = str(self._modes[node])
         if self.replanner is not None:
-            choice = self._search(t, x, mode, xf, h, "")
+            choice = self._search(t, x, mode, xf, h, "", node)
             if choice is not None:
                 e, target, h, xf = -1, choice.target, choice.h, choice.xf
         self.node = node
@@ -241,12 +245,13 @@ class Controller:
         time; when it would leave the region, continue now toward the best feasible alternative."""
         seg = self._need()
         self._next_check = float(t) + CHECK_PERIOD
-        choice = self._search(t, x, seg.mode, seg.xf, seg.t0 + seg.h - t, "-mid")
+        choice = self._search(t, x, seg.mode, seg.xf, seg.t0 + seg.h - t, "-mid", seg.source,
+                              (seg.target, seg.t0 + seg.h - t))
         if choice is None:
             return seg
         return self._set_segment(-1, seg.source, choice.target, seg.mode, choice.h, t, x, choice.xf)
 
-    def _search(self, t, x, mode, xf, h, tag):
+    def _search(self, t, x, mode, xf, h, tag, node=None, no_later=None):
         """Level 2/3: None when the plan from the measured state to xf in h stays in the region, else
         the continuation found (module runtime.replanning), or None when there is none. History
         entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment)."""
@@ -254,7 +259,11 @@ class Controller:
         x = np.asarray(x, dtype=np.float64)
         if rp.feasible(rp.margins(mode, x, xf, h))[0]:
             return None
-        choice = rp.level2(self.active, mode, x)
+        allowed = None
+        if self.scope == "path" and node is not None:
+            from .adaptation import path_targets
+            allowed = path_targets(self, self.active, node)
+        choice = rp.level2(self.active, mode, x, allowed=allowed, no_later=no_later)
         if choice is None and self.level >= 3:
             choice = rp.level3(self.active, mode, x)
         how = "no-alternative" if choice is None else "level%d" % choice.level

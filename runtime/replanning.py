@@ -116,9 +116,17 @@ class Replanner:
         order = np.argsort(cost, kind="stable")
         return tt[order], T[dd[order]], cost[order]
 
-    def level2(self, graph_name, mode, x, skip=None) -> Optional[Choice]:
+    def level2(self, graph_name, mode, x, skip=None, allowed=None, no_later=None) -> Optional[Choice]:
+        """The best feasible of the `candidates` cheapest stored pairs; `allowed`: only these target
+        waypoints (e.g. those on the active graph's path, runtime.adaptation.path_targets);
+        no_later=(target, h): that target only within h (a re-check must not postpone its arrival)."""
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
+        if allowed is not None:
+            keep = np.isin(tt, np.asarray(list(allowed), dtype=np.int64))
+            if no_later is not None:
+                keep &= (tt != no_later[0]) | (hh <= no_later[1] + 1e-9)
+            tt, hh, cc = tt[keep], hh[keep], cc[keep]
         tt, hh, cc = tt[:self.candidates], hh[:self.candidates], cc[:self.candidates]
         checked = 0
         for lo in range(0, tt.size, self.batch):
