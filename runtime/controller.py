@@ -157,8 +157,8 @@ class Controller:
             raise InputError(f"targets must be None, False, 'swing' or 'all', got {targets!r}")
         self._nominal_params = self.params.copy()
         self.adapt_checks = bool(adapt_checks)
-        if scope not in ("path", "all"):
-            raise InputError(f"scope must be 'path' or 'all', got {scope!r}")
+        if scope not in ("path", "prefer", "all"):
+            raise InputError(f"scope must be 'path', 'prefer' or 'all', got {scope!r}")
         self.scope = scope   # level 2's alternatives: on the active graph's path ("path") or any ("all")
         self._paths = {}
         if self.correct_targets and params is not None:
@@ -260,10 +260,12 @@ class Controller:
         if rp.feasible(rp.margins(mode, x, xf, h))[0]:
             return None
         allowed = None
-        if self.scope == "path" and node is not None:
+        if self.scope in ("path", "prefer") and node is not None:
             from .adaptation import path_targets
             allowed = path_targets(self, self.active, node)
         choice = rp.level2(self.active, mode, x, allowed=allowed, no_later=no_later)
+        if choice is None and allowed is not None and self.scope == "prefer":
+            choice = rp.level2(self.active, mode, x)
         if choice is None and self.level >= 3:
             choice = rp.level3(self.active, mode, x)
         how = "no-alternative" if choice is None else "level%d" % choice.level

@@ -24,6 +24,9 @@ import numpy as np
 from . import feasibility as fz
 
 
+CLEARANCE_TOL = 0.001  # m (docs/robustness.md: measured)
+
+
 @dataclass(frozen=True)
 class Choice:
     """A continuation: target waypoint index (its stored role: impact or not), state, duration."""
@@ -49,9 +52,13 @@ class Replanner:
     """Level-2/3 search for one graph file and one controller model (params)."""
 
     def __init__(self, model, graphs, params, limits: Optional[fz.Limits] = None,
-                 candidates: int = 16, samples: int = 16, batch: int = 8, seed: int = 0):
+                 candidates: int = 16, samples: int = 16, batch: int = 8, seed: int = 0,
+                 clearance_tol: float = CLEARANCE_TOL):
         self.m, self.g = model, graphs
         self.params = np.asarray(params, dtype=np.float64)
+        if isinstance(clearance_tol, bool) or not (np.isfinite(clearance_tol) and clearance_tol >= 0):
+            raise ValueError(f"clearance_tol must be a length >= 0 (m), got {clearance_tol!r}")
+        self.clearance_tol = float(clearance_tol)   # m: a predicted dip of the swing ankle this deep passes
         self._own_limits = limits is None
         self.limits = limits or default_limits(graphs, self.params)
         self._region = {m: model.function("region_" + m) for m in ("L", "R")}
@@ -92,7 +99,9 @@ class Replanner:
                             clearance=self._clr, p=self.params)[0]
 
     def feasible(self, margins) -> np.ndarray:
-        return fz.satisfied(margins, self.limits)
+        m = np.array(np.atleast_2d(margins), dtype=np.float64)
+        m[:, 0] += self.clearance_tol
+        return fz.satisfied(m, self.limits)
 
     def _impact_ok(self, mode, xf) -> bool:
         ok, _ = fz.impact_ok(self.m, "LR" if mode == "L" else "RL", xf[:5], xf[5:], self.params)

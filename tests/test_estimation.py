@@ -1,0 +1,102 @@
+"""Online identification (runtime/estimation.py) and its use by the controller (runtime/adaptation.py),
+and the target correction (runtime/targets.py)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import runtime
+from runtime.estimation import Estimator
+from runtime.errors import InputError
+from runtime.targets import corrected_waypoints, ground_gap
+
+
+@pytest.fixture(scope="module")
+def wrong(model):
+    """A plant with known wrong parameters: every mass and length off by 3-8 %, the legs apart."""
+    return model.make_params(m_body=21.6, l_body=0.47, m_thigh_l=10.5, m_thigh_r=9.4, m_shank_l=9.6,
+                             m_shank_r=10.8, l_thigh_l=0.42, l_thigh_r=0.39, l_shank_l=0.385, l_shank_r=0.41)
+
+
+@pytest.fixture(scope="module")
+def open_loop_run(model, graphs, wrong):
+    """Measurements of that plant under the nominal controller (no estimation in the loop)."""
+    return runtime.simulate(model=model, graphs=graphs, plant_params=wrong, scenario=runtime.Scenario(
+        "short", "a0", (runtime.Phase("stand", rest=0.54), runtime.Phase("low", strides=4))),
+        controller_options={"estimate": False})
+
+
+def _rel(p, ref, est):
+    return np.abs(p[est.idx] - ref[est.idx]) / ref[est.idx]
+
+
+def test_converges_to_the_plants_parameters(model, graphs, wrong, open_loop_run):
+    r = open_loop_run
+    assert r.success
+    est = Estimator(model, graphs.params)
+    # Fed as a robot would feed it: rows in time order, in pieces.
+    for a in range(0, len(r.t), 97):
+        est.add(r.t[a:a + 97], r.x[a:a + 97], r.u[a:a + 97], r.mode[a:a + 97])
+    p = est.estimate()
+    assert _rel(graphs.params, wrong, est).max() > 0.03        # the nominal model is far off
+    assert _rel(p, wrong, est).max() < 0.005                  # the estimate within 0.5 %
+    assert np.array_equal(p[~np.isin(np.arange(p.size), est.idx)],
+                          graphs.params[~np.isin(np.arange(p.size), est.idx)])   # sole and g nominal
+    assert est.residual_rms() < 0.05
+
+
+def test_per_tick_observations_give_the_same_estimate(model, graphs, wrong, open_loop_run):
+    r = open_loop_run
+    k = np.searchsorted(r.t, 2.0)
+    a, b = Estimator(model, graphs.params), Estimator(model, graphs.params)
+    a.add(r.t[:k], r.x[:k], r.u[:k], r.mode[:k])
+    for i in range(k):
+        b.observe(r.t[i], r.x[i], r.u[i], r.mode[i])
+    assert np.allclose(a.estimate(), b.estimate(), rtol=1e-3)
+
+
+def test_the_closed_loop_runs_on_the_estimate(model, graphs, wrong):
+    r = runtime.simulate(model=model, graphs=graphs, plant_params=wrong)
+    assert r.success
+    est_idx = Estimator(model, graphs.params)
+    assert _rel(r.params_controller, wrong, est_idx).max() < 0.01
+
+
+def test_a_nominal_plant_keeps_the_nominal_model(model, graphs):
+    r = runtime.simulate(model=model, graphs=graphs)
+    assert np.array_equal(r.params_controller, graphs.params)
+    speeds = [p.steady_speed for p in r.phases if p.steady_speed is not None]
+    assert np.allclose(speeds, [0.5, 0.8, 0.5], atol=5e-5)
+
+
+def test_bad_input(model, graphs):
+    for kw in ({"prior": 0}, {"prior": float("nan")}, {"every": 0}, {"window": 0}, {"refresh": -1},
+               {"chunk": 1.5}, {"params": np.zeros(3)}):
+        with pytest.raises(InputError):
+            Estimator(model, **kw)
+    with pytest.raises(InputError):
+        runtime.Controller(model, graphs, estimate="yes")
+    with pytest.raises(InputError):
+        runtime.Controller(model, graphs, scope="nowhere")
+    with pytest.raises(InputError):
+        runtime.Controller(model, graphs, targets="some")
+
+
+@pytest.mark.parametrize("joints", ["all", "swing"])
+def test_corrected_targets_are_double_support_postures(model, graphs, wrong, joints):
+    imp = np.flatnonzero(np.asarray(graphs.after_impact) >= 0)
+    modes = np.asarray(graphs.modes)[imp]
+    before = ground_gap(model, graphs.waypoints[imp, :5], modes, wrong)
+    assert np.abs(before).max() > 1e-3                         # off the ground for these lengths
+    wp = corrected_waypoints(model, graphs, wrong, joints=joints)
+    assert np.abs(ground_gap(model, wp[imp, :5], modes, wrong)).max() < 1e-9
+    ordinary = np.setdiff1d(np.arange(graphs.n_waypoints), imp)
+    assert np.array_equal(wp[ordinary], graphs.waypoints[ordinary])
+    assert np.array_equal(wp[:, 5:], graphs.waypoints[:, 5:])   # velocities as stored
+    assert np.abs(wp[imp, :5] - graphs.waypoints[imp, :5]).max() < 0.05
+    if joints == "swing":   # the body and the stance leg as stored
+        for i, k in enumerate(imp):
+            st = [0, 1, 3] if modes[i] == "L" else [0, 2, 4]
+            assert np.array_equal(wp[k, st], graphs.waypoints[k, st])
+    same = corrected_waypoints(model, graphs, graphs.params)
+    assert np.abs(same - graphs.waypoints).max() < 1e-12
