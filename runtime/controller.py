@@ -267,7 +267,7 @@ class Controller:
         if choice is None and allowed is not None and self.scope == "prefer":
             choice = rp.level2(self.active, mode, x)
         if choice is None and self.level >= 3:
-            choice = rp.level3(self.active, mode, x)
+            choice = rp.level3(self.active, mode, x, allowed=allowed)
         how = "no-alternative" if choice is None else "level%d" % choice.level
         self.history.append((float(t), -1 if choice is None else choice.target, how + tag))
         return choice

@@ -31,7 +31,7 @@ from .errors import InputError
 
 PRIOR = 0.2         # relative standard deviation of the prior around the nominal parameters
 EVERY = 2           # use every EVERY-th tick's sample
-CHUNK = 8           # samples linearized per batch call
+CHUNK = 4           # samples linearized per batch call
 FD_STEP = 1e-6      # relative finite-difference step for the Jacobian in the lengths
 DT_MIN, DT_MAX = 2e-4, 0.011   # s: a pair of measurements this far apart forms a sample
 SCALE = 2.0         # N m: residual scale (the information is J^T J / SCALE^2)
@@ -83,6 +83,8 @@ class Estimator:
         self._Hi = np.zeros((W, n, n))
         self._bi = np.zeros((W, n))
         self._sqi = np.zeros(W)
+        self._H = np.zeros((n, n))   # running sums of the stored samples' contributions
+        self._b = np.zeros(n)
         self._n = 0           # samples stored (<= W)
         self._head = 0        # next slot to write
         self._rr = 0          # next stored sample to re-linearize (round robin)
@@ -99,8 +101,7 @@ class Estimator:
         return p
 
     def information(self):
-        n = self._n
-        return self.H0 + self._Hi[:n].sum(0), self._bi[:n].sum(0)
+        return self.H0 + self._H, self._b.copy()
 
     def estimate(self) -> np.ndarray:
         """Process what is pending and solve: the parameter vector (nominal sole and gravity)."""
@@ -120,7 +121,24 @@ class Estimator:
     # ---- measurements ---------------------------------------------------------------------------
     def observe(self, t: float, x, u, mode: str) -> None:
         """One measurement: time, state [q; v], the torque applied from t on, the stance mode."""
-        self.add(np.array([t], float), np.asarray(x, float)[None], np.asarray(u, float)[None], mode)
+        x = np.array(x, dtype=np.float64)
+        u = np.array(u, dtype=np.float64)
+        last, self._last = self._last, (float(t), x, u, mode)
+        if last is None or last[3] != mode:
+            return
+        dt = float(t) - last[0]
+        if not (DT_MIN < dt < DT_MAX) or not (np.isfinite(x).all() and np.isfinite(last[1]).all()
+                                                and np.isfinite(last[2]).all()):
+            return
+        self._count += 1
+        if (self._count - 1) % self.every:
+            return
+        x0 = last[1]
+        self._pend.append(((0.5 * (x0[:5] + x[:5]))[None], (0.5 * (x0[5:] + x[5:]))[None],
+                           ((x[5:] - x0[5:]) / dt)[None], last[2][None],
+                           np.array([1 if mode == "R" else 0], np.int8)))
+        if len(self._pend) >= self.chunk:
+            self.flush()
 
     def add(self, t, x, u, mode) -> None:
         """Rows of measurements in time order: t (K,), x (K, 10), u (K, 5) applied from t[k] on, mode
@@ -173,12 +191,11 @@ class Estimator:
         self._head = int((self._head + S) % W)
         self._n = min(self._n + S, W)
         self.n_samples += S
-        # Round robin over the stored samples (those not just written).
-        nre = min(self.refresh * S, max(self._n - len(slots), 0))
-        old = np.setdiff1d(np.arange(self._n), slots)
-        re = old[(self._rr + np.arange(nre)) % old.size] if nre else np.array([], int)
-        self._rr = int((self._rr + nre) % max(old.size, 1))
-        self._linearize(np.concatenate([slots, re]).astype(int))
+        # Round robin over the stored samples (a slot just written may come again: harmless).
+        nre = min(self.refresh * len(slots), self._n)
+        re = (self._rr + np.arange(nre)) % self._n
+        self._rr = int((self._rr + nre) % self._n)
+        self._linearize(np.unique(np.concatenate([slots, re]).astype(int)))
 
     def _linearize(self, slots) -> None:
         n = self.idx.size
@@ -201,8 +218,11 @@ class Estimator:
             J = np.where(good[:, None, None], J, 0.0)
             r0 = np.where(good[:, None], r0, 0.0)
             # Linear model r(theta) = r0 + J (theta - theta0), in information form per sample.
-            self._Hi[sl] = np.einsum("ski,skj->sij", J, J)
-            self._bi[sl] = np.einsum("ski,sk->si", J, np.einsum("skj,j->sk", J, self.theta) - r0)
+            Hn = np.matmul(J.transpose(0, 2, 1), J)
+            bn = np.matmul(J.transpose(0, 2, 1), (J @ self.theta - r0)[:, :, None])[:, :, 0]
+            self._H += Hn.sum(0) - self._Hi[sl].sum(0)
+            self._b += bn.sum(0) - self._bi[sl].sum(0)
+            self._Hi[sl], self._bi[sl] = Hn, bn
             self._sqi[sl] = (r0**2).sum(1) * self.scale**2
 
 

@@ -156,11 +156,14 @@ class Replanner:
 
     # ---- level 3 ----------------------------------------------------------------------------
     def level3(self, graph_name, mode, x, n_best: int = 4, sigma_q: float = 0.05,
-               sigma_v: float = 0.3, sigma_h: float = 0.2) -> Optional[Choice]:
-        """Sample near the n_best stored pairs (level-2 ranking) until one is feasible or the sample
-        budget is spent."""
+               sigma_v: float = 0.3, sigma_h: float = 0.2, allowed=None) -> Optional[Choice]:
+        """Sample near the n_best stored pairs (level-2 ranking; `allowed`: of these targets only)
+        until one is feasible or the sample budget is spent."""
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
+        if allowed is not None:
+            keep = np.isin(tt, np.asarray(list(allowed), dtype=np.int64))
+            tt, hh, cc = tt[keep], hh[keep], cc[keep]
         tt, hh = tt[:n_best], hh[:n_best]
         checked = 0
         while checked < self.samples:
