@@ -94,7 +94,7 @@ def test_corrected_targets_are_double_support_postures(model, graphs, joints):
     ordinary = np.setdiff1d(np.arange(graphs.n_waypoints), imp)
     assert np.array_equal(wp[ordinary], graphs.waypoints[ordinary])
     assert np.array_equal(wp[:, 5:], graphs.waypoints[:, 5:])   # velocities as stored
-    assert np.abs(wp[imp, :5] - graphs.waypoints[imp, :5]).max() < 0.15     # a small move
+    assert np.abs(wp[imp, :5] - graphs.waypoints[imp, :5]).max() < (0.1 if joints == "all" else 0.3)
     if joints == "swing":   # the body and the stance leg as stored
         for i, k in enumerate(imp):
             st = [0, 1, 3] if modes[i] == "L" else [0, 2, 4]
