@@ -33,16 +33,18 @@ def adopt(ctrl, params, force: bool = False) -> bool:
     p = np.asarray(params, dtype=np.float64)
     if p.shape != ctrl.params.shape or not np.isfinite(p).all() or (p <= 0).any():
         raise InputError(f"params must be {ctrl.params.size} finite positive numbers")
-    if not force and np.max(np.abs(p - ctrl.params) / np.abs(ctrl._nominal_params)) <= ADOPT:
+    ref = ctrl.estimate_params if ctrl.estimate_params is not None else ctrl.params
+    if not force and np.max(np.abs(p - ref) / np.abs(ctrl._nominal_params)) <= ADOPT:
         return False
-    ctrl.params = p
+    ctrl.estimate_params = p
+    if ctrl.adapt_law:
+        ctrl.params = p
     if ctrl.correct_targets:
         from .targets import corrected_waypoints
         ctrl._wp = corrected_waypoints(ctrl.model, ctrl.graphs, p, joints=ctrl.correct_targets)
     if ctrl.replanner is not None and ctrl.adapt_checks:
         ctrl.replanner.set_params(p, ctrl._wp)
     return True
-
 
 PATH_DEPTH = 6   # edges of the active graph's path whose targets level 2 may take instead
 

@@ -40,6 +40,7 @@ CHECK_PERIOD = 0.02     # s: levels 2 and 3 re-check the segment from the measur
 CHECK_TAIL = 0.03       # s: and not in a segment's last instants (a short horizon's plan is no test)
 GUARD = 0.9             # the contact guard's usable fraction of the sole (model/closed_loop.py)
 CLAMP = 0.85            # the ankle clamp's (docs/robustness.md: measured over 0.8..1.0)
+FALLBACK = 1.6   # scope "path": CoP use of a kept plan above which level 2 leaves the path (measured)
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
 
 
@@ -103,7 +104,8 @@ class Controller:
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
                  clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0,
                  replanner_options: Optional[dict] = None, estimate=None, targets=None,
-                 adapt_checks: bool = True, scope: str = "path"):
+                 adapt_checks: bool = True, adapt_law: bool = True, scope: str = "path",
+                 fallback: float = FALLBACK):
         self.model = model
         self.graphs = graphs
         if law not in LAWS:
@@ -157,10 +159,15 @@ class Controller:
             raise InputError(f"targets must be None, False, 'swing' or 'all', got {targets!r}")
         self._nominal_params = self.params.copy()
         self.adapt_checks = bool(adapt_checks)
+        self.adapt_law = bool(adapt_law)
+        self.estimate_params = None   # the estimate last adopted (None: none yet)
         if scope not in ("path", "prefer", "all"):
             raise InputError(f"scope must be 'path', 'prefer' or 'all', got {scope!r}")
         self.scope = scope   # level 2's alternatives: on the active graph's path ("path") or any ("all")
         self._paths = {}
+        if isinstance(fallback, bool) or not (isinstance(fallback, (int, float)) and fallback > 0):
+            raise InputError(f"fallback must be a CoP use > 0 (inf: never), got {fallback!r}")
+        self.fallback = float(fallback)   # scope "path": above this CoP use any alternative will do
         if self.correct_targets and params is not None:
             self.set_params(self.params, force=True)
 
@@ -257,15 +264,17 @@ class Controller:
         entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment)."""
         rp = self.replanner
         x = np.asarray(x, dtype=np.float64)
-        if rp.feasible(rp.margins(mode, x, xf, h))[0]:
+        mg = rp.margins(mode, x, xf, h)
+        if rp.feasible(mg)[0]:
             return None
         allowed = None
         if self.scope in ("path", "prefer") and node is not None:
             from .adaptation import path_targets
             allowed = path_targets(self, self.active, node)
         choice = rp.level2(self.active, mode, x, allowed=allowed, no_later=no_later)
-        if choice is None and allowed is not None and self.scope == "prefer":
-            choice = rp.level2(self.active, mode, x)
+        if choice is None and allowed is not None and (
+                self.scope == "prefer" or float(mg[0, 2]) > self.fallback):
+            choice = rp.level2(self.active, mode, x)   # off the path: the kept plan would tip the foot
         if choice is None and self.level >= 3:
             choice = rp.level3(self.active, mode, x, allowed=allowed)
         how = "no-alternative" if choice is None else "level%d" % choice.level
