@@ -29,11 +29,11 @@ bench: graphs
 
 # The main job: the paper's scenario nominal, under noise and under model error; figures in out/.
 demo: graphs
-	$(BIN)/python -m runtime.simulate --demo --out out
+	$(BIN)/python -m runtime simulate --demo --out out
 
 # Robustness sweeps (docs/robustness.md): every variant versus noise, model error and a push.
 sweeps: graphs
-	$(BIN)/python -m runtime.sweep --all --seeds 100 --out out/sweeps
+	$(BIN)/python -m runtime sweep --all --seeds 100 --out out/sweeps
 
 clean:
 	rm -rf build out

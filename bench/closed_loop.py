@@ -4,7 +4,7 @@ controller's per-tick cost from Python for every variant.
 Rows, each beside a named alternative measured in the same run:
 - real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz with level1 and the
   default law, and at 500 Hz;
-- per tick: the chained C loop (runtime.loop, one C call per segment) against one Python call per tick
+- per tick: the chained C loop (runtime.sim.loop, one C call per segment) against one Python call per tick
   of the same compiled tick_L, and against MuJoCo's mj_step (bench.mujoco_biped) when installed;
 - Controller.step per variant over its own nominal run (median, 99th percentile, max) beside the raw
   compiled law, the same law evaluated by CasADi, and the level-2/3 pieces (one region check, one
@@ -19,8 +19,8 @@ from typing import TextIO
 import numpy as np
 
 import runtime
-from runtime.loop import TickLoop
-from runtime.replanning import Replanner
+from runtime.sim.loop import TickLoop
+from runtime.core.replanning import Replanner
 
 TRIALS = 15
 
@@ -52,7 +52,7 @@ def _tick_costs(m, g, output):
     n = 190
     loop = TickLoop(m, "L")
     fb = runtime.Controller(m, g).fb   # the default variant's feedback selector
-    loop.set_segment(x0, xf, 0.19, fb, p, p)
+    loop.set_segment(xs=x0, xf=xf, h=0.19, fb=fb, pc=p, pp=p)
     loop.reserve(n)
     loop.per["t"][:n] = np.arange(n) * 1e-3
     loop.per["dt"][:n] = 1e-3
@@ -68,7 +68,7 @@ def _tick_costs(m, g, output):
     pyloop, _ = _median(python_loop, trials=51)
     c_us, py_us = chained / n * 1e6, pyloop / n * 1e6
     print(f"  one tick (RK4, 1 ms, law inside), median over {n}-tick edges:", file=output)
-    print(f"    chained in C (runtime.loop)      {c_us:7.2f} us   1.0x", file=output)
+    print(f"    chained in C (runtime.sim.loop)      {c_us:7.2f} us   1.0x", file=output)
     print(f"    one Python call per tick         {py_us:7.2f} us   {py_us / c_us:4.1f}x", file=output)
     try:
         from bench import mujoco_biped
@@ -88,14 +88,14 @@ def _tick_costs(m, g, output):
 def _controller_costs(m, g, output):
     """Per tick of the paper's scenario, each variant: Controller.step fed the states of that variant's
     own nominal run, so its waypoints, landings and level-2/3 checks come where they do in a run."""
-    from runtime.controller import LAWS
+    from runtime.core.controller import LAWS
     print("  controller per tick from Python (us), the paper's scenario: median / 99th percentile / max",
           file=output)
     x = np.array(g.waypoints[g.index("a1")])
     for law in LAWS:
         r = runtime.simulate(model=m, graphs=g, law=law)
         c = runtime.Controller(m, g, law=law, hold=1e-3)
-        c.start(0.0, r.x[0], "L", r.segments[0][2])
+        c.start(0.0, r.x[0], "L", r.segments[0].source)
         switches = {p.start: p.graph for p in r.phases[1:]}
         ts = np.empty(len(r.t))
         for k in range(len(r.t)):

@@ -18,7 +18,7 @@ from typing import TextIO
 import numpy as np
 
 import runtime
-from runtime import manifest as mf
+from contract import manifest as mf
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent

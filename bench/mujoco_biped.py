@@ -2,7 +2,7 @@
 
 Ours: `run_L` (32 ticks per call, RK4 over each 1 ms tick with the level-1 control law inside), cost
 per tick = call time / 32; and `tick_L` in pure C (bench/c_loop.c) when a C compiler is available.
-MuJoCo: the MODEL.md biped as MJCF (`mjcf()` below), standing on its left foot, `mj_step` with RK4
+MuJoCo: the biped of docs/conventions.md as MJCF (`mjcf()` below), standing on its left foot, `mj_step` with RK4
 and with the default Euler, both at 1 ms; timed both as one C loop (`mj_step(m, d, nstep)`) and as
 one Python call per step. Ratios are MuJoCo per step over ours per tick.
 
@@ -27,7 +27,7 @@ from typing import TextIO
 
 import numpy as np
 
-Q_STANCE = (0.0, 0.309121196, 0.439652459, -0.468041576, -0.723087919)  # MODEL.md posture q
+Q_STANCE = (0.0, 0.309121196, 0.439652459, -0.468041576, -0.723087919)  # the posture q of docs/conventions.md
 HIP_HEIGHT = 0.776  # hip above the stance (left) ankle; the right ankle is then 3 cm up
 M_FOOT, I_FOOT = 1e-3, 7.5e-6  # MuJoCo needs a mass: 1e-3 kg, m*0.3^2/12 for the 0.3 m sole
 R_SOLE = 0.01  # sole capsule radius; its axis lies R_SOLE above the ankle: the sole is at ankle height
@@ -77,7 +77,7 @@ def _actuator(joint: str, gain) -> str:
 
 def mjcf(integrator: str = "RK4", timestep: float = 1e-3, gains=GAINS, armature: float = ARMATURE) -> str:
     """The biped in MuJoCo's x-z plane (z up). Every hinge turns about -y, so positive angles are
-    counter-clockwise in MODEL.md's x-y view and the MODEL.md q are MuJoCo joint angles. Keyframe 0:
+    counter-clockwise in the x-y view of docs/conventions.md and its q are MuJoCo joint angles. Keyframe 0:
     the posture, left sole flat on the ground under the hip at 0.776 m, right foot flat 3 cm up.
     gains None: plain motors (constant torque: the robot then collapses within ~0.5 s)."""
     tb, hl, hr, kl, kr = Q_STANCE
@@ -150,13 +150,13 @@ def _mujoco_rows(repeats: int) -> list:
 
 def _ours_rows(repeats: int) -> list:
     import runtime
-    from runtime.loop import TickLoop
-    from runtime.model import FB_SIZE
+    from runtime.sim.loop import TickLoop
+    from contract.layouts import Feedback
     m = runtime.load_model()
-    level1 = np.zeros(FB_SIZE)   # the paper's level 1: every feedback term off
+    level1 = np.array(Feedback().vector())   # the paper's level 1: every feedback term off
     p, x0 = m.params, np.r_[Q_STANCE, np.zeros(5)]
     loop = TickLoop(m, "L")
-    loop.set_segment(x0, x0, 0.27, level1, p, p)
+    loop.set_segment(xs=x0, xf=x0, h=0.27, fb=level1, pc=p, pp=p)
     loop.reserve(TICKS)
     loop.per["t"][:TICKS] = np.arange(TICKS) * 1e-3
     loop.per["dt"][:TICKS] = 1e-3

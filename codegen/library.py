@@ -17,9 +17,10 @@ from typing import Optional, TextIO
 
 import casadi as ca
 
+from contract import layouts
 from model import functions as model_functions
 from model.params import LAYOUT, Params
-from runtime import manifest as mf
+from contract import manifest as mf
 
 from . import compiler
 from .errors import CodegenError
@@ -60,6 +61,22 @@ def describe(functions) -> list[dict]:
         "inputs": [{"name": f.name_in(i), "shape": _shape(f.sparsity_in(i))} for i in range(f.n_in())],
         "outputs": [{"name": f.name_out(i), "shape": _shape(f.sparsity_out(i))} for i in range(f.n_out())],
     } for f in functions]
+
+
+def check_signatures(functions, n_p: int) -> None:
+    """Every generated function has exactly the inputs and outputs the contract defines
+    (contract.layouts.signatures), by name, order and shape; the runtime reads them by those names."""
+    want = layouts.signatures(n_p)
+    have = {e["name"]: (tuple((i["name"], tuple(i["shape"])) for i in e["inputs"]),
+                        tuple((o["name"], tuple(o["shape"])) for o in e["outputs"])) for e in describe(functions)}
+    missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
+    if missing or extra:
+        raise CodegenError(f"model.functions and contract.layouts.signatures disagree: missing {missing}, "
+                           f"not in the contract {extra}")
+    for name, sig in want.items():
+        if have[name] != sig:
+            raise CodegenError(f"function {name!r} has inputs/outputs {have[name]}; the contract "
+                               f"(contract/layouts.py) defines {sig}")
 
 
 def expected_hash(solver: str, cc_cmd: list[str]) -> tuple[str, str]:
@@ -126,6 +143,7 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
     try:
         t1 = time.perf_counter()
         functions = model_functions.build(solver)
+        check_signatures(functions, len(LAYOUT))
         c_file = generate(functions, tmp)
         t2 = time.perf_counter()
         tmp_lib = tmp / mf.LIBRARY_NAME
@@ -145,6 +163,7 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
             "casadi_real": "double",
             "param_layout": list(LAYOUT),
             "param_defaults": list(Params().vector()),
+            "layouts": layouts.manifest(),
             "functions": describe(functions),
             "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         }

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tomllib
 from pathlib import Path
 
 from . import build, config
@@ -16,7 +17,6 @@ def _override(text):
     key, sep, value = text.partition("=")
     if not sep:
         raise argparse.ArgumentTypeError(f"override {text!r} must look like key=value, e.g. n_steps=50")
-    import tomllib
     try:
         return key.strip(), tomllib.loads(f"v = {value}")["v"]
     except tomllib.TOMLDecodeError:

@@ -281,14 +281,22 @@ def write(path, model, cfg, r: BuildResult):
     )
 
 
+def _worst(margins) -> dict:
+    """The worst of each edge-margin column over the rows (smallest of the lower bounds, largest of
+    the upper), by name."""
+    M = fz.M
+    return dict(clearance_min=float(margins[:, M.clearance_min].min()),
+                lambda_y_min=float(margins[:, M.lambda_y_min].min()),
+                cop_use_max=float(margins[:, M.cop_use_max].max()),
+                friction_max=float(margins[:, M.friction_max].max()))
+
+
 def gait_table(r: BuildResult):
     rows = []
     for g in r.gaits:
         rows.append(dict(gait=g.name, stride=g.stride, period=g.T, T1=g.T1, speed=g.speed,
                          jstar=g.jstar, jstar_per_m=g.jstar / g.stride, torque_cost=g.torque_cost,
-                         clearance_min=float(g.margins[:, 0].min()), lambda_y_min=float(g.margins[:, 1].min()),
-                         cop_use_max=float(g.margins[:, 2].max()), friction_max=float(g.margins[:, 3].max()),
-                         simplex_spread=g.simplex_spread, evaluations=g.evaluations))
+                         **_worst(g.margins), simplex_spread=g.simplex_spread, evaluations=g.evaluations))
     return rows
 
 
@@ -299,8 +307,7 @@ def stop_row(r: BuildResult):
     st = r.stop
     name = r.waypoints.names[-1]
     return dict(waypoint=name, gait=st.gait, h1=st.h1, h2=st.h2, jstar=st.jstar,
-                clearance_above_profile=float(st.margins[:, 0].min()), lambda_y_min=float(st.margins[:, 1].min()),
-                cop_use_max=float(st.margins[:, 2].max()), friction_max=float(st.margins[:, 3].max()),
+                **{("clearance_above_profile" if k == "clearance_min" else k): v for k, v in _worst(st.margins).items()},
                 evaluations=st.evaluations)
 
 

@@ -7,15 +7,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from dataclasses import dataclass, field
+import tomllib
 from pathlib import Path
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
-
+from contract.layouts import DESIGN
 from model.errors import ParamError
 from model.params import Params
 
@@ -59,10 +55,10 @@ class Stand:
 class Margins:
     """Safety margins kept by every designed gait and every edge."""
 
-    lambda_y: float = 0.2    # smallest lambda_y as a fraction of body weight
-    cop: float = 0.8         # usable fraction of the heel and toe lengths
-    friction: float = 0.8    # largest |lambda_x| / lambda_y
-    clearance: float = 0.0   # m, swing-ankle height kept inside an edge (runtime/feasibility.py's profile)
+    lambda_y: float = DESIGN.lambda_y    # smallest lambda_y as a fraction of body weight (0.2)
+    cop: float = DESIGN.cop              # usable fraction of the heel and toe lengths (0.8)
+    friction: float = DESIGN.friction    # largest |lambda_x| / lambda_y (0.8)
+    clearance: float = 0.0   # m, swing-ankle height kept inside an edge (runtime/core/feasibility.py's profile)
     clearance_ramp: float = 0.1  # s, the profile's quadratic ramp from an end on the ground
     lift_off: float = 1e-3   # m/s, smallest approach and lift-off speeds at a designed heel strike
     impulse: float = 1e-3    # N s, smallest vertical impulse at a designed heel strike

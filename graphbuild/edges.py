@@ -1,4 +1,4 @@
-"""Waypoint set X, transition times T and the edge candidates E over X x X x T (METHOD.md 3-4).
+"""Waypoint set X, transition times T and the edge candidates E over X x X x T (docs/graph-method.md, 'Waypoints' and 'Edges').
 
 A waypoint's mode is the stance mode in which edges leave or reach it. Impact waypoints (x_c, x_f)
 are reached in the mode before the impact and are never edge sources: the state jumps at no time

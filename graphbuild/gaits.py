@@ -1,4 +1,4 @@
-"""Steady gaits by Nelder-Mead (paper section 3.3, METHOD.md section 3).
+"""Steady gaits by Nelder-Mead (paper section 3.3, docs/graph-method.md, 'Waypoints').
 
 One step of period T in mode L: x_a -(T1)-> x_b -(T-T1)-> x_c, impact LR; the other step is its
 mirror. Postures q_b, q_c are fixed from the gait's numbers (postures.py); v_b, v_c and T1 are
@@ -141,10 +141,12 @@ def _explain_failure(model, params, limits, s_grid, qb, qc, T, z, what):
     ok, imp = fz.impact_ok(model, "LR", qc, vc, params)
     problems = []
     for seg, m in zip(("a->b", "b->c"), mg):
-        for nm, val, lim, bad in (("clearance above its profile", m[0], 0.0, m[0] <= 0),
-                                  ("lambda_y", m[1], limits.lambda_y_min, m[1] < limits.lambda_y_min),
-                                  ("CoP use", m[2], limits.cop_fraction, m[2] > limits.cop_fraction),
-                                  ("friction ratio", m[3], limits.friction_max, m[3] > limits.friction_max)):
+        c, lam, cop, fr = (m[getattr(fz.M, n)] for n in ("clearance_min", "lambda_y_min", "cop_use_max",
+                                                            "friction_max"))
+        for nm, val, lim, bad in (("clearance above its profile", c, 0.0, c <= 0),
+                                  ("lambda_y", lam, limits.lambda_y_min, lam < limits.lambda_y_min),
+                                  ("CoP use", cop, limits.cop_fraction, cop > limits.cop_fraction),
+                                  ("friction ratio", fr, limits.friction_max, fr > limits.friction_max)):
             if bad:
                 problems.append(f"{seg}: {nm} {val:.4g} beyond the limit {lim:.4g}")
     if not ok:

@@ -16,21 +16,18 @@ from typing import Mapping, Optional, Sequence
 import h5py
 import numpy as np
 
-from runtime.graphs import (CHECKSUM_ATTR, FORMAT, N_INPUT, N_STATE, ROOT_ATTRS, SCHEMA_VERSION,
+from contract.graphfile import (CHECKSUM_ATTR, FORMAT, N_INPUT, N_STATE, ROOT_ATTRS, SCHEMA_VERSION,
                             GraphFileError, content_digest, load_graphs, read_tree)
 
 from .errors import GraphBuildError
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib
+import tomllib
 
 __all__ = ["write", "UNITS"]
 
 # Units and meaning of each item, stored as JSON text in the root attribute "units".
 UNITS = {
-    "waypoints/state": "x = [q; v]: q (5) rad, v (5) rad/s, conventions of MODEL.md",
+    "waypoints/state": "x = [q; v]: q (5) rad, v (5) rad/s, conventions of docs/conventions.md",
     "durations": "s",
     "edges/duration": "index into /durations",
     "edges/jstar": "(N m)^2 s, optimal inter-waypoint cost J*",
@@ -211,7 +208,7 @@ def write(path, *, waypoints, names: Sequence[str], gaits: Sequence[str], modes:
     ``edges``: source, target, duration (index into durations), jstar, travel, margins (E, k), and
     margin_names (here or as the argument). ``graphs``: name -> {gamma, n_steps, successor, value} (a
     mapping or an object with those attributes). ``extra``: further root attributes. ``created``
-    defaults to now (ISO 8601 UTC). The written file is read back with ``runtime.graphs.load_graphs``
+    defaults to now (ISO 8601 UTC). The written file is read back with ``contract.graphfile.load_graphs``
     before it replaces ``path``; any inconsistency raises GraphBuildError and leaves no file behind.
     """
     path = Path(path)

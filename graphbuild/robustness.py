@@ -2,7 +2,7 @@
 
 Level 1 re-plans an edge's cubic from the state measured at its source waypoint. For an edge, error
 size e and K seeded random directions d (unit vectors in the scaled state space: q in rad, v times
-V_SCALE s), the plan from x_s + e d to x_f in h is checked like any edge (runtime.feasibility, the
+V_SCALE s), the plan from x_s + e d to x_f in h is checked like any edge (runtime.core.feasibility, the
 build's limits). An edge absorbs e when all K plans are feasible; `absorbed` is the largest size of
 the ladder absorbed together with every smaller one (0: not even the smallest).
 

@@ -4,8 +4,8 @@ The controller holds its torque over a tick (zero-order hold, as a sampled contr
 plant's stance dynamics are integrated over the tick with classical RK4. The controller and the plant
 have their own parameter vectors, so the same code runs the nominal robot and a robot with model error.
 
-Control laws, selected by fb = [replan, kp, kd, cop, late, clamp] so one compiled function serves every
-variant:
+Control laws, selected by the feedback options fb (contract/layouts.py Feedback: replan, kp, kd, guard,
+late, clamp) so one compiled function serves every variant:
   replan = 0, kp = kd = 0: level 1 of the paper (section 3.4): the cubic from the measured state at the
                segment's start xs to the target xf in h, tracked by inverse dynamics on the measured
                state x. Past h (a landing that comes late) u_hat holds its final value a + b h and the
@@ -16,14 +16,14 @@ variant:
                same arrival time h, while more than `replan` seconds are left. In the last `replan`
                seconds the law tracks the segment's plan from xs: the runtime re-anchors xs to the state
                measured at h - replan (a re-planned cubic over a vanishing horizon has gains ~ 1/(h-t)^2).
-  cop > 0:     contact guard: the feedback (what tracking or re-planning adds to the plan's own
+  guard > 0:   contact guard: the feedback (what tracking or re-planning adds to the plan's own
                acceleration) is scaled down, as little as needed, so that the contact the controller's
                model predicts keeps the CoP within that fraction of the heel and toe, lambda_y above
-               GUARD_LAMBDA of the weight and the friction ratio under GUARD_FRICTION. Scaling in u_hat
+               GUARD.lambda_y of the weight and the friction ratio under GUARD.friction. Scaling in u_hat
                (not clamping the ankle torque alone) keeps torques and predicted contact consistent.
-  late:        past h of a late landing: 0 holds the plan's final acceleration (above); 1 zeroes the
-               stance ankle torque (the CoP stays at the ankle while the robot falls onto the swing
-               foot); 2 holds the plan's final torque (measured best: the contact it made at h changes
+  late:        past h of a late landing (LateRule): ACCELERATION holds the plan's final acceleration
+               (above); FREE_ANKLE zeroes the stance ankle torque (the CoP stays at the ankle while the
+               robot falls onto the swing foot); TORQUE holds the plan's final torque (measured best: the contact it made at h changes
                little over the few ms a late foot needs, docs/robustness.md).
   clamp > 0:   ankle clamp, last: the stance ankle torque limited so that the predicted CoP stays within
                that fraction of the heel and toe (_ankle_clamp), where the guard cannot help: the plan
@@ -34,14 +34,21 @@ from __future__ import annotations
 
 import casadi as ca
 
+from contract.layouts import (EDGE_MARGINS, FEEDBACK, GUARD, REGION_GRID, STANCE_MARGINS, TICK_INPUTS,
+                              TICK_OUTPUTS, LateRule)
+
 from . import floating as fb
 from . import stance, waypoint
 from .params import LAYOUT
 
 NP = len(LAYOUT)
-GUARD_LAMBDA = 0.05    # the contact guard keeps lambda_y above this fraction of body weight
-GUARD_FRICTION = 0.9   # and the friction ratio below this
-TICK_OUTPUTS = ("x_next", "u", "lam", "margins", "clearance_next", "hip_height_next")
+
+
+def _is_rule(late, rule: LateRule):
+    """late (a float input) selects `rule`: the rules are integers, so +-0.5 around each."""
+    if rule == max(LateRule):
+        return late > rule - 0.5
+    return ca.logic_and(late > rule - 0.5, late < rule + 0.5)
 
 
 def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
@@ -53,7 +60,8 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     there from the measured one with the planned acceleration. The hold then delivers the planned
     acceleration on average over the tick to second order.
     """
-    replan, kp, kd, cop, late, clamp = (feedback[i] for i in range(6))
+    F = FEEDBACK.unpack(feedback)
+    replan, kp, kd, cop, late, clamp = (F[n] for n in ("replan", "kp", "kd", "guard", "late", "clamp"))
     half = hold / 2
     re = ca.logic_and(replan > 0, h - t > replan)
     horizon = ca.if_else(re, h - t, 1.0)   # 1.0: any positive value where the branch is unused
@@ -77,22 +85,22 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     du, dl = u1 - u0, lam1 - lam0
     P = fb.param_dict(p)
     weight = (P["m_body"] + P["m_thigh_l"] + P["m_thigh_r"] + P["m_shank_l"] + P["m_shank_r"]) * P["g"]
-    conds = [(lam0[1] - GUARD_LAMBDA * weight, dl[1]),
+    conds = [(lam0[1] - GUARD.lambda_y * weight, dl[1]),
              (cop * P["w_toe"] * lam0[1] - u0[4], cop * P["w_toe"] * dl[1] - du[4]),
              (u0[4] + cop * P["w_heel"] * lam0[1], du[4] + cop * P["w_heel"] * dl[1]),
-             (GUARD_FRICTION * lam0[1] - lam0[0], GUARD_FRICTION * dl[1] - dl[0]),
-             (GUARD_FRICTION * lam0[1] + lam0[0], GUARD_FRICTION * dl[1] + dl[0])]
+             (GUARD.friction * lam0[1] - lam0[0], GUARD.friction * dl[1] - dl[0]),
+             (GUARD.friction * lam0[1] + lam0[0], GUARD.friction * dl[1] + dl[0])]
     alpha = 1
     for a, b in conds:
         alpha = ca.fmin(alpha, ca.if_else(b < -1e-12, ca.fmax(-a / ca.fmin(b, -1e-12), 0), 1))
     u = ca.if_else(cop > 0, u0 + alpha * du, u1)
-    ankle = ca.if_else(ca.logic_and(ca.logic_and(late > 0.5, late < 1.5), t >= h), 0, u[4])
+    ankle = ca.if_else(ca.logic_and(_is_rule(late, LateRule.FREE_ANKLE), t >= h), 0, u[4])
     u = ca.vertcat(u[:4], ankle)
     # Torque hold: past h, the plan's own torque at its end (at xf with u_hat(h)): the contact it made
     # there changes little over the few ms a late foot needs.
     _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
     u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
-    u = ca.if_else(ca.logic_and(late > 1.5, t >= h), u_end, u)
+    u = ca.if_else(ca.logic_and(_is_rule(late, LateRule.TORQUE), t >= h), u_end, u)
     return ca.if_else(clamp > 0, _ankle_clamp(u, q_mid, v_mid, p, clamp, mode), u)
 
 
@@ -148,7 +156,7 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
     (swing ankle above the stance ankle) and hip height (above the stance ankle) at its end.
     """
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
-    h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", 6)
+    h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", len(FEEDBACK))
     hold, w = ca.SX.sym("hold"), ca.SX.sym("w", 5)
     pc, pp = ca.SX.sym("pc", NP), ca.SX.sym("pp", NP)
     u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode)
@@ -169,18 +177,21 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
     cop = u[4] / lam[1]
     k = fb.LEG[mode]
     ft0 = fb.feet(x[:5], pp)
-    margins = ca.vertcat(lam[1], cop, P["w_toe"] - cop, cop + P["w_heel"], ft0[1 - k, 1] - ft0[k, 1],
-                         ca.fabs(lam[0]) / lam[1])
+    margins = ca.vertcat(*(dict(lambda_y=lam[1], cop=cop, toe_margin=P["w_toe"] - cop,
+                                heel_margin=cop + P["w_heel"], clearance=ft0[1 - k, 1] - ft0[k, 1],
+                                friction_ratio=ca.fabs(lam[0]) / lam[1])[n] for n in STANCE_MARGINS))
     ft1 = fb.feet(x_next[:5], pp)
-    outs = [x_next, u, lam, margins, ft1[1 - k, 1] - ft1[k, 1], -ft1[k, 1]]
-    return ca.Function("tick_" + mode, [x, xs, xf, h, t, dt, hold, w, fbk, pc, pp], ca.cse(outs),
-                       ["x", "xs", "xf", "h", "t", "dt", "hold", "w", "fb", "pc", "pp"], list(TICK_OUTPUTS))
+    outs = dict(x_next=x_next, u=u, lam=lam, margins=margins, clearance_next=ft1[1 - k, 1] - ft1[k, 1],
+                hip_height_next=-ft1[k, 1])
+    ins = dict(x=x, xs=xs, xf=xf, h=h, t=t, dt=dt, hold=hold, w=w, fb=fbk, pc=pc, pp=pp)
+    return ca.Function("tick_" + mode, [ins[n] for n in TICK_INPUTS], ca.cse([outs[n] for n in TICK_OUTPUTS]),
+                       list(TICK_INPUTS), list(TICK_OUTPUTS))
 
 
 def law(mode: str) -> ca.Function:
     """law_<mode>(x, xs, xf, h, t, hold, fb, p) -> u: the control law alone (Controller.step)."""
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
-    h, t, hold, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("fb", 6)
+    h, t, hold, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("fb", len(FEEDBACK))
     p = ca.SX.sym("p", NP)
     u = control_law(x, xs, xf, h, t, hold, fbk, p, mode)
     return ca.Function("law_" + mode, [x, xs, xf, h, t, hold, fbk, p], ca.cse([u]),
@@ -201,12 +212,9 @@ def push(mode: str, solver: str = "ldl") -> ca.Function:
                        ["q", "v", "impulse", "p"], ["v_plus", "ground_impulse"])
 
 
-REGION_GRID = 12   # interior points of the online region check (plus both ends)
-
-
 def region(mode: str) -> ca.Function:
     """region_<mode>(xs, xf, h, clearance, p) -> margins: the online region check of levels 2 and 3 in
-    one call, the same margins as runtime.feasibility.edge_margins on its grid of REGION_GRID interior
+    one call, the same margins as runtime.core.feasibility.edge_margins on its grid of REGION_GRID interior
     points and both ends (clearance = [profile height, ramp]: the swing ankle's required height)."""
     xs, xf, h = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h")
     clr, p = ca.SX.sym("clearance", 2), ca.SX.sym("p", NP)
@@ -237,7 +245,8 @@ def region(mode: str) -> ca.Function:
             tg = ca.fmin(t0, t1)
             ramp = ca.if_else(clr[1] > 0, ca.fmin(1, (tg / ca.if_else(clr[1] > 0, clr[1], 1)) ** 2), 1)
             clearance = ca.fmin(clearance, c - clr[0] * ramp)
-    out = ca.vertcat(clearance, lam_min, cop_max, fric_max)
+    out = ca.vertcat(*(dict(clearance_min=clearance, lambda_y_min=lam_min, cop_use_max=cop_max,
+                            friction_max=fric_max)[n] for n in EDGE_MARGINS))
     return ca.Function("region_" + mode, [xs, xf, h, clr, p], ca.cse([out]),
                        ["xs", "xf", "h", "clearance", "p"], ["margins"])
 

@@ -1,4 +1,4 @@
-"""Floating-base Lagrangian of the planar biped (MODEL.md conventions), in CasADi SX.
+"""Floating-base Lagrangian of the planar biped (docs/conventions.md), in CasADi SX.
 
 q_hat = [x_hip, y_hip, theta_body, hip_l, hip_r, knee_l, knee_r]. The equations of motion are
     M_hat(q) dv_hat/dt = bias(q, v) + J_hat_I(q)^T lambda + N_hat_I u_I,
@@ -93,7 +93,7 @@ def full_jacobian(q, p, mode):
 
 
 def input_map(mode):
-    """N_hat_I (7, 5): generalized forces on q_hat of u_I (MODEL.md 'Inputs').
+    """N_hat_I (7, 5): generalized forces on q_hat of u_I (docs/conventions.md, 'Inputs').
 
     Each torque's virtual work is tau times the relative rate of the two links it joins; the
     stance ankle works on the stance shank's absolute rate (the foot is fixed).

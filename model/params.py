@@ -9,13 +9,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-import sys
+import tomllib
 from pathlib import Path
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 from .errors import ParamError
 
@@ -39,7 +34,7 @@ PAIRED = {
 
 @dataclasses.dataclass(frozen=True)
 class Params:
-    """Paper Table 1 (MODEL.md) as defaults. Masses in kg, lengths in m, g in m/s^2."""
+    """Paper Table 1 (docs/conventions.md) as defaults. Masses in kg, lengths in m, g in m/s^2."""
 
     m_body: float = 20.0
     l_body: float = 0.50

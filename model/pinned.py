@@ -41,7 +41,7 @@ def _chain(q, p, stance):
 
 
 def dynamics(q, v, u, p, stance):
-    """(dv/dt, lambda) of the pinned chain under u_I (MODEL.md order)."""
+    """(dv/dt, lambda) of the pinned chain under u_I (docs/conventions.md order)."""
     bodies, _, _, P = _chain(q, p, stance)
     T = 0
     V = 0

@@ -90,7 +90,7 @@ def F_only(q, p, mode, solver="ldl"):
 
 
 def inverse_dynamics(q, v, uhat, p, mode):
-    """u_I and lambda with F_I u_I + G_I = uhat; no matrix inverse (MODEL.md 'Time ...').
+    """u_I and lambda with F_I u_I + G_I = uhat; no matrix inverse (docs/method.md, 'Inverse dynamics').
 
     The stance constraint fixes the hip acceleration, the x/y rows of the Lagrangian give lambda
     (J_hat = [I2, J], N_hat has zero x/y rows), and N_I is unit triangular in the joint rows.

@@ -1,4 +1,4 @@
-"""Closed-form inter-waypoint control (paper eqs. 10-14, METHOD.md section 2).
+"""Closed-form inter-waypoint control (paper eqs. 10-14, docs/method.md, 'Inter-waypoint control').
 
 Between xs = [qs; vs] and xf = [qf; vf] in time h the double integrator dv/dt = u_hat follows a
 cubic Hermite curve, u_hat*(t) = a + b t. The cost J* uses F_I and G_I frozen at the midpoint
@@ -34,7 +34,7 @@ def trajectory(xs, xf, h, t):
 
 
 def jstar(xs, xf, h, R, p, mode):
-    """J*(xs, xf, h) = h e'Re + h^2 e'Rb + h^3/3 b'Rb in u_I space (METHOD.md eq. 14)."""
+    """J*(xs, xf, h) = h e'Re + h^2 e'Rb + h^3/3 b'Rb in u_I space (docs/method.md, eq. 14)."""
     qm = (xs[:5] + xf[:5]) / 2
     vm = (xs[5:] + xf[5:]) / 2
     a, b = coefficients(xs, xf, h)

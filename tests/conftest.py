@@ -26,7 +26,7 @@ def pinned():
 
 @pytest.fixture(scope="session")
 def p_default():
-    """The default (MODEL.md table) parameter vector, in LAYOUT order, as a float array."""
+    """The default (docs/conventions.md table) parameter vector, in LAYOUT order, as a float array."""
     return np.array(Params().vector(), dtype=float)
 
 

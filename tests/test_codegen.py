@@ -18,7 +18,8 @@ from codegen.library import default_build_dir
 from model import functions as mfn
 from model.params import LAYOUT, Params
 from runtime import load_model
-from runtime import manifest as mf
+from contract import manifest as mf
+from contract.layouts import Feedback, LateRule
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -78,8 +79,9 @@ def random_inputs(f, rng, p):
         elif name == "w":
             x = rng.uniform(-0.02, 0.02, n)
         elif name == "fb":
-            x = [rng.choice([0.0, 0.05]), rng.choice([0.0, 400.0]), rng.choice([0.0, 40.0]),
-                 rng.choice([0.0, 0.9]), rng.choice([0.0, 1.0, 2.0]), rng.choice([0.0, 0.85])]
+            x = Feedback(replan=rng.choice([0.0, 0.05]), kp=rng.choice([0.0, 400.0]), kd=rng.choice([0.0, 40.0]),
+                         guard=rng.choice([0.0, 0.9]), late=LateRule(rng.choice(list(LateRule))),
+                         clamp=rng.choice([0.0, 0.85])).vector()
         elif name == "clearance":
             x = [rng.choice([0.0, 0.005]), rng.choice([0.0, 0.1])]
         elif name == "impulse":

@@ -9,7 +9,9 @@ import pytest
 
 import runtime
 from runtime import Controller, ControllerError, InputError
-from runtime import scenario as scm
+from contract.layouts import FEEDBACK, LateRule
+from runtime.core.controller import CLAMP
+from runtime.sim import scenario as scm
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -86,15 +88,26 @@ def test_input_checks(model, graphs):
         c.start(0.0, g.waypoints[g.index("a1")], "R", "a1")
     with pytest.raises(InputError, match="mode must be"):
         c.step(0.0, g.waypoints[0], "X")
-    with pytest.raises(InputError, match="10 finite numbers"):
-        c.step(0.0, np.full(10, np.nan), "L")
+    with pytest.raises(InputError, match=r"x must be finite; entries \[3\] are \[nan\]"):
+        c.step(0.0, np.where(np.arange(10) == 3, np.nan, g.waypoints[0]), "L")
+    with pytest.raises(InputError, match="10 numbers"):
+        c.step(0.0, np.zeros(9), "L")
+    for bad_t in (float("nan"), float("inf"), "0.1"):
+        with pytest.raises(InputError, match="t must be a finite number"):
+            c.step(bad_t, g.waypoints[0], "L")
     with pytest.raises(ControllerError, match="has not started"):
         c.arrive(0.0, g.waypoints[0])
+    c.step(0.5, g.waypoints[0], "L")
+    with pytest.raises(InputError, match="earlier than the previous step"):
+        c.step(0.4, g.waypoints[0], "L")
     for name in ("guard", "clamp"):
         with pytest.raises(InputError, match=f"{name} must be a fraction of the sole"):
             Controller(model, g, **{name: 1.5})
-    assert Controller(model, g, law="level1").fb[5] == 0     # the paper's law: no clamp
-    assert Controller(model, g).fb[5] > 0
+    paper, default = Controller(model, g, law="level1"), Controller(model, g)
+    assert paper.feedback.clamp == 0 and default.feedback.clamp > 0     # the paper's law: no clamp
+    # The compiled selector carries each option at its layout's entry, by name.
+    assert default.fb[FEEDBACK.clamp] == default.feedback.clamp == CLAMP
+    assert default.fb[FEEDBACK.late] == LateRule.TORQUE and paper.fb[FEEDBACK.late] == LateRule.ACCELERATION
 
 
 def test_the_shipped_paper_scenario_file_is_the_default():

@@ -13,8 +13,8 @@ import pytest
 
 from graphbuild import dp, graphfile
 from graphbuild.errors import GraphBuildError
-from runtime import graphs as rg
-from runtime.graphs import GraphFileError, load_graphs
+from contract import graphfile as rg
+from contract.graphfile import GraphFileError, load_graphs
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -345,18 +345,44 @@ def test_model_check(good_file, contents):
 
 # ------------------------------------------------------------------------------------------------------
 
-def test_runtime_graphs_imports_only_numpy_h5py_and_stdlib():
-    tree = ast.parse((REPO / "runtime" / "graphs.py").read_text())
-    roots = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            roots |= {a.name.split(".")[0] for a in node.names}
-        elif isinstance(node, ast.ImportFrom):
-            roots.add("." if node.level else node.module.split(".")[0])
-    allowed = set(sys.stdlib_module_names) | {"numpy", "h5py", "__future__", ".", "runtime"}
-    assert roots <= allowed, roots - allowed
-    code = ("import sys, runtime.graphs; "
-            "bad = [m for m in ('casadi', 'model', 'codegen', 'graphbuild') if m in sys.modules]; "
+def test_contract_imports_only_numpy_h5py_and_stdlib():
+    """The graph-file format and the manifest are shared by the offline stage and the runtime: they
+    depend on neither (nor on casadi)."""
+    allowed = set(sys.stdlib_module_names) | {"numpy", "h5py", "__future__", ".", "contract"}
+    for f in sorted((REPO / "contract").glob("*.py")):
+        roots = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                roots |= {a.name.split(".")[0] for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                roots.add("." if node.level else node.module.split(".")[0])
+        assert roots <= allowed, (f.name, roots - allowed)
+    code = ("import sys, contract.graphfile, contract.manifest, contract.layouts; "
+            "bad = [m for m in ('casadi', 'model', 'codegen', 'graphbuild', 'runtime') if m in sys.modules]; "
             "print(bad); sys.exit(1 if bad else 0)")
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+def test_the_layers_import_only_what_they_need():
+    """`import runtime` loads neither the simulator nor matplotlib, the control core loads no simulator,
+    and the graph build loads the compiled-model loader but not the controller."""
+    cases = {
+        "import runtime; runtime.load_model; runtime.load_graphs":
+            ("casadi", "matplotlib", "runtime.sim", "runtime.analysis", "runtime.core.controller"),
+        "import runtime; runtime.Controller":
+            ("casadi", "matplotlib", "runtime.sim", "runtime.analysis"),
+        "import runtime; runtime.simulate": ("casadi", "matplotlib", "runtime.analysis"),
+        "import graphbuild.build": ("runtime.core.controller", "runtime.sim", "matplotlib"),
+    }
+    for code, banned in cases.items():
+        probe = (f"import sys, warnings; warnings.simplefilter('error'); {code}; "
+                 f"bad = [m for m in {banned!r} if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
+        done = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True)
+        assert done.returncode == 0, (code, done.stdout + done.stderr)
+
+
+def test_python_m_runtime_runs_without_a_warning():
+    done = subprocess.run([sys.executable, "-W", "error", "-m", "runtime", "--help"], cwd=REPO,
+                          capture_output=True, text=True)
+    assert done.returncode == 0 and "simulate" in done.stdout and not done.stderr, done.stdout + done.stderr

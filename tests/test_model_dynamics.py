@@ -51,7 +51,7 @@ def bounded(rhs, limit=100_000):
 
 def torque_power(v, u, mode):
     """Power of u_I: each joint torque times its relative rate; the stance ankle on the stance
-    shank's absolute rate (MODEL.md 'Inputs')."""
+    shank's absolute rate (docs/conventions.md, 'Inputs')."""
     ih, ik = STANCE_JOINTS[mode]
     return (u[0] * v[1] + u[1] * v[2] + u[2] * v[3] + u[3] * v[4]
             + u[4] * (v[0] + v[ih] + v[ik]))

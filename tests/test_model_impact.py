@@ -1,6 +1,6 @@
 """Impact map, impact margins and the kinematic functions, against independent numpy kinematics.
 
-Every link is a uniform rod (MODEL.md). The numpy kinematics here are written from MODEL.md alone
+Every link is a uniform rod (docs/conventions.md). The numpy kinematics here are written from docs/conventions.md alone
 (no import of model/ internals): positions, velocities, momenta and kinetic energy of the 5 rods.
 The impact checks are impulse-momentum laws, one per degree of freedom of the floating base:
 linear momentum changes by the impulse; angular momentum about the new stance ankle is unchanged;
@@ -155,7 +155,7 @@ def test_feet_and_feet_velocity_match_numpy_kinematics(fns, make_rng):
         assert ft.shape == (2, 2) and fv.shape == (2, 2)
         assert_rel(ft, np.vstack([pts["ankle_L"][0], pts["ankle_R"][0]]), 1e-12, "feet")
         assert_rel(fv, np.vstack([pts["ankle_L"][1], pts["ankle_R"][1]]), 1e-12, "feet_velocity")
-        # MODEL.md: theta = 0 everywhere is the upright robot, ankles straight below the hip.
+        # docs/conventions.md: theta = 0 everywhere is the upright robot, ankles straight below the hip.
     (ft0,) = ev(fns["feet"], np.zeros(5), Params().vector())
     assert_rel(ft0, [[0, -0.8], [0, -0.8]], 1e-14)
 

@@ -1,4 +1,4 @@
-"""Physical parameters: MODEL.md defaults, TOML loading and its refusals, the vector layout."""
+"""Physical parameters: the defaults of docs/conventions.md, TOML loading and its refusals, the vector layout."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,7 +9,7 @@ import pytest
 from model import LAYOUT, ParamError, Params
 from model.params import mirror_vector
 
-# MODEL.md "Bodies" table (paper Table 1).
+# The parameter table of docs/conventions.md (paper Table 1).
 TABLE = {
     "m_body": 20.0, "l_body": 0.50,
     "m_thigh_l": 10.0, "m_thigh_r": 10.0, "l_thigh_l": 0.40, "l_thigh_r": 0.40,

@@ -1,4 +1,4 @@
-"""Closed-form inter-waypoint control (METHOD.md section 2) against its definition.
+"""Closed-form inter-waypoint control (docs/method.md, 'Inter-waypoint control') against its definition.
 
 q*, v*, u_hat* form a double-integrator trajectory between the boundary states; J* is the integral
 of |u_I|_R^2 with the inverse dynamics frozen at the midpoint state (u_I = A u_hat + c, A and c taken

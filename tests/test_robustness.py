@@ -2,17 +2,21 @@
 cases, the re-planning law's last instants, the offline absorbed-error margins, sweep counting, Dask."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import runtime
-from runtime import feasibility as fz
-from runtime.replanning import Replanner
-from runtime.sweep import sweep
+from contract.layouts import GROUND_FORCE, TORQUES, Feedback, LateRule
+from runtime import FailureKind
+from runtime.core import feasibility as fz
+from runtime.core.replanning import Replanner
+from runtime.analysis.sweep import sweep
 
 
-def _law(model, mode, x, xs, xf, h, t, fb, p):
-    return model.function("law_" + mode)(x, xs, xf, h, t, 0.0, np.asarray(fb, float), p)
+def _law(model, mode, x, xs, xf, h, t, fb: Feedback, p):
+    return model.function("law_" + mode)(x, xs, xf, h, t, 0.0, np.asarray(fb.vector()), p)
 
 
 def _cop_use(model, mode, x, u, p):
@@ -30,10 +34,10 @@ def test_contact_guard_keeps_the_predicted_cop_on_the_sole(model, graphs):
     xs, xf, h = g.waypoints[g.edges.source[e]], g.waypoints[g.edges.target[e]], g.edges.duration[e]
     x = xs.copy()
     x[5] += 1.5   # body pitch rate off by 1.5 rad/s
-    fb = [0.0, 400.0, 40.0, 0.0, 0.0, 0.0]
+    fb = Feedback(kp=400.0, kd=40.0)
     use_free, _ = _cop_use(model, "L", x, _law(model, "L", x, xs, xf, h, 0.0, fb, p), p)
     assert abs(use_free) > 1.0   # the unguarded law would tip the foot
-    fb[3] = 0.8
+    fb = dataclasses.replace(fb, guard=0.8)
     use, lam = _cop_use(model, "L", x, _law(model, "L", x, xs, xf, h, 0.0, fb, p), p)
     assert abs(use) <= 0.8 + 1e-9 and lam[1] > 0
 
@@ -43,15 +47,15 @@ def test_guard_leaves_a_feasible_plan_alone(model, graphs):
     e = g.edge_of("high", g.index("a2"))
     xs, xf, h = g.waypoints[g.edges.source[e]], g.waypoints[g.edges.target[e]], g.edges.duration[e]
     for t in (0.0, 0.3 * h, 0.9 * h):
-        u0 = _law(model, "L", xs, xs, xf, h, t, [0, 0, 0, 0, 0, 0], p)
-        u1 = _law(model, "L", xs, xs, xf, h, t, [0, 0, 0, 0.9, 0, 0], p)
+        u0 = _law(model, "L", xs, xs, xf, h, t, Feedback(), p)
+        u1 = _law(model, "L", xs, xs, xf, h, t, Feedback(guard=0.9), p)
         np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-9)
 
 
 def test_ankle_clamp_leaves_the_graphs_plans_alone(model, graphs):
     """On the plan's own states the edges keep the design's CoP margin (0.8 of the sole), so the
     clamp at its default changes nothing on any edge a graph uses."""
-    from runtime.controller import CLAMP
+    from runtime.core.controller import CLAMP
     g, p, E = graphs, np.array(graphs.params), graphs.edges
     used = {g.edge_of(name, int(s)) for name in g.graphs for s in E.source} - {-1}
     assert len(used) > 20
@@ -61,8 +65,8 @@ def test_ankle_clamp_leaves_the_graphs_plans_alone(model, graphs):
         for t in np.linspace(0, h, 9):
             q, v, _ = model.trajectory(xs, xf, h, t)
             x = np.concatenate([np.ravel(q), np.ravel(v)])
-            u0 = _law(model, mode, x, xs, xf, h, t, [0, 0, 0, 0, 0, 0], p)
-            u1 = _law(model, mode, x, xs, xf, h, t, [0, 0, 0, 0.9, 0, CLAMP], p)
+            u0 = _law(model, mode, x, xs, xf, h, t, Feedback(), p)
+            u1 = _law(model, mode, x, xs, xf, h, t, Feedback(guard=0.9, clamp=CLAMP), p)
             np.testing.assert_allclose(u1, u0, rtol=0, atol=1e-7)
 
 
@@ -75,11 +79,11 @@ def test_ankle_clamp_keeps_the_cop_on_the_sole_where_the_plan_itself_tips_the_fo
     xf, h = g.waypoints[g.edges.target[e]], 0.12
     x = g.waypoints[g.edges.source[e]].copy()
     x[5:] += [1.5, -1.0, 1.0, 0.5, -0.5]
-    bare = _law(model, "L", x, x, xf, h, 0.0, [0, 400, 40, 0.9, 2, 0], p)
+    bare = _law(model, "L", x, x, xf, h, 0.0, Feedback(kp=400, kd=40, guard=0.9, late=LateRule.TORQUE), p)
     use_bare, _ = _cop_use(model, "L", x, bare, p)
     assert abs(use_bare) > 1.0
     for clamp in (0.85, 0.6):
-        u = _law(model, "L", x, x, xf, h, 0.0, [0, 400, 40, 0.9, 2, clamp], p)
+        u = _law(model, "L", x, x, xf, h, 0.0, Feedback(kp=400, kd=40, guard=0.9, late=LateRule.TORQUE, clamp=clamp), p)
         use, lam = _cop_use(model, "L", x, u, p)
         assert lam[1] > 0
         np.testing.assert_allclose(abs(use), clamp, rtol=0, atol=1e-9)   # at the bound, no further
@@ -99,14 +103,14 @@ def test_the_clamp_is_what_carries_a_landing_far_off_its_waypoint(model, graphs)
     it the run completes and the plant's CoP stays on its sole at every tick."""
     kw = dict(model_error=0.03, seed=7, model=model, graphs=graphs, law="level2")
     bare = runtime.simulate(controller_options={"clamp": 0.0}, **kw)
-    assert not bare.success and "beyond the toe" in bare.failure[1]
+    assert not bare.success and bare.failure.kind is FailureKind.TOE and "beyond the toe" in bare.failure.detail
     r = runtime.simulate(**kw)
     assert r.success, r.failure
     lay = list(graphs.param_layout)
     w_toe, w_heel = r.params_plant[lay.index("w_toe")], r.params_plant[lay.index("w_heel")]
-    cop = r.u[:, 4] / r.lam[:, 1]
-    assert (r.lam[:, 1] > 0).all() and (cop < w_toe).all() and (cop > -w_heel).all()
-    assert bare.failure[0] < r.t[-1]
+    cop = r.u[:, TORQUES.ankle] / r.lam[:, GROUND_FORCE.y]
+    assert (r.lam[:, GROUND_FORCE.y] > 0).all() and (cop < w_toe).all() and (cop > -w_heel).all()
+    assert bare.failure.t < r.t[-1]
 
 
 def test_compiled_region_check_matches_the_edge_check(model, graphs, make_rng):
@@ -174,7 +178,7 @@ def test_level3_sampling_is_reproducible(model, graphs):
 
 
 def test_replan_law_reanchors_for_the_last_instants(model, graphs):
-    from runtime.controller import REPLAN_MIN
+    from runtime.core.controller import REPLAN_MIN
     r = runtime.simulate(model=model, graphs=graphs, law="replan")
     assert r.success
     c = runtime.Controller(model, graphs, law="replan", hold=1e-3)
@@ -231,7 +235,7 @@ def test_a_sweep_counts_a_planted_failure(default_build, model):
 def test_model_error_axes_run_what_simulate_runs_with_those_legs(default_build, model, graphs):
     """Per run, a sweep on model_error (legs alike) and on model_error_apart gives what simulate gives
     directly with model_error_legs alike and apart; the two readings differ on these seeds."""
-    from runtime.sweep import FRICTION_LIMIT
+    from runtime.analysis.sweep import FRICTION_LIMIT
     _, path = default_build
     outcome = {}
     for axis, legs in (("model_error", "alike"), ("model_error_apart", "apart")):
@@ -242,7 +246,7 @@ def test_model_error_axes_run_what_simulate_runs_with_those_legs(default_build, 
         for seed in range(2):
             d = runtime.simulate(model=model, graphs=graphs, law="level1", seed=seed, model_error=0.03,
                                  model_error_legs=legs, friction_limit=FRICTION_LIMIT)
-            want.append((seed, bool(d.success), None if d.failure is None else [float(d.failure[0]), d.failure[1]],
+            want.append((seed, bool(d.success), None if d.failure is None else [float(d.failure.t), d.failure.detail],
                          len(d.events)))
         assert got == want
         outcome[legs] = got
@@ -264,7 +268,7 @@ def test_dask_gives_the_same_counts_as_local_processes(default_build):
 
 
 def test_sweep_refuses_bad_input(graphs):
-    from runtime.errors import InputError
+    from runtime.core.errors import InputError
     with pytest.raises(InputError, match="unknown sweep axis"):
         sweep("wind")
     with pytest.raises(InputError, match="unknown control law"):
@@ -278,7 +282,7 @@ def test_sweep_refuses_bad_input(graphs):
 def test_level2_rechecks_during_a_segment_and_switches(model, graphs):
     """Mid-segment, a measured state whose plan to the target leaves the region makes level 2 take
     another target at once; a state on the plan keeps the segment."""
-    from runtime.controller import CHECK_PERIOD
+    from runtime.core.controller import CHECK_PERIOD
     c = runtime.Controller(model, graphs, graph="low", law="level2", hold=1e-3)
     x = np.array(graphs.waypoints[graphs.index("a1")])
     seg = c.start(0.0, x, "L", "a1")

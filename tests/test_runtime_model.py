@@ -14,7 +14,7 @@ import pytest
 
 import runtime
 from runtime import InputError, LibraryMismatch, LibraryMissing
-from runtime import manifest as mf
+from contract import manifest as mf
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -327,13 +327,20 @@ def test_source_hash_mismatch(copied_build):
 def test_edited_source_is_detected(m, copied_build, tmp_path):
     """Sources next to the runtime that differ from those the library was built from."""
     root = tmp_path / "repo"
-    for d in ("model", "codegen"):
+    for d in ("model", "codegen", "contract"):
         shutil.copytree(REPO / d, root / d, ignore=shutil.ignore_patterns("__pycache__"))
     assert runtime.load_model(copied_build, source_root=root).manifest_hash == m.manifest_hash
-    with open(root / "model" / "params.py", "a") as fh:
-        fh.write("\n# a changed model\n")
-    with pytest.raises(LibraryMismatch, match="built from other sources.*make codegen"):
-        runtime.load_model(copied_build, source_root=root)
+    # A test-only module is not what the library is generated from: editing it refuses nothing.
+    with open(root / "model" / "pinned.py", "a") as fh:
+        fh.write("\n# a comment in the tests' second derivation\n")
+    assert runtime.load_model(copied_build, source_root=root).manifest_hash == m.manifest_hash
+    for edited in ("model/params.py", "contract/layouts.py"):
+        shutil.copy(REPO / edited, root / edited)
+        with open(root / edited, "a") as fh:
+            fh.write("\n# a changed model\n")
+        with pytest.raises(LibraryMismatch, match="built from other sources.*make codegen"):
+            runtime.load_model(copied_build, source_root=root)
+        shutil.copy(REPO / edited, root / edited)
     # Without the sources (an installed runtime) there is nothing to compare with.
     assert runtime.load_model(copied_build, source_root=tmp_path / "none").manifest_hash == m.manifest_hash
 

@@ -8,9 +8,9 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import runtime
-from runtime import InputError, Push
-from runtime.scenario import PAPER, Phase, Scenario
-from runtime.simulator import perturbed_params
+from runtime import FailureKind, InputError, Push
+from runtime.sim.scenario import PAPER, Phase, Scenario
+from runtime.sim.simulator import perturbed_params
 
 OTHER = {"L": "R", "R": "L"}
 LEG = {"L": 0, "R": 1}
@@ -82,7 +82,7 @@ def test_replay_through_an_independent_integrator(nominal, fns):
     feedback the one-foot stance is unstable and 1e-10 grows to 1e-6 within a second.)"""
     r = nominal
     p = r.params_plant
-    stop = r.events[3][0]  # stand, the start, the whole first low-speed phase and one step of high
+    stop = r.events[3].t  # stand, the start, the whole first low-speed phase and one step of high
     worst, worst_impact, k, n_ticks = 0.0, 0.0, 0, 0
     while r.t[k + 1] <= stop:
         t0, t1, mode = r.t[k], r.t[k + 1], r.mode[k]
@@ -146,7 +146,7 @@ def test_early_and_late_landings_are_found_by_the_foot_not_the_schedule(model, g
     r = runtime.simulate(sc, model=model, graphs=graphs, plant_params=p)
     assert len(r.events) == 1, r.failure
     te, ev = r.events[0]
-    planned = r.segments[0][0] + r.segments[0][4]
+    planned = r.segments[0].t0 + r.segments[0].h
     assert (te < planned - 1e-3) if early else (te > planned + 1e-3), (te, planned)
     i = int(np.flatnonzero(r.t == te)[0])
     assert abs(clearance(fns, r.x[i], ev[0], p)) < 1e-10
@@ -260,12 +260,13 @@ def test_bad_legs_are_refused(model, graphs):
 def test_a_push_that_must_topple_it_is_a_reported_fall(model, graphs):
     r = runtime.simulate(model=model, graphs=graphs, pushes=[Push(0.3, -60.0)])
     assert not r.success
-    t, cause = r.failure
+    t, cause = r.failure.t, r.failure.detail
+    assert r.failure.kind is FailureKind.PUSH_LIFTS   # backwards, at 60 N s, the stance foot lifts
     assert 0.3 <= t < 1.0
     assert cause and isinstance(cause, str)
     for a in (r.x, r.u, r.margins):
         assert np.isfinite(a).all()
-    assert r.summary()["failure"]["cause"] == cause
+    assert r.summary()["failure"] == {"kind": r.failure.kind.value, "time": t, "cause": cause}
     # the log stops at the fall
     assert r.t[-1] == pytest.approx(t)
 
@@ -303,7 +304,7 @@ def test_bad_input_is_refused(model, graphs):
 
 
 def test_scenario_toml(tmp_path, model, graphs):
-    from runtime import scenario as scm
+    from runtime.sim import scenario as scm
     f = tmp_path / "s.toml"
     f.write_text('name = "short"\nstart = "a0"\n[[phase]]\ngraph = "low"\nstrides = 2\n'
                  '[[phase]]\ngraph = "stand"\nrest = 0.27\n', encoding="utf-8")
@@ -323,25 +324,27 @@ def test_scenario_toml(tmp_path, model, graphs):
 def test_a_rest_phase_that_keeps_walking_is_a_failure_within_its_settle_time(model, graphs):
     """The high graph never comes to rest: the run fails within one edge after `settle`, whether
     the next event is an arrival or a landing (a robot that only lands is caught too)."""
-    from runtime.scenario import Scenario
+    from runtime.sim.scenario import Scenario
     sc = Scenario(phases=(Phase("low", strides=2), Phase("high", rest=0.5, settle=0.4)), start="a0")
     r = runtime.simulate(sc, model=model, graphs=graphs)
-    assert not r.success and "did not come to rest within 0.4 s" in r.failure[1]
+    assert not r.success and r.failure.kind is FailureKind.UNSETTLED
+    assert "did not come to rest within 0.4 s" in r.failure.detail
     start = r.phases[1].start
-    assert start + 0.4 < r.failure[0] <= start + 0.4 + max(graphs.edges.duration) + 1e-9
+    assert start + 0.4 < r.failure.t <= start + 0.4 + max(graphs.edges.duration) + 1e-9
     assert len(r.events) >= 3
     # Model error +-10 %, seed 0 (docs/robustness.md): in the last stand phase the braking edge is
     # infeasible at every step and level 2 continues to a heel strike each time: landings only.
     r = runtime.simulate(model_error=0.1, seed=0, model=model, graphs=graphs, max_time=30)
-    assert not r.success and "phase 5 (stand) did not come to rest within 6.0 s" in r.failure[1]
-    assert r.failure[0] < r.phases[4].start + 6.0 + 0.6
+    assert not r.success and r.failure.kind is FailureKind.UNSETTLED
+    assert "phase 5 (stand) did not come to rest within 6.0 s" in r.failure.detail
+    assert r.failure.t < r.phases[4].start + 6.0 + 0.6
 
 
 def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, capsys):
     import json
-    from runtime import simulate as cli
+    from runtime.analysis import cli
     monkeypatch.setenv("GBMPC_GRAPHS", str(graphs.path))
-    rc = cli.main(["--out", str(tmp_path), "--no-gif"])
+    rc = cli.main(["simulate", "--out", str(tmp_path), "--no-gif"])
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "completed; 10 impacts" in out
@@ -350,6 +353,9 @@ def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, ca
     for name in ("run_stick.png", "run_phase.png", "run_joints.png", "run_margins.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     assert not list(tmp_path.glob(".*"))  # no temporary files left
-    rc = cli.main(["--out", str(tmp_path), "--scenario", str(tmp_path / "missing.toml")])
+    rc = cli.main(["simulate", "--out", str(tmp_path), "--scenario", str(tmp_path / "missing.toml")])
     assert rc == 2
     assert "cannot read scenario file" in capsys.readouterr().err
+    rc = cli.main(["simulat"])
+    assert rc == 2
+    assert "unknown command 'simulat'" in capsys.readouterr().err

@@ -11,14 +11,12 @@ import ctypes
 
 import numpy as np
 
-from .errors import EvaluationError
-from .model import FB_SIZE
+from contract.layouts import TICK_INPUTS, TICK_OUTPUTS
 
-# tick_<mode> inputs and outputs (model/closed_loop.py), in order, with their sizes.
-INPUTS = (("x", 10), ("xs", 10), ("xf", 10), ("h", 1), ("t", 1), ("dt", 1), ("hold", 1), ("w", 5),
-          ("fb", FB_SIZE), ("pc", None), ("pp", None))
-OUTPUTS = (("x_next", 10), ("u", 5), ("lam", 2), ("margins", 6), ("clearance_next", 1), ("hip_height_next", 1))
-PER_TICK = ("t", "dt", "hold", "w")
+from ..core.errors import EvaluationError
+
+PER_TICK = ("t", "dt", "hold", "w")   # inputs that change every tick; the others hold for a segment
+STATE, STATE_NEXT = "x", "x_next"     # the state input and the output chained into it
 
 
 class TickLoop:
@@ -26,37 +24,40 @@ class TickLoop:
 
     def __init__(self, model, mode: str, capacity: int = 1024):
         self.f = model.function("tick_" + mode)
-        names = tuple(n for n, _ in INPUTS)
-        if self.f.in_names != names or self.f.out_names != tuple(n for n, _ in OUTPUTS):
+        if self.f.in_names != TICK_INPUTS or self.f.out_names != TICK_OUTPUTS:
             raise EvaluationError(f"tick_{mode} has inputs {self.f.in_names}, outputs {self.f.out_names}; "
-                                  "this runtime expects another layout")
+                                  "this runtime expects contract.layouts' TICK_INPUTS/TICK_OUTPUTS")
+        # Sizes from the manifest's shapes, by name (a scalar has shape ()).
+        self.in_size = {n: int(np.prod(s)) for n, s in zip(self.f.in_names, self.f.in_shapes)}
+        self.out_size = {n: int(np.prod(s)) for n, s in zip(self.f.out_names, self.f.out_shapes)}
+        self.nx = self.in_size[STATE]
         self._driver, self._int_t = model.map_driver
-        self.n_p = len(model.param_layout)
         self._iw, self._w = self.f._iw_p, self.f._w_p
-        self._fixed = {n: np.zeros(s if s else self.n_p) for n, s in INPUTS if n not in PER_TICK and n != "x"}
+        self._fixed = {n: np.zeros(k) for n, k in self.in_size.items() if n not in PER_TICK and n != STATE}
         self._alloc(capacity)
 
     def _alloc(self, capacity: int):
         self.capacity = capacity
-        n = capacity
-        self.S = np.zeros((n + 1, 10))                      # states: row k is tick k's start
-        self.per = {"t": np.zeros(n), "dt": np.zeros(n), "hold": np.zeros(n), "w": np.zeros((n, 5))}
-        self.out = {nm: np.zeros((n, s)) for nm, s in OUTPUTS if nm != "x_next"}
+        n, nx = capacity, self.nx
+        self.S = np.zeros((n + 1, nx))                      # states: row k is tick k's start
+        self.per = {nm: np.zeros((n, self.in_size[nm]) if self.in_size[nm] > 1 else n) for nm in PER_TICK}
+        self.out = {nm: np.zeros((n, k)) for nm, k in self.out_size.items() if nm != STATE_NEXT}
         args, strides = [], []
-        for nm, size in INPUTS:
-            if nm == "x":
+        for nm in self.f.in_names:
+            if nm == STATE:
                 args.append(self.S.ctypes.data)
-                strides.append(10)
+                strides.append(nx)
             elif nm in PER_TICK:
                 args.append(self.per[nm].ctypes.data)
-                strides.append(5 if nm == "w" else 1)
+                strides.append(self.in_size[nm])
             else:
                 args.append(self._fixed[nm].ctypes.data)
                 strides.append(0)
         res, rstr = [], []
-        for nm, size in OUTPUTS:
-            res.append(self.S.ctypes.data + 80 if nm == "x_next" else self.out[nm].ctypes.data)
-            rstr.append(size)
+        for nm in self.f.out_names:
+            # x_next of tick k is written where tick k + 1 reads its state: row k + 1 of S.
+            res.append(self.S.ctypes.data + 8 * nx if nm == STATE_NEXT else self.out[nm].ctypes.data)
+            rstr.append(self.out_size[nm])
         it = self._int_t
         self._arg = (ctypes.c_void_p * len(args))(*args)
         self._arg_s = (it * len(args))(*strides)
@@ -72,14 +73,12 @@ class TickLoop:
             for k, v in fixed.items():
                 self._fixed[k][...] = v
 
-    def set_segment(self, xs, xf, h, fb, pc, pp):
-        F = self._fixed
-        F["xs"][...] = xs
-        F["xf"][...] = xf
-        F["h"][0] = h
-        F["fb"][...] = fb
-        F["pc"][...] = pc
-        F["pp"][...] = pp
+    def set_segment(self, **fixed):
+        """The inputs that hold over the ticks (xs, xf, h, fb, pc, pp), by name."""
+        if set(fixed) != set(self._fixed):
+            raise EvaluationError(f"set_segment takes {', '.join(sorted(self._fixed))}, got {', '.join(sorted(fixed))}")
+        for k, v in fixed.items():
+            self._fixed[k][...] = v
 
     def run(self, x, n: int) -> None:
         """Run ticks 0..n-1 from state x; per-tick inputs must be in self.per[...][:n] already.

@@ -2,7 +2,7 @@
 measured state when the graph's own edge would leave the mode's region.
 
 At a waypoint the controller plans the cubic from the measured state x to the edge's target. Level 2
-checks that segment in the compiled code (runtime.feasibility: lambda_y, CoP, friction on a grid and at
+checks that segment in the compiled code (runtime.core.feasibility: lambda_y, CoP, friction on a grid and at
 both ends, the swing ankle above the ground inside) and, when it fails, takes the best feasible one of
 the `candidates` cheapest other targets of the mode from X and durations from T, ranked by the active
 graph's values:
@@ -21,7 +21,10 @@ from typing import Optional
 
 import numpy as np
 
+from contract import layouts
+
 from . import feasibility as fz
+from .modes import Mode
 
 
 @dataclass(frozen=True)
@@ -42,7 +45,9 @@ def default_limits(graphs, params) -> fz.Limits:
     """The online region: looser than the build's design margins (0.2 W, 0.8 of the sole, 0.8) since it
     judges a segment about to be flown, yet with room for the plant's differences."""
     weight = fz.body_weight(params, graphs.param_layout)
-    return fz.Limits(lambda_y_min=0.1 * weight, cop_fraction=0.9, friction_max=0.9, clearance_min=0.0)
+    on = layouts.ONLINE
+    return fz.Limits(lambda_y_min=on.lambda_y * weight, cop_fraction=on.cop, friction_max=on.friction,
+                     clearance_min=0.0)
 
 
 class Replanner:
@@ -53,7 +58,7 @@ class Replanner:
         self.m, self.g = model, graphs
         self.params = np.asarray(params, dtype=np.float64)
         self.limits = limits or default_limits(graphs, self.params)
-        self._region = {m: model.function("region_" + m) for m in ("L", "R")}
+        self._region = {m: model.function("region_" + m) for m in Mode}
         self._clr = np.array(self.limits.clearance, dtype=np.float64)
         # Budgets: a search must fit a 1 kHz tick (docs/robustness.md has the measured costs).
         self.candidates, self.samples, self.batch = int(candidates), int(samples), int(batch)
@@ -65,7 +70,7 @@ class Replanner:
         modes = np.asarray(graphs.modes)
         self.impact = impact
         # Targets of a mode: as the build's candidates (no landing waypoint: it is reached by an impact).
-        self.targets = {m: np.flatnonzero((modes == m) & ~landing) for m in ("L", "R")}
+        self.targets = {m: np.flatnonzero((modes == m) & ~landing) for m in Mode}
         self.durations = np.asarray(graphs.durations, dtype=np.float64)
         self.R = np.asarray(graphs.R, dtype=np.float64)
         self.stats = {"checks": 0, "level2": 0, "level3": 0, "failed": 0}
@@ -86,7 +91,7 @@ class Replanner:
         return fz.satisfied(margins, self.limits)
 
     def _impact_ok(self, mode, xf) -> bool:
-        ok, _ = fz.impact_ok(self.m, "LR" if mode == "L" else "RL", xf[:5], xf[5:], self.params)
+        ok, _ = fz.impact_ok(self.m, Mode.of(mode).event, xf[:5], xf[5:], self.params)
         return ok
 
     # ---- level 2 ----------------------------------------------------------------------------
@@ -99,7 +104,7 @@ class Replanner:
         xf = self.wp[tt]
         J = self.m.batch("jstar_" + mode, xs=np.broadcast_to(x, xf.shape), xf=xf, h=T[dd], R=self.R,
                          p=self.params)[0].ravel()
-        k = 0 if mode == "L" else 1
+        k = Mode.of(mode).leg
         f0 = self.m.feet(np.asarray(x[:5], float), self.params)[k, 0]
         ft = self.m.batch("feet", q=xf[:, :5], p=self.params)[0][:, k, 0]
         cost = J - G.gamma * (f0 - ft) + G.value[tt]

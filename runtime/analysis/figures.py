@@ -5,7 +5,7 @@ Only numpy and matplotlib (Agg, no pyplot): figures are drawn on private `Figure
 here touches global plotting state and it runs headless. Every file goes through `atomic.target`, so an
 interrupted run never leaves half a PNG or GIF. Each function returns the Path it wrote.
 
-Drawing geometry (MODEL.md): the body rises BODY m from the hip along (-sin th_b, cos th_b); the knee
+Drawing geometry (docs/conventions.md): the body rises BODY m from the hip along (-sin th_b, cos th_b); the knee
 is hip + THIGH * down(th_b + th_hip), down(phi) = (sin phi, -cos phi); the shank is drawn to the logged
 ankle, so a robot with slightly different leg lengths (model-error runs) still stands on its feet.
 """
@@ -16,14 +16,13 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .atomic import target
-from .result import MARGIN_NAMES
+from contract.atomic import target
+from contract.layouts import STANCE_MARGINS as SM
 
 BODY, THIGH = 0.5, 0.4          # m, drawing lengths (paper Table 1)
 W_DEFAULT = 0.15                # m, heel/toe length when the margins do not tell it
 C_LEFT, C_RIGHT, C_BODY = "tab:blue", "tab:orange", "0.15"
 C_FAIL = "red"
-_M = {name: i for i, name in enumerate(MARGIN_NAMES)}
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -55,18 +54,18 @@ def _phase_of(result, t: float) -> Optional[str]:
         return phases[-1].graph if t >= phases[-1].start else phases[0].graph
     name = None
     for seg in result.segments or []:
-        if seg[0] <= t:
-            name = seg[5]
+        if seg.t0 <= t:
+            name = seg.graph
     return name
 
 
 def _widths(result, w_heel=None, w_toe=None):
     """Heel and toe lengths (m). The margins carry them (toe_margin = w_toe - cop,
     heel_margin = cop + w_heel), so plots follow the plant's own feet without the parameter layout."""
-    m = np.asarray(result.margins, float).reshape(-1, len(MARGIN_NAMES))
+    m = np.asarray(result.margins, float).reshape(-1, len(SM))
     with np.errstate(all="ignore"):
-        toe = m[:, _M["toe_margin"]] + m[:, _M["cop"]]
-        heel = m[:, _M["heel_margin"]] - m[:, _M["cop"]]
+        toe = m[:, SM.toe_margin] + m[:, SM.cop]
+        heel = m[:, SM.heel_margin] - m[:, SM.cop]
 
     def median(w):
         w = w[np.isfinite(w)]
@@ -103,13 +102,13 @@ def _shade_phases(ax, result, label: bool = True):
     for te, _ in result.events or []:
         ax.axvline(te, color="0.6", lw=0.5, zorder=0.5)
     if result.failure is not None:
-        ax.axvline(result.failure[0], color=C_FAIL, lw=1.2)
+        ax.axvline(result.failure.t, color=C_FAIL, lw=1.2)
 
 
 def _fail_note(fig, result):
     """The failure's time and cause in red, bottom left of the figure (clear of data and title)."""
     if result.failure is not None:
-        fig.text(0.01, 0.005, f"failed at {result.failure[0]:.2f} s: {result.failure[1]}",
+        fig.text(0.01, 0.005, f"failed at {result.failure.t:.2f} s: {result.failure.detail}",
                  ha="left", va="bottom", fontsize=8, color=C_FAIL)
 
 
@@ -163,10 +162,10 @@ def stick_diagram(result, path, every: float = 0.1, title: Optional[str] = None)
         ax.text(hx[k], y1 - row * 0.1 * (y1 - y0), " " + str(ph.graph), fontsize=8, va="top",
                 ha="left", color="0.3", bbox=dict(fc="white", ec="none", alpha=0.8, pad=0.3))
     if result.failure is not None:
-        k = min(int(np.searchsorted(t, result.failure[0])), len(t) - 1)
+        k = min(int(np.searchsorted(t, result.failure.t)), len(t) - 1)
         h = np.asarray(result.hip, float)[k]
         ax.plot(h[0], h[1], "x", color=C_FAIL, ms=12, mew=2.5)
-        ax.text(h[0], h[1] + 0.08, f" {result.failure[1]}", color=C_FAIL, fontsize=8)
+        ax.text(h[0], h[1] + 0.08, f" {result.failure.detail}", color=C_FAIL, fontsize=8)
     ax.plot([], [], color=C_LEFT, label="left leg")
     ax.plot([], [], color=C_RIGHT, label="right leg")
     ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False, ncol=2,
@@ -220,7 +219,7 @@ def phase_curve(results, path, labels: Optional[Sequence[str]] = None, title: Op
             ax.scatter(p[pre, 0], p[pre, 1], ke[pre], color=c, s=10, depthshade=False)
         if r.failure is not None:
             ax.scatter([p[-1, 0]], [p[-1, 1]], [ke[-1]], color=C_FAIL, marker="x", s=80,
-                       linewidths=2.5, depthshade=False, label=f"{lab}: failed ({r.failure[1]})")
+                       linewidths=2.5, depthshade=False, label=f"{lab}: failed ({r.failure.detail})")
     name = "swing foot - hip" if frame == "swing" else "right - left ankle"
     ax.set_xlabel(f"foot_x (m)\n{name}", fontsize=8)
     ax.set_ylabel("foot_y (m)", fontsize=8)
@@ -271,11 +270,11 @@ def margins(result, path, w_heel: Optional[float] = None, w_toe: Optional[float]
     t = np.asarray(result.t, float)
     m = np.asarray(result.margins, float)
     w_heel, w_toe = _widths(result, w_heel, w_toe)
-    cop = m[:, _M["cop"]]
+    cop = m[:, SM.cop]
     use = np.where(cop > 0, cop / w_toe, cop / w_heel)
-    lam = m[:, _M["lambda_y"]]
-    fr = m[:, _M["friction_ratio"]]
-    clr = m[:, _M["clearance"]]
+    lam = m[:, SM.lambda_y]
+    fr = m[:, SM.friction_ratio]
+    clr = m[:, SM.clearance]
     fig = _figure(10.0, 7.0)
     axs = fig.subplots(4, 1, sharex=True)
     with np.errstate(invalid="ignore"):
@@ -371,7 +370,7 @@ def animation(result, path, fps: int = 25, speed: float = 1.0, follow: bool = Tr
                 label = f"t = {tt:5.2f} s   {_phase_of(result, tt) or ''}"
                 if failed and k == len(t) - 1:
                     fail.set_data([h[0]], [h[1]])
-                    label += f"\nfailed: {result.failure[1]}"
+                    label += f"\nfailed: {result.failure.detail}"
                     text.set_color(C_FAIL)
                 text.set_text(label)
                 writer.grab_frame()

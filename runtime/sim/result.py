@@ -1,14 +1,81 @@
 """What a closed-loop run returns: the log of the plant's true trajectory and its summary."""
 from __future__ import annotations
 
+import enum
 import json
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Optional
+from typing import NamedTuple, Optional
 
 import numpy as np
 
-MARGIN_NAMES = ("lambda_y", "cop", "toe_margin", "heel_margin", "clearance", "friction_ratio")
+from contract.layouts import STANCE_MARGINS
+
+MARGIN_NAMES = STANCE_MARGINS.names
+
+
+class FailureKind(str, enum.Enum):
+    """Why a run ended before its scenario did."""
+
+    LIFT_OFF = "lift-off"                  # lambda_y <= 0: the stance foot lifts off
+    TOE = "cop-beyond-toe"                 # the centre of pressure beyond the toe
+    HEEL = "cop-behind-heel"               # behind the heel
+    SLIP = "friction"                      # friction ratio over the limit
+    NON_FINITE = "non-finite"              # a state, torque or margin stopped being finite
+    SCUFF = "swing-foot-on-ground"         # the swing ankle on or below the ground without a landing
+    HIP_LOW = "hip-low"                    # the hip dropped below hip_min
+    IMPULSE = "impact-impulse"             # an impact whose vertical impulse is not upward
+    NO_LIFT_OFF = "impact-no-lift-off"     # an impact after which the old stance foot does not lift off
+    LATE = "no-landing"                    # the swing foot did not land late_limit after the plan
+    PUSH_LIFTS = "push-lifts-foot"         # a push that would lift the stance foot
+    UNSETTLED = "did-not-rest"             # a rest phase that did not come to rest within its settle time
+    MAX_TIME = "max-time"                  # the scenario did not finish within max_time
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass(frozen=True)
+class Failure:
+    """How a run failed: its kind, the time (s) and a sentence with the numbers."""
+
+    kind: FailureKind
+    t: float
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.detail} (t = {self.t:.3f} s)"
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind.value, "time": float(self.t), "cause": self.detail}
+
+
+class Event(NamedTuple):
+    """An impact: its time (s) and event ('LR' or 'RL')."""
+
+    t: float
+    event: str
+
+
+class WaypointVisit(NamedTuple):
+    """A waypoint the controller reached: time (s), name, |x - waypoint| (after an impact: the state
+    after it against the landing waypoint)."""
+
+    t: float
+    name: str
+    error: float
+
+
+class SegmentRecord(NamedTuple):
+    """An edge the controller began: start time (s), edge index (-1: a level-2/3 continuation),
+    source and target names, duration (s), active graph."""
+
+    t0: float
+    edge: int
+    source: str
+    target: str
+    h: float
+    graph: str
 
 
 @dataclass
@@ -48,10 +115,9 @@ class SimResult:
     (noise included); lam and margins hold at row k (margins as MARGIN_NAMES, plant parameters).
 
     hip (K, 2) and ankles (K, 2, 2) (rows left, right) are world positions; the first stance ankle
-    starts at the origin. events: (time, "LR"/"RL"). waypoints: (time, name, |x - waypoint|) at every
-    waypoint the controller reached (after an impact: the state after it against the landing waypoint).
-    segments: (start time, edge, source name, target name, duration, graph). failure: None or
-    (time, cause).
+    starts at the origin. events: Event records (t, event "LR"/"RL"); waypoints: WaypointVisit
+    records (t, name, error) at every waypoint the controller reached; segments: SegmentRecord
+    (t0, edge, source, target, h, graph) per edge begun. failure: None or a Failure (kind, t, detail).
     """
 
     t: np.ndarray
@@ -79,20 +145,20 @@ class SimResult:
 
     def summary(self) -> dict:
         """JSON-ready summary: settings, success, failure, per-phase numbers."""
-        fail = None if self.failure is None else {"time": float(self.failure[0]), "cause": self.failure[1]}
+        fail = None if self.failure is None else self.failure.to_dict()
         return _clean({
             "settings": self.settings,
             "success": bool(self.success),
             "failure": fail,
             "duration": self.duration,
             "impacts": len(self.events),
-            "largest_waypoint_error": max((w[2] for w in self.waypoints), default=0.0),
+            "largest_waypoint_error": max((w.error for w in self.waypoints), default=0.0),
             "phases": [p.to_dict() for p in self.phases],
         })
 
     def to_json(self, path) -> None:
         """Write summary() atomically."""
-        from .atomic import write_text
+        from contract.atomic import write_text
         write_text(path, json.dumps(self.summary(), indent=1) + "\n")
 
 

@@ -2,8 +2,8 @@
 versus signal noise, model error (both legs off alike, the paper's symmetric robot; or
 "model_error_apart", each leg on its own) or a push.
 
-    python -m runtime.sweep --axis noise --seeds 100 --out out/sweeps
-    python -m runtime.sweep --all --scheduler tcp://host:8786      # on a Dask cluster
+    python -m runtime sweep --axis noise --seeds 100 --out out/sweeps
+    python -m runtime sweep --all --scheduler tcp://host:8786      # on a Dask cluster
 
 Runs go through a concurrent.futures executor: local processes by default, a Dask distributed
 cluster's executor when a scheduler address is given (each worker loads the compiled library and the
@@ -27,8 +27,10 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .errors import InputError, LibraryMismatch, LibraryMissing
-from .graphs import GraphFileError
+from contract import layouts
+
+from ..core.errors import InputError, LibraryMismatch, LibraryMissing
+from contract.graphfile import GraphFileError
 
 MODEL_ERROR_LEVELS = (0.0, 0.02, 0.03, 0.04, 0.06, 0.08, 0.10)
 AXES = {
@@ -43,7 +45,7 @@ UNITS = {"noise": "fraction of |u|", "model_error": "fraction of each parameter"
 MODEL_ERROR_LEGS = {"model_error": "alike", "model_error_apart": "apart"}
 TITLES = {"model_error": "model error, legs alike", "model_error_apart": "model error, legs apart"}
 DEFAULT_LAWS = ("level1", "tracking", "replan", "level2", "level3")
-FRICTION_LIMIT = 1.0
+FRICTION_LIMIT = layouts.SWEEP_FRICTION_LIMIT
 
 
 def _title(axis: str) -> str:
@@ -71,8 +73,8 @@ def _loaded(build_dir, graphs_path):
     """The model and graphs of this process (loaded once per worker)."""
     key = (build_dir, graphs_path)
     if key not in _CACHE:
-        from .graphs import load_graphs
-        from .model import load_model
+        from contract.graphfile import load_graphs
+        from ..core.model import load_model
         model = load_model(build_dir)
         _CACHE.clear()
         _CACHE[key] = (model, load_graphs(graphs_path, model=model))
@@ -81,7 +83,7 @@ def _loaded(build_dir, graphs_path):
 
 def run_task(task: Task) -> dict:
     """One run (top level, so process and Dask workers can import it)."""
-    from .simulator import Push, simulate
+    from ..sim.simulator import Push, simulate
     model, graphs = _loaded(task.build_dir, task.graphs_path)
     kw = dict(model=model, graphs=graphs, law=task.law, seed=task.seed, friction_limit=task.friction_limit)
     if task.axis == "noise":
@@ -96,14 +98,15 @@ def run_task(task: Task) -> dict:
     t0 = time.perf_counter()
     r = simulate(**kw)
     return {"axis": task.axis, "level": task.level, "seed": task.seed, "law": task.law,
-            "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure[0]), r.failure[1]],
+            "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure.t), r.failure.detail],
+            "failure_kind": None if r.failure is None else r.failure.kind.value,
             "impacts": len(r.events), "seconds": time.perf_counter() - t0}
 
 
 def push_time(law, step: int = 2, phase: float = 0.5, graph: str = "high", build_dir=None, graphs_path=None) -> float:
     """When the push lands: `phase` of the way through step `step` (1-based) of phase `graph`'s
     first walking phase, in the nominal run of `law`."""
-    from .simulator import simulate
+    from ..sim.simulator import simulate
     model, graphs = _loaded(build_dir, graphs_path)
     r = simulate(model=model, graphs=graphs, law=law)
     if not r.success:
@@ -170,10 +173,44 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
           friction_limit: float = FRICTION_LIMIT, push_step: int = 2, push_phase: float = 0.5,
           push_sign: float = 1.0, progress=None) -> SweepResult:
     """Success counts of the paper's scenario per law and level (seeds 0..seeds-1; one run per
-    level for a push, which draws nothing random)."""
+    level for a push, which draws nothing random).
+
+    Parameters
+    ----------
+    axis : str
+        One of AXES: "noise", "model_error" (legs alike), "model_error_apart", "push".
+    levels : sequence of float, optional
+        The axis' levels (default AXES[axis]): fractions for noise and model error, N s for a push.
+    seeds : int
+        Runs per law and level (seeds 0..seeds-1).
+    laws : sequence of str
+        Controller variants (runtime.Controller's LAWS).
+    executor, scheduler, workers
+        Where runs go: a concurrent.futures Executor, a Dask scheduler address or Client, or local
+        processes (default one per core).
+    build_dir, graphs_path : path, optional
+        The compiled library and the graph file the workers load (default: build/).
+    friction_limit : float
+        The friction ratio over which a run counts as slipped.
+    push_step, push_phase, push_sign
+        Where and which way the push lands: push_phase of the way through step push_step of the
+        nominal run's high-speed phase, forward for a positive sign.
+    progress : callable, optional
+        Called with (done, total) as runs finish.
+
+    Returns
+    -------
+    SweepResult
+        Per-run records (`runs`), success counts per law and level (`successes`), `table()`.
+
+    Raises
+    ------
+    InputError
+        An unknown axis or law, bad levels or seeds.
+    """
     if axis not in AXES:
         raise InputError(f"unknown sweep axis {axis!r}; expected one of {', '.join(AXES)}")
-    from .controller import LAWS
+    from ..core.controller import LAWS
     bad = [law for law in laws if law not in LAWS]
     if bad:
         raise InputError(f"unknown control law(s) {bad}; expected from {', '.join(LAWS)}")
@@ -216,7 +253,7 @@ def plot(result: SweepResult, path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .atomic import target
+    from contract.atomic import target
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for law in result.laws:
         ax.plot(result.levels, np.array(result.rate(law)) * 100, marker="o", label=law)
@@ -242,7 +279,7 @@ def _floats(text):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m runtime.sweep", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m runtime sweep", description=__doc__.split("\n\n")[0])
     ap.add_argument("--axis", choices=sorted(AXES), help="what to vary")
     ap.add_argument("--all", action="store_true", help="every axis with its default levels")
     ap.add_argument("--levels", type=_floats, help="comma-separated levels (default per axis)")
@@ -260,7 +297,7 @@ def main(argv=None) -> int:
     axes = sorted(AXES) if a.all else [a.axis]
     try:
         a.out.mkdir(parents=True, exist_ok=True)
-        from .atomic import write_text
+        from contract.atomic import write_text
         for axis in axes:
             t0 = time.perf_counter()
             laws = [s.strip() for s in a.laws.split(",") if s.strip()]

@@ -1,7 +1,9 @@
-"""Load the graph file (docs/graph-file.md) into memory, checked, as a frozen ``GraphSet``.
+"""The graph file's format (docs/graph-file.md) and its reader: the file loaded into memory, checked,
+as a frozen ``GraphSet``.
 
-Only numpy, h5py and the standard library: the runtime reads the graph build's product, never its code.
-The content checksum (``content_digest``) lives here too, so writer and reader share one definition.
+Only numpy, h5py and the standard library: graphbuild/graphfile.py writes with these definitions, the
+runtime reads with them. The content checksum (``content_digest``) lives here too, so writer and reader
+share one definition.
 """
 from __future__ import annotations
 
@@ -56,7 +58,7 @@ class _Invalid(Exception):
 
 
 def default_path() -> Path:
-    """``$GBMPC_GRAPHS`` if set, else ``<repo>/build/graphs.h5`` (repo: the folder holding ``runtime/``)."""
+    """``$GBMPC_GRAPHS`` if set, else ``<repo>/build/graphs.h5`` (repo: the folder holding ``contract/``)."""
     env = os.environ.get(ENV_PATH)
     if env:
         return Path(env)
@@ -446,11 +448,26 @@ def _check_model(gs: GraphSet, model) -> None:
 
 
 def load_graphs(path=None, model=None) -> GraphSet:
-    """Read and check the graph file; return a ``GraphSet`` (everything in memory, the file closed).
+    """Read and check the graph file (everything in memory, the file closed).
 
-    ``path`` defaults to ``default_path()``. With ``model`` (attributes ``manifest_hash``, ``params``,
-    ``param_layout``), the file must have been built for that library and exactly those parameters.
-    Raises GraphFileError naming the problem and ``make graphs``.
+    Parameters
+    ----------
+    path : path, optional
+        The graph file (default ``default_path()``: $GBMPC_GRAPHS, else build/graphs.h5).
+    model : Model, optional
+        With a model (attributes ``manifest_hash``, ``params``, ``param_layout``), the file must have
+        been built for that library and exactly those parameters.
+
+    Returns
+    -------
+    GraphSet
+        Waypoints, edges, graphs (successor, value, gamma per graph), parameters, provenance.
+
+    Raises
+    ------
+    GraphFileError
+        A missing, unreadable, foreign, corrupt or inconsistent file, or one built for another model;
+        the message names the problem and ``make graphs``.
     """
     path = default_path() if path is None else Path(path)
     if not path.exists():

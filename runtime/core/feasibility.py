@@ -25,8 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MARGIN_NAMES = ("clearance_min", "lambda_y_min", "cop_use_max", "friction_max")
-MARGIN_UNITS = ("m", "N", "1", "1")
+from contract.layouts import EDGE_MARGIN_UNITS, EDGE_MARGINS, IMPACT_MARGINS, TORQUES
+
+from .modes import Mode
+
+M = EDGE_MARGINS   # the columns of every edge-margins array, by name
+MARGIN_NAMES = EDGE_MARGINS.names
+MARGIN_UNITS = tuple(EDGE_MARGIN_UNITS[n] for n in MARGIN_NAMES)
 
 
 @dataclass(frozen=True)
@@ -68,7 +73,7 @@ def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
     """Margins of many edges at once. xs, xf: (E, 10); h: (E,); s: (S,) normalized times;
     clearance: the profile (height m, ramp s; Limits.clearance).
 
-    Returns (E, 4) margins in MARGIN_NAMES order.
+    Returns (E, 4) margins, columns as EDGE_MARGINS.
     """
     xs, xf, h = np.atleast_2d(xs), np.atleast_2d(xf), np.atleast_1d(h)
     n_grid = s.size
@@ -77,39 +82,39 @@ def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
     rep = lambda a: np.repeat(a, S, axis=0)
     u, lam, feet, _ = model.batch("probe_" + mode, xs=rep(xs), xf=rep(xf), h=np.repeat(h, S),
                                   s=np.tile(s, E), p=params)
-    k = 0 if mode == "L" else 1
+    k = Mode.of(mode).leg
     clr = (feet[:, 1 - k, 1] - feet[:, k, 1]).reshape(E, S)
     lam = lam.reshape(E, S, 2)
     lam_y = lam[..., 1]
     lay = list(model.param_layout)
     w_heel, w_toe = params[lay.index("w_heel")], params[lay.index("w_toe")]
     with np.errstate(divide="ignore", invalid="ignore"):
-        cop = u[:, 4].reshape(E, S) / lam_y
+        cop = u[:, TORQUES.ankle].reshape(E, S) / lam_y
         cop_use = np.where(cop >= 0, cop / w_toe, -cop / w_heel)
         cop_use = np.where(lam_y > 0, cop_use, np.inf)
         fric = np.where(lam_y > 0, np.abs(lam[..., 0]) / lam_y, np.inf)
     need = clearance_profile(np.broadcast_to(s[:n_grid], (E, n_grid)), h, clr[:, n_grid], clr[:, n_grid + 1],
                              *clearance)
-    margins = np.stack([(clr[:, :n_grid] - need).min(1), lam_y.min(1), cop_use.max(1), fric.max(1)], axis=1)
-    return margins
+    cols = dict(clearance_min=(clr[:, :n_grid] - need).min(1), lambda_y_min=lam_y.min(1),
+                cop_use_max=cop_use.max(1), friction_max=fric.max(1))
+    return np.stack([cols[n] for n in M.names], axis=1)
 
 
 def satisfied(margins, limits: Limits):
     """Boolean per edge: every recorded margin within its limit."""
     m = np.atleast_2d(margins)
-    return ((m[:, 0] > 0) & (m[:, 1] >= limits.lambda_y_min)
-            & (m[:, 2] <= limits.cop_fraction) & (m[:, 3] <= limits.friction_max))
+    return ((m[:, M.clearance_min] > 0) & (m[:, M.lambda_y_min] >= limits.lambda_y_min)
+            & (m[:, M.cop_use_max] <= limits.cop_fraction) & (m[:, M.friction_max] <= limits.friction_max))
 
 
 def violation(margins, limits: Limits):
     """A non-negative measure of how far each edge is outside the limits (0 when feasible)."""
     m = np.atleast_2d(margins)
-    scale = np.array([0.01, 0.05 * max(limits.lambda_y_min, 1.0), 0.1, 0.1])
     parts = np.stack([
-        np.maximum(-m[:, 0], 0) / scale[0],
-        np.maximum(limits.lambda_y_min - m[:, 1], 0) / scale[1],
-        np.maximum(m[:, 2] - limits.cop_fraction, 0) / scale[2],
-        np.maximum(m[:, 3] - limits.friction_max, 0) / scale[3],
+        np.maximum(-m[:, M.clearance_min], 0) / 0.01,
+        np.maximum(limits.lambda_y_min - m[:, M.lambda_y_min], 0) / (0.05 * max(limits.lambda_y_min, 1.0)),
+        np.maximum(m[:, M.cop_use_max] - limits.cop_fraction, 0) / 0.1,
+        np.maximum(m[:, M.friction_max] - limits.friction_max, 0) / 0.1,
     ], axis=1)
     return np.nan_to_num(parts, nan=1e6, posinf=1e6).sum(1)
 
@@ -117,5 +122,7 @@ def violation(margins, limits: Limits):
 def impact_ok(model, event, q, v, params, lift_min=0.0):
     """Impact conditions at a heel-strike waypoint (A.12): (ok, margins)."""
     mg = model.impact_margins(event, q, v, params)
-    ok = abs(mg[0]) < 1e-9 and mg[1] > 0 and mg[2] > 0 and mg[3] > lift_min
+    I = IMPACT_MARGINS
+    ok = abs(mg[I.height]) < 1e-9 and mg[I.approach_speed] > 0 and mg[I.impulse_y] > 0 \
+        and mg[I.lift_off_speed] > lift_min
     return ok, mg

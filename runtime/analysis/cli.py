@@ -1,11 +1,11 @@
-"""`python -m runtime.simulate` (console script `gbmpc-simulate`): run a scenario in closed loop, print
-and write its summary, draw its figures. `--demo` is the main job behind `make demo`: the paper's
-scenario nominal, under signal noise and under model error, their figures, and success counts over
-seeds.
+"""`python -m runtime` (console script `gbmpc`): the project's command.
 
-This module is also callable: `runtime.simulate(scenario=None, noise=0.0, model_error=0.0, seed=0)`
-is `runtime.simulator.simulate` (the module replaces its own class so that the function and the
-command share one name).
+    python -m runtime simulate [--demo] ...   run a scenario in closed loop, print and write its
+                                              summary, draw its figures (`gbmpc-simulate` too)
+    python -m runtime sweep ...               robustness sweeps (runtime.analysis.sweep)
+
+`simulate --demo` is the main job behind `make demo`: the paper's scenario nominal, under signal
+noise and under model error, their figures, and success counts over seeds.
 """
 from __future__ import annotations
 
@@ -13,14 +13,13 @@ import argparse
 import json
 import sys
 import time
-import types
 from pathlib import Path
 from typing import Optional, TextIO
 
-from .errors import InputError, LibraryMismatch, LibraryMissing
-from .graphs import GraphFileError
-from .controller import DEFAULT_LAW, LAWS
-from .simulator import LEGS, simulate
+from ..core.errors import InputError, LibraryMismatch, LibraryMissing
+from contract.graphfile import GraphFileError
+from ..core.controller import DEFAULT_LAW, LAWS
+from ..sim.simulator import LEGS, simulate
 
 DEMO_NOISE = 0.01         # the paper's Fig. 10(a): +-1 % of the signal's norm
 DEMO_MODEL_ERROR = 0.03   # the paper's Fig. 10(b): parameters off by up to +-3 %
@@ -50,7 +49,7 @@ def table(result, label: str = "", output: Optional[TextIO] = None) -> None:
         print(line(r), file=output)
     s = result.settings
     legs = f" (legs {s['model_error_legs']})" if s.get("model_error") and s.get("model_error_legs") else ""
-    state = "completed" if result.success else f"FELL at t = {result.failure[0]:.3f} s: {result.failure[1]}"
+    state = "completed" if result.success else f"FELL at t = {result.failure.t:.3f} s: {result.failure.detail}"
     print(f"{state}; {len(result.events)} impacts in {result.duration:.2f} s (noise {s.get('noise')}, "
           f"model error {s.get('model_error')}{legs}, seed {s.get('seed')}, law {s.get('law')})", file=output)
 
@@ -58,7 +57,7 @@ def table(result, label: str = "", output: Optional[TextIO] = None) -> None:
 def figures(result, out: Path, stem: str, gif: bool = True) -> list:
     """Every single-run figure of `result` into out/, names starting with stem."""
     from . import figures as fig
-    title = f"{stem}: " + ("completed" if result.success else f"fell at {result.failure[0]:.2f} s ({result.failure[1]})")
+    title = f"{stem}: " + ("completed" if result.success else f"fell at {result.failure.t:.2f} s ({result.failure.detail})")
     paths = [fig.stick_diagram(result, out / f"{stem}_stick.png", title=title),
              fig.phase_curve(result, out / f"{stem}_phase.png", title=title),
              fig.joints(result, out / f"{stem}_joints.png", title=title),
@@ -79,7 +78,7 @@ def success_counts(scenario, seeds: int, model, graphs, law: str, output: TextIO
             r = simulate(scenario, seed=seed, model=model, graphs=graphs, law=law, **kw)
             ok += r.success
             if not r.success:
-                falls.append({"seed": seed, "time": r.failure[0], "cause": r.failure[1]})
+                falls.append({"seed": seed, "time": r.failure.t, "cause": r.failure.detail})
         counts[name] = {"level": kw[name], "seeds": seeds, "successes": ok, "falls": falls}
         print(f"  {name} +-{kw[name] * 100:g} %: {ok}/{seeds} seeds complete the scenario", file=output)
     return counts
@@ -90,8 +89,8 @@ def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif:
     """The main job: nominal, noise and model-error runs, figures, success counts. Returns the summary."""
     output = output or sys.stdout  # looked up per call: a test or caller may swap it
     from . import figures as fig
-    from .graphs import load_graphs
-    from .model import load_model
+    from contract.graphfile import load_graphs
+    from ..core.model import load_model
 
     t0 = time.perf_counter()
     model = load_model()
@@ -118,8 +117,8 @@ def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif:
     summary = {name: r.summary() for name, r in runs.items()}
     summary["success_counts"] = counts
     summary["seconds"] = {"simulation": t_sim, "total": time.perf_counter() - t0}
-    from .atomic import write_text
-    from .result import _clean
+    from contract.atomic import write_text
+    from ..sim.result import _clean
     write_text(out / "summary.json", json.dumps(_clean(summary), indent=1) + "\n")
     print(f"\nfigures and summary in {out.resolve()}/:", file=output)
     for p in paths + [out / "summary.json"]:
@@ -127,9 +126,11 @@ def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif:
     return summary
 
 
-def main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
+def simulate_main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
+    """`python -m runtime simulate`: one run, or the demo."""
     output = output or sys.stdout  # looked up per call: a test or caller may swap it
-    ap = argparse.ArgumentParser(prog="python -m runtime.simulate", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m runtime simulate",
+                                 description="Run a scenario in closed loop; print and write its summary, draw its figures.")
     ap.add_argument("--scenario", default=None, help="a scenario TOML file (default: the paper's)")
     ap.add_argument("--noise", type=float, default=0.0, help="torque noise, fraction of its norm (0.01 = +-1 %%)")
     ap.add_argument("--model-error", type=float, default=0.0, help="plant parameter error, fraction (0.03 = +-3 %%)")
@@ -163,14 +164,33 @@ def main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
         return 2
 
 
-class _CallableModule(types.ModuleType):
-    """`runtime.simulate(...)` runs a simulation; `python -m runtime.simulate` runs the command."""
-
-    def __call__(self, *args, **kwargs):
-        return simulate(*args, **kwargs)
+def _sweep_main(argv, output):
+    from .sweep import main as sweep_main
+    return sweep_main(argv)
 
 
-sys.modules[__name__].__class__ = _CallableModule
+COMMANDS = {
+    "simulate": (simulate_main, "run a scenario in closed loop (--demo: the main job)"),
+    "sweep": (_sweep_main, "robustness sweeps over seeds, per controller variant"),
+}
 
-if __name__ == "__main__":
-    sys.exit(main())
+
+def main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
+    """Dispatch `python -m runtime <command> ...`; `--help` lists the commands."""
+    output = output or sys.stdout
+    argv = list(sys.argv[1:] if argv is None else argv)
+    usage = "usage: python -m runtime <command> [options]   (python -m runtime <command> --help)\n\ncommands:\n" + \
+        "\n".join(f"  {name:<10} {text}" for name, (_, text) in COMMANDS.items())
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage, file=output if argv else sys.stderr)
+        return 0 if argv else 2
+    cmd = COMMANDS.get(argv[0])
+    if cmd is None:
+        print(f"error: unknown command {argv[0]!r}\n{usage}", file=sys.stderr)
+        return 2
+    return cmd[0](argv[1:], output)
+
+
+def simulate_script() -> int:
+    """The `gbmpc-simulate` console script: `python -m runtime simulate`."""
+    return simulate_main()

@@ -16,65 +16,61 @@ from __future__ import annotations
 import ctypes
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional
 
 import numpy as np
 
-from . import manifest as mf
+from contract import layouts
+from contract import manifest as mf
 from .errors import FIX, EvaluationError, InputError, LibraryMismatch, LibraryMissing
 
-MODES = ("L", "R")
-EVENTS = ("LR", "RL")
-NQ = 5
-FB_SIZE = 6   # the control law's selector fb = [replan, kp, kd, cop, late, clamp] (model/closed_loop.py)
-_P = "p"  # the parameter input's name in every function
+MODES, EVENTS = layouts.MODES, layouts.EVENTS
+_P = "p"  # the parameter input's name in every function (its last input)
 _F64 = np.dtype(np.float64)
 
 _CTYPES_INT = {"long long int": ctypes.c_longlong, "long long": ctypes.c_longlong,
                "long int": ctypes.c_long, "long": ctypes.c_long, "int": ctypes.c_int}
 
 
-def _signatures(n_p: int) -> dict:
-    """The functions the runtime needs: name -> ((input name, shape)...), ((output name, shape)...)."""
-    q, v, u, p = ("q", (5, 1)), ("v", (5, 1)), ("u", (5, 1)), ("p", (n_p, 1))
-    xs, xf, h, t = ("xs", (10, 1)), ("xf", (10, 1)), ("h", (1, 1)), ("t", (1, 1))
-    sig = {
-        "feet": ((q, p), (("feet", (2, 2)),)),
-        "feet_velocity": ((q, v, p), (("feet_velocity", (2, 2)),)),
-        "trajectory": ((xs, xf, h, t), (("q", (5, 1)), ("v", (5, 1)), ("u_hat", (5, 1)))),
-    }
-    for m in MODES:
-        sig.update({
-            "F_" + m: ((q, p), (("F", (5, 5)),)),
-            "G_" + m: ((q, v, p), (("G", (5, 1)),)),
-            "FG_" + m: ((q, v, p), (("F", (5, 5)), ("G", (5, 1)))),
-            "forward_" + m: ((q, v, u, p), (("vdot", (5, 1)), ("lam", (2, 1)))),
-            "ground_force_" + m: ((q, v, u, p), (("lam", (2, 1)),)),
-            "inverse_dynamics_" + m: ((q, v, ("u_hat", (5, 1)), p), (("u", (5, 1)), ("lam", (2, 1)))),
-            "energy_" + m: ((q, v, p), (("kinetic", (1, 1)), ("potential", (1, 1)))),
-            "stance_margins_" + m: ((q, v, u, p), (("margins", (6, 1)),)),
-            "jstar_" + m: ((xs, xf, h, ("R", (5, 5)), p), (("J", (1, 1)),)),
-            "control_" + m: ((("x", (10, 1)), xs, xf, h, t, p), (("u", (5, 1)),)),
-            "probe_" + m: ((xs, xf, h, ("s", (1, 1)), p), (("u", (5, 1)), ("lam", (2, 1)),
-                                                          ("feet", (2, 2)), ("feet_velocity", (2, 2)))),
-        })
-    tick_in = (("x", (10, 1)), xs, ("xf", (10, 1)), h, t, ("dt", (1, 1)), ("hold", (1, 1)), ("w", (5, 1)),
-               ("fb", (FB_SIZE, 1)), ("pc", (n_p, 1)), ("pp", (n_p, 1)))
-    tick_out = (("x_next", (10, 1)), u, ("lam", (2, 1)), ("margins", (6, 1)), ("clearance_next", (1, 1)),
-                ("hip_height_next", (1, 1)))
-    for m in MODES:
-        sig["law_" + m] = (tick_in[:5] + (tick_in[6], tick_in[8], ("p", (n_p, 1))), (u,))
-        sig["tick_" + m] = (tick_in, tick_out)
-        sig["push_" + m] = ((q, v, ("impulse", (2, 1)), p), (("v_plus", (5, 1)), ("ground_impulse", (2, 1))))
-        sig["region_" + m] = ((xs, xf, h, ("clearance", (2, 1)), p), (("margins", (4, 1)),))
-    for e in EVENTS:
-        sig.update({
-            "H_" + e: ((q, p), (("H", (5, 5)),)),
-            "impact_" + e: ((q, v, p), (("v_plus", (5, 1)), ("impulse", (2, 1)))),
-            "impact_margins_" + e: ((q, v, p), (("margins", (4, 1)),)),
-        })
-    return sig
+@dataclass(frozen=True)
+class _Wrapper:
+    """One checked method of Model over a family of compiled functions: `family` + the mode or event
+    (key "mode"/"event"), or the function `family` itself (key None). `pick`: return only that output;
+    `defaults`: inputs that may be left out (the value of a Model attribute takes their place)."""
+
+    method: str
+    family: str
+    key: Optional[str]
+    doc: str
+    pick: Optional[int] = None
+    defaults: tuple = ()
+
+
+WRAPPERS = (
+    _Wrapper("F", "F_", "mode", "F_I(q) (5, 5): u_I -> vdot, so that vdot = F u_I + G."),
+    _Wrapper("G", "G_", "mode", "G_I(q, v) (5,)."),
+    _Wrapper("H", "H_", "event", "Impact map H (5, 5): v+ = H v-; event 'LR' (left stance to right "
+                                 "stance: the right foot lands) or 'RL'."),
+    _Wrapper("impact", "impact_", "event", "(v_plus (5,), impulse (2,)) of the impact `event` at posture q "
+                                           "with velocity v before it."),
+    _Wrapper("forward", "forward_", "mode", "Forward dynamics under u_I: (vdot (5,), lam (2,))."),
+    _Wrapper("ground_force", "ground_force_", "mode", "lambda (2,) on the stance foot under u_I."),
+    _Wrapper("feet", "feet", None, "(2, 2): rows left, right ankle (x, y) relative to the hip."),
+    _Wrapper("feet_velocity", "feet_velocity", None, "(2, 2): rows left, right ankle velocity relative to the hip."),
+    _Wrapper("energy", "energy_", "mode", "(kinetic, potential) floats, J."),
+    _Wrapper("inverse_dynamics", "inverse_dynamics_", "mode", "u_I (5,) with F u_I + G = u_hat.", pick=0),
+    _Wrapper("jstar", "jstar_", "mode", "Optimal inter-waypoint cost J* of the edge xs -> xf in time h; "
+                                        "R default identity.", defaults=(("R", "_eye5"),)),
+    _Wrapper("trajectory", "trajectory", None, "(q, v, u_hat) at time t of the edge xs -> xf of duration h."),
+    _Wrapper("stance_margins", "stance_margins_", "mode", "Margins of S_I, in contract.layouts.STANCE_MARGINS "
+                                                          "order (lambda_y, cop, toe, heel, clearance, friction ratio)."),
+    _Wrapper("impact_margins", "impact_margins_", "event", "Margins of S_{I-I+}, in "
+                                                           "contract.layouts.IMPACT_MARGINS order."),
+    _Wrapper("control", "control_", "mode", "Level-1 control law: u_I (5,) at measured state x, time t of the "
+                                            "edge (xs, xf, h)."),
+)
 
 
 def _np_shape(shape) -> tuple:
@@ -218,7 +214,14 @@ class CFunction:
 
 
 class Model:
-    """The compiled biped model. See the module doc and `load_model`."""
+    """The compiled biped model (see `load_model`).
+
+    Every checked method takes the compiled functions' own inputs by name and in order, after the
+    mode ('L'/'R') or event ('LR'/'RL') where the function has one, then `params` (default: the
+    manifest's defaults) and `check`: e.g. ``m.F(mode, q)``, ``m.jstar(mode, xs, xf, h, R=None)``,
+    ``m.impact(event, q, v)``. The methods are generated from the manifest (WRAPPERS names them),
+    so an input renamed in the model is renamed here too. Not thread-safe: each function owns its
+    buffers."""
 
     def __init__(self, build_dir: Path, lib: ctypes.CDLL, manifest: dict, int_t):
         self.build_dir = build_dir
@@ -251,20 +254,8 @@ class Model:
         self._map_max = max_arg()
         self._map.restype = ctypes.c_int
         self._map.argtypes = None
-        by = self._fns
-        self._F = {m: by["F_" + m] for m in MODES}
-        self._G = {m: by["G_" + m] for m in MODES}
-        self._fwd = {m: by["forward_" + m] for m in MODES}
-        self._gf = {m: by["ground_force_" + m] for m in MODES}
-        self._id = {m: by["inverse_dynamics_" + m] for m in MODES}
-        self._en = {m: by["energy_" + m] for m in MODES}
-        self._js = {m: by["jstar_" + m] for m in MODES}
-        self._sm = {m: by["stance_margins_" + m] for m in MODES}
-        self._ctl = {m: by["control_" + m] for m in MODES}
-        self._H = {e: by["H_" + e] for e in EVENTS}
-        self._imp = {e: by["impact_" + e] for e in EVENTS}
-        self._im = {e: by["impact_margins_" + e] for e in EVENTS}
-        self._feet, self._feetv, self._traj = by["feet"], by["feet_velocity"], by["trajectory"]
+        for w in WRAPPERS:
+            setattr(self, w.method, self._wrap(w))
 
     # ---- parameters -------------------------------------------------------------------------
     @property
@@ -301,12 +292,48 @@ class Model:
 
     @property
     def map_driver(self):
-        """(gbmpc_map, casadi_int ctypes type): the batch driver, for loops built on it (runtime.loop)."""
+        """(gbmpc_map, casadi_int ctypes type): the batch driver, for loops built on it (runtime.sim.loop)."""
         return self._map, self._int_t
 
     @property
     def function_names(self) -> tuple:
         return tuple(self._fns)
+
+    # ---- the checked methods, generated from the manifest ------------------------------------------
+    def _wrap(self, w: _Wrapper):
+        """A method for wrapper `w` with the compiled functions' own input names, in their order:
+        (key, inputs..., params=None, check=True). Checked: each input to its manifest shape, params
+        positive, all finite; unchecked: straight to C. Generated as source so that each call costs
+        only what a hand-written wrapper would."""
+        keys = {"mode": MODES, "event": EVENTS, None: ("",)}[w.key]
+        table = {k: self._fns[w.family + k] for k in keys}
+        f0 = table[keys[0]]
+        for f in table.values():
+            if (f.in_names, f.in_shapes) != (f0.in_names, f0.in_shapes):
+                raise _mismatch(self.build_dir, f"{f.name} and {f0.name} have different inputs")
+        names = [n for n in f0.in_names if n != _P]
+        has_p = _P in f0.in_names
+        if has_p and f0.in_names[-1] != _P:
+            raise _mismatch(self.build_dir, f"{f0.name}: the parameter input is not the last")
+        opt = dict(w.defaults)
+        env = {"table": table, "pick": self._pick, "arr": self._arr, "P": self._p, "D": self._defaults,
+               "self": self}
+        sig = ([w.key] if w.key else []) + [n + ("=None" if n in opt else "") for n in names]
+        sig += ["params=None", "check=True"] if has_p else ["check=True"]
+        lines = [f"def {w.method}({', '.join(sig)}):"]
+        lines.append(f"    f = pick(table, {w.key}, {w.key!r})" if w.key else f"    f = table['']")
+        for n in names:
+            if n in opt:
+                lines.append(f"    {n} = self.{opt[n]} if {n} is None else {n}")
+        raw = ", ".join(names + (["D if params is None else params"] if has_p else []))
+        checked = ", ".join([f"arr({n}, {f0.in_shapes[f0.in_names.index(n)]!r}, {n!r})" for n in names]
+                            + (["P(params)"] if has_p else []))
+        tail = "" if w.pick is None else f"[{w.pick}]"
+        lines += ["    if not check:", f"        return f({raw}){tail}", f"    return f.checked({checked}){tail}"]
+        exec("\n".join(lines), env)
+        fn = env[w.method]
+        fn.__doc__ = w.doc
+        return fn
 
     # ---- checking helpers -------------------------------------------------------------------
     @staticmethod
@@ -342,121 +369,6 @@ class Model:
             bad = [f"{n}={x!r}" for n, x in zip(self.param_layout, p.tolist()) if not x > 0.0]
             raise InputError(f"params must be positive and finite; bad: {', '.join(bad)}")
         return p
-
-    # ---- the model --------------------------------------------------------------------------
-    def F(self, mode, q, params=None, check=True) -> np.ndarray:
-        """F_I(q) (5, 5): u_I -> vdot, so that vdot = F u_I + G."""
-        f = self._pick(self._F, mode, "mode")
-        if not check:
-            return f(q, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._p(params))
-
-    def G(self, mode, q, v, params=None, check=True) -> np.ndarray:
-        """G_I(q, v) (5,)."""
-        f = self._pick(self._G, mode, "mode")
-        if not check:
-            return f(q, v, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
-
-    def H(self, event, q, params=None, check=True) -> np.ndarray:
-        """Impact map H (5, 5): v+ = H v-; event 'LR' or 'RL'."""
-        f = self._pick(self._H, event, "event")
-        if not check:
-            return f(q, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._p(params))
-
-    def impact(self, event, q, v, params=None, check=True):
-        """(v_plus (5,), impulse (2,)) of the impact `event` at posture q with velocity v before it."""
-        f = self._pick(self._imp, event, "event")
-        if not check:
-            return f(q, v, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
-
-    def forward(self, mode, q, v, u, params=None, check=True):
-        """Forward dynamics under u_I: (vdot (5,), lam (2,))."""
-        f = self._pick(self._fwd, mode, "mode")
-        if not check:
-            return f(q, v, u, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"),
-                             self._arr(u, (5,), "u"), self._p(params))
-
-    def ground_force(self, mode, q, v, u, params=None, check=True) -> np.ndarray:
-        """lambda (2,) on the stance foot under u_I."""
-        f = self._pick(self._gf, mode, "mode")
-        if not check:
-            return f(q, v, u, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"),
-                             self._arr(u, (5,), "u"), self._p(params))
-
-    def feet(self, q, params=None, check=True) -> np.ndarray:
-        """(2, 2): rows left, right ankle (x, y) relative to the hip."""
-        f = self._feet
-        if not check:
-            return f(q, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._p(params))
-
-    def feet_velocity(self, q, v, params=None, check=True) -> np.ndarray:
-        """(2, 2): rows left, right ankle velocity relative to the hip."""
-        f = self._feetv
-        if not check:
-            return f(q, v, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
-
-    def energy(self, mode, q, v, params=None, check=True):
-        """(kinetic, potential) floats, J."""
-        f = self._pick(self._en, mode, "mode")
-        if not check:
-            return f(q, v, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
-
-    def inverse_dynamics(self, mode, q, v, u_hat, params=None, check=True) -> np.ndarray:
-        """u_I (5,) with F u_I + G = u_hat."""
-        f = self._pick(self._id, mode, "mode")
-        if not check:
-            return f(q, v, u_hat, self._defaults if params is None else params)[0]
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"),
-                             self._arr(u_hat, (5,), "u_hat"), self._p(params))[0]
-
-    def jstar(self, mode, xs, xf, h, R=None, params=None, check=True) -> float:
-        """Optimal inter-waypoint cost J* of the edge xs -> xf in time h; R default identity."""
-        f = self._pick(self._js, mode, "mode")
-        R = self._eye5 if R is None else R
-        if not check:
-            return f(xs, xf, h, R, self._defaults if params is None else params)
-        return f.checked(self._arr(xs, (10,), "xs"), self._arr(xf, (10,), "xf"),
-                             self._arr(h, (), "h"), self._arr(R, (5, 5), "R"), self._p(params))
-
-    def trajectory(self, xs, xf, h, t, check=True):
-        """(q, v, u_hat) at time t of the edge xs -> xf of duration h."""
-        f = self._traj
-        if not check:
-            return f(xs, xf, h, t)
-        return f.checked(self._arr(xs, (10,), "xs"), self._arr(xf, (10,), "xf"),
-                             self._arr(h, (), "h"), self._arr(t, (), "t"))
-
-    def stance_margins(self, mode, q, v, u, params=None, check=True) -> np.ndarray:
-        """(6,) margins of S_I (model/regions.py: lambda_y, cop, toe, heel, clearance, friction ratio)."""
-        f = self._pick(self._sm, mode, "mode")
-        if not check:
-            return f(q, v, u, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"),
-                             self._arr(u, (5,), "u"), self._p(params))
-
-    def impact_margins(self, event, q, v, params=None, check=True) -> np.ndarray:
-        """(4,) margins of S_{I-I+} (model/regions.py)."""
-        f = self._pick(self._im, event, "event")
-        if not check:
-            return f(q, v, self._defaults if params is None else params)
-        return f.checked(self._arr(q, (5,), "q"), self._arr(v, (5,), "v"), self._p(params))
-
-    def control(self, mode, x, xs, xf, h, t, params=None, check=True) -> np.ndarray:
-        """Level-1 control law: u_I (5,) at measured state x, time t of the edge (xs, xf, h)."""
-        f = self._pick(self._ctl, mode, "mode")
-        if not check:
-            return f(x, xs, xf, h, t, self._defaults if params is None else params)
-        return f.checked(self._arr(x, (10,), "x"), self._arr(xs, (10,), "xs"),
-                             self._arr(xf, (10,), "xf"), self._arr(h, (), "h"),
-                             self._arr(t, (), "t"), self._p(params))
 
     # ---- batch ------------------------------------------------------------------------------
     def batch(self, name: str, check: bool = True, **inputs):
@@ -528,18 +440,21 @@ def _check_manifest(path: Path, data: dict) -> None:
     if data.get("schema_version") != mf.SCHEMA_VERSION:
         raise _mismatch(path, f"manifest schema version {data.get('schema_version')!r}, "
                               f"this runtime reads version {mf.SCHEMA_VERSION}")
-    for key in ("library_sha256", "source_hash", "param_layout", "param_defaults", "functions",
+    for key in ("library_sha256", "source_hash", "param_layout", "param_defaults", "functions", "layouts",
                 "casadi_int", "solver", "casadi_version", "compiler_version", "flags"):
         if key not in data:
             raise _mismatch(path, f"manifest has no {key!r}")
     n_p = len(data["param_layout"])
     if len(data["param_defaults"]) != n_p:
         raise _mismatch(path, f"{len(data['param_defaults'])} default parameters for a layout of {n_p}")
+    if data.get("layouts") != layouts.manifest():
+        raise _mismatch(path, "the library was generated with other layouts (feedback options, margins, "
+                              "contact limits) than this runtime's contract/layouts.py")
     have = {}
     for e in data["functions"]:
         have[e["name"]] = (tuple((i["name"], tuple(i["shape"])) for i in e["inputs"]),
                            tuple((o["name"], tuple(o["shape"])) for o in e["outputs"]))
-    for name, sig in _signatures(n_p).items():
+    for name, sig in layouts.signatures(n_p).items():
         if name not in have:
             raise _mismatch(path, f"the library has no function {name!r}")
         if have[name] != sig:
@@ -548,12 +463,32 @@ def _check_manifest(path: Path, data: dict) -> None:
 
 
 def load_model(build_dir=None, *, source_root=None) -> Model:
-    """Load the compiled model from build_dir (default $GBMPC_BUILD or <repo>/build).
+    """Load the compiled model (the library and manifest `make codegen` builds).
 
-    Refuses (LibraryMissing) when the library or manifest is absent and (LibraryMismatch) when the
-    manifest's schema is unknown, the library's sha256 differs from the manifest, a needed function
-    is missing or shaped otherwise, or the model/codegen sources under source_root (default: the
-    repo that holds this runtime, when its sources are there) hash differently from the build's.
+    Parameters
+    ----------
+    build_dir : path, optional
+        The build folder (default $GBMPC_BUILD, else <repo>/build).
+    source_root : path, optional
+        Where the model's sources are, to check the library was built from them (default: the
+        checkout that holds this runtime; an installed runtime without sources skips the check).
+
+    Returns
+    -------
+    Model
+        One checked method per compiled function family (F, G, H, impact, forward, ground_force,
+        feet, feet_velocity, energy, inverse_dynamics, jstar, trajectory, stance_margins,
+        impact_margins, control), `batch` for many evaluations in one C call, `function` for the raw
+        unchecked callables, `params` and `make_params` for parameter vectors.
+
+    Raises
+    ------
+    LibraryMissing
+        The library or manifest is absent.
+    LibraryMismatch
+        The manifest's schema or layouts are not this runtime's, the library's sha256 differs from
+        the manifest, a needed function is missing or shaped otherwise, or the library was built from
+        other sources. The message names `make codegen`.
     """
     build_dir = Path(build_dir) if build_dir is not None else default_build_dir()
     lib_path, man_path = build_dir / mf.LIBRARY_NAME, build_dir / mf.MANIFEST_NAME

@@ -21,25 +21,30 @@ ordinary waypoint of the new mode (state distance).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass, field, fields, replace
 from typing import Optional
 
 import numpy as np
 
+from contract import layouts
+from contract.layouts import Feedback, LateRule
+
 from .errors import InputError
+from .modes import Mode
 
 LAWS = ("level1", "tracking", "replan", "level2", "level3")
 DEFAULT_LAW = "level2"   # docs/robustness.md: the variant that holds the most, measured (level 3 less under model error)
 LEVEL = {"level1": 1, "tracking": 1, "replan": 1, "level2": 2, "level3": 3}
 REPLAN_MIN = 0.1    # s: the re-planning law re-plans until this long before the arrival, then follows
                     # the last plan (docs/closed-loop.md: the rule for a segment's last instants)
-# Past a heel strike's planned time (model/closed_loop.py): hold the plan's final acceleration, zero the
-# stance ankle torque, or hold the plan's final torque.
-LATE = {"acceleration": 0.0, "free-ankle": 1.0, "torque": 2.0}
+# Past a heel strike's planned time (contract.layouts.LateRule): hold the plan's final acceleration,
+# zero the stance ankle torque, or hold the plan's final torque.
+LATE = {r.label: r for r in LateRule}
 CHECK_PERIOD = 0.02     # s: levels 2 and 3 re-check the segment from the measured state this often
 CHECK_TAIL = 0.03       # s: and not in a segment's last instants (a short horizon's plan is no test)
-GUARD = 0.9             # the contact guard's usable fraction of the sole (model/closed_loop.py)
-CLAMP = 0.85            # the ankle clamp's (docs/robustness.md: measured over 0.8..1.0)
+GUARD = layouts.GUARD.cop    # the contact guard's usable fraction of the sole (model/closed_loop.py)
+CLAMP = layouts.CLAMP_COP    # the ankle clamp's (docs/robustness.md: measured over 0.8..1.0)
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
 
 
@@ -51,6 +56,80 @@ def _sole_fraction(value, name, default) -> float:
             np.isfinite(value) and 0 <= value <= 1):
         raise InputError(f"{name} must be a fraction of the sole in [0, 1] (0: off), got {value!r}")
     return float(value)
+
+
+@dataclass(frozen=True)
+class ReplannerConfig:
+    """The level-2/3 search's budgets (runtime.core.replanning): stored candidates ranked and checked,
+    sampled targets, segments per compiled call; limits: the online region (None: ONLINE limits)."""
+
+    candidates: int = 16
+    samples: int = 16
+    batch: int = 8
+    limits: Optional[object] = None
+
+    def __post_init__(self):
+        for f in ("candidates", "samples", "batch"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < (1 if f == "batch" else 0):
+                raise InputError(f"replanner {f} must be an integer >= {1 if f == 'batch' else 0}, got {v!r}")
+
+    @classmethod
+    def of(cls, options) -> "ReplannerConfig":
+        if isinstance(options, cls):
+            return options
+        options = dict(options or {})
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(options) - known)
+        if bad:
+            raise InputError(f"unknown replanner option(s) {', '.join(bad)}; expected {', '.join(sorted(known))}")
+        return cls(**options)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """How a Controller runs, checked once (see Controller for each field's meaning).
+
+    guard, clamp, late: None takes the law's default (level1: none, "acceleration"; the others:
+    GUARD, CLAMP, "torque")."""
+
+    law: str = DEFAULT_LAW
+    hold: float = 0.0
+    omega: float = TRACKING_OMEGA
+    guard: Optional[float] = None
+    clamp: Optional[float] = None
+    late: Optional[str] = None
+    seed: int = 0
+    replanner: ReplannerConfig = field(default_factory=ReplannerConfig)
+
+    def __post_init__(self):
+        if self.law not in LAWS:
+            raise InputError(f"unknown control law {self.law!r}; expected one of {', '.join(LAWS)}")
+        for name in ("hold", "omega"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (math.isfinite(v) and v >= 0):
+                unit = "seconds" if name == "hold" else "rad/s"
+                raise InputError(f"{name} must be a finite number of {unit} >= 0, got {v!r}")
+        if self.late is not None and self.late not in LATE:
+            raise InputError(f"unknown late-landing rule {self.late!r}; expected one of {', '.join(LATE)}")
+        paper = self.law == "level1"
+        object.__setattr__(self, "guard", _sole_fraction(self.guard, "guard", 0.0 if paper else GUARD))
+        object.__setattr__(self, "clamp", _sole_fraction(self.clamp, "clamp", 0.0 if paper else CLAMP))
+        object.__setattr__(self, "late", self.late or ("acceleration" if paper else "torque"))
+        object.__setattr__(self, "hold", float(self.hold))
+        object.__setattr__(self, "omega", float(self.omega))
+        object.__setattr__(self, "replanner", ReplannerConfig.of(self.replanner))
+
+    @property
+    def level(self) -> int:
+        return LEVEL[self.law]
+
+    def feedback(self) -> Feedback:
+        """The compiled law's options for this configuration."""
+        tracked = self.law in ("tracking", "level2", "level3")
+        kp, kd = (self.omega**2, 2 * self.omega) if tracked else (0.0, 0.0)
+        return Feedback(replan=REPLAN_MIN if self.law == "replan" else 0.0, kp=kp, kd=kd, guard=self.guard,
+                        late=LATE[self.late], clamp=self.clamp)
 
 
 class ControllerError(RuntimeError):
@@ -76,54 +155,69 @@ class Segment:
 
 
 class Controller:
-    """Graph-following controller. model: runtime Model (the compiled library); graphs: GraphSet.
+    """Graph-following controller (docs/graph-method.md, 'Following a graph online').
 
-    graph: the active graph at the start (default "stand" when the file has it).
-    params: the controller's model of the robot (default: the graph file's parameters). law:
-    "level1" (the paper: feedback only at waypoints), "tracking" (the same plan tracked with joint-space
-    feedback of natural frequency `omega`, critically damped), "replan" (re-plan every tick toward
-    the same target and arrival time, until REPLAN_MIN before it), "level2" (tracking, and at each
-    waypoint another stored target/duration when the graph's edge from the measured state would leave
-    the region), "level3" (level 2, then sampled targets when no stored one is feasible);
-    runtime/replanning.py has the search, replanner_options its settings, seed its sampling.
-    hold: how long the caller holds each torque (its control period, s); 0 for a continuous-time law.
-    With a hold the law is evaluated at the hold's midpoint (model/closed_loop.py says why).
-    late: what the law does past a heel strike's planned time while the foot has not landed (LATE:
-    "acceleration" holds the plan's final acceleration, the default of level1; "torque" holds the
-    plan's final torque, the default of the others; "free-ankle" zeroes the stance ankle torque).
-    guard: the contact guard (model/closed_loop.py): the feedback is
-    scaled down where it would move the predicted CoP beyond this fraction of the sole (default GUARD
-    for every law but level1; 0 turns it off).
-    clamp: the ankle clamp (model/closed_loop.py): the stance ankle torque limited so that the
-    predicted CoP stays within this fraction of the sole, where the plan itself would tip the foot
-    (default CLAMP for every law but level1; 0 turns it off).
+    Parameters
+    ----------
+    model : Model
+        The compiled library (runtime.load_model()).
+    graphs : GraphSet
+        The graph file (runtime.load_graphs()).
+    graph : str, optional
+        The active graph at the start (default "stand" when the file has it, else its first).
+    params : array, optional
+        The controller's model of the robot (default: the graph file's parameters).
+    law : str
+        "level1" (the paper: feedback only at waypoints), "tracking" (the same plan tracked with
+        joint-space feedback of natural frequency `omega`, critically damped), "replan" (re-plan every
+        tick toward the same target and arrival time, until REPLAN_MIN before it), "level2" (the
+        default: tracking, and another stored target/duration when the graph's edge from the measured
+        state would leave the region), "level3" (level 2, then sampled targets when no stored one is
+        feasible); runtime/core/replanning.py has the search.
+    hold : float
+        How long the caller holds each torque (its control period, s); 0 for a continuous-time law.
+        With a hold the law is evaluated at the hold's midpoint (model/closed_loop.py says why).
+    omega : float
+        The tracking laws' natural frequency (rad/s).
+    guard : float, optional
+        The contact guard: the feedback is scaled down where it would move the predicted CoP beyond
+        this fraction of the sole (default GUARD for every law but level1; 0 turns it off).
+    clamp : float, optional
+        The ankle clamp: the stance ankle torque limited so that the predicted CoP stays within this
+        fraction of the sole, where the plan itself would tip the foot (default CLAMP for every law
+        but level1; 0 turns it off).
+    late : str, optional
+        What the law does past a heel strike's planned time while the foot has not landed (LATE:
+        "acceleration", the default of level1; "torque", the others' default; "free-ankle").
+    seed : int
+        Seeds level 3's sampling.
+    replanner_options : dict, optional
+        ReplannerConfig fields (candidates, samples, batch, limits).
+    config : ControllerConfig, optional
+        All of law..replanner_options at once (then those keywords are unused).
+
+    Raises
+    ------
+    InputError
+        An unknown law, late rule or replanner option, a bad number, an unknown graph.
     """
 
     def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = DEFAULT_LAW,
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
                  clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0,
-                 replanner_options: Optional[dict] = None):
+                 replanner_options: Optional[dict] = None, *, config: Optional[ControllerConfig] = None):
         self.model = model
         self.graphs = graphs
-        if law not in LAWS:
-            raise InputError(f"unknown control law {law!r}; expected one of {', '.join(LAWS)}")
-        self.law = law
-        if not (np.isfinite(hold) and hold >= 0):
-            raise InputError(f"hold must be a finite number of seconds >= 0, got {hold!r}")
-        self.hold = float(hold)
-        if not (np.isfinite(omega) and omega >= 0):
-            raise InputError(f"omega must be a finite number of rad/s >= 0, got {omega!r}")
-        tracked = law in ("tracking", "level2", "level3")
-        kp, kd = (omega**2, 2 * omega) if tracked else (0.0, 0.0)
-        # fb = [replan, kp, kd, cop, late, clamp], the compiled law's selector (model/closed_loop.py)
-        # The paper's law as it is; the others guard the contact and let the foot fall in when late.
-        if late is None:
-            late = "acceleration" if law == "level1" else "torque"
-        if late not in LATE:
-            raise InputError(f"unknown late-landing rule {late!r}; expected one of {', '.join(LATE)}")
-        guard = _sole_fraction(guard, "guard", 0.0 if law == "level1" else GUARD)
-        clamp = _sole_fraction(clamp, "clamp", 0.0 if law == "level1" else CLAMP)
-        self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, guard, LATE[late], clamp])
+        if config is None:
+            config = ControllerConfig(law=law, hold=hold, omega=omega, guard=guard, clamp=clamp, late=late,
+                                      seed=seed, replanner=ReplannerConfig.of(replanner_options))
+        self.config = config
+        self.law, self.hold = config.law, config.hold
+        # The compiled law's selector: the paper's law as it is; the others guard the contact and let
+        # the foot fall in when late.
+        self.feedback = config.feedback()
+        self.fb = np.array(self.feedback.vector())
+        self._last_t = -math.inf
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
         # A robot starts standing: "stand" when the file has it, else its first graph.
@@ -138,13 +232,15 @@ class Controller:
         self._impact = np.asarray(graphs.after_impact) >= 0
         self._modes = np.asarray(graphs.modes)
         self._wp = np.asarray(wp, dtype=np.float64)
-        self._law = {m: model.function("law_" + m) for m in ("L", "R")}
-        self.level = LEVEL[law]
+        self._law = {m: model.function("law_" + m) for m in Mode}
+        self.level = config.level
         self.replanner = None
         self._next_check = np.inf
         if self.level >= 2:
             from .replanning import Replanner
-            self.replanner = Replanner(model, graphs, self.params, seed=seed, **(replanner_options or {}))
+            rc = config.replanner
+            self.replanner = Replanner(model, graphs, self.params, limits=rc.limits, candidates=rc.candidates,
+                                       samples=rc.samples, batch=rc.batch, seed=config.seed)
 
     # ---- graph switching --------------------------------------------------------------------
     def _check_graph(self, name):
@@ -232,7 +328,7 @@ class Controller:
 
     def _search(self, t, x, mode, xf, h, tag):
         """Level 2/3: None when the plan from the measured state to xf in h stays in the region, else
-        the continuation found (module runtime.replanning), or None when there is none. History
+        the continuation found (module runtime.core.replanning), or None when there is none. History
         entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment)."""
         rp = self.replanner
         x = np.asarray(x, dtype=np.float64)
@@ -289,14 +385,47 @@ class Controller:
     def step(self, t: float, x, mode: str) -> np.ndarray:
         """u_I for the measured state x in stance mode `mode` at time t, for a user's own loop.
 
+        Parameters
+        ----------
+        t : float
+            The controller's clock (s): finite, never earlier than the previous call's.
+        x : array (10,)
+            The measured state [q; v] (docs/conventions.md), finite.
+        mode : "L" or "R"
+            Which foot is on the ground.
+
+        Returns
+        -------
+        ndarray (5,)
+            u_I: hip_l, hip_r, knee_l, knee_r torques and the stance ankle's (N m).
+
+        Raises
+        ------
+        InputError
+            A bad t, x or mode. ControllerError: the active graph has no edge from a waypoint.
+
+
         The first call starts at the nearest waypoint. A change of mode is taken as a landing; an
         ordinary target is reached when t passes the segment's end.
         """
-        if mode not in ("L", "R"):
+        if mode not in Mode._value2member_map_:
             raise InputError(f"mode must be 'L' or 'R', got {mode!r}")
-        x = np.asarray(x, dtype=np.float64)
-        if x.shape != (10,) or not np.isfinite(x).all():
-            raise InputError(f"x must be 10 finite numbers [q; v], got shape {x.shape}")
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
+            raise InputError(f"t must be a finite number of seconds, got {t!r}")
+        if t < self._last_t:
+            raise InputError(f"t = {t!r} s is earlier than the previous step's {self._last_t!r} s; "
+                             "time must not go backwards (start a new Controller for a new run)")
+        try:
+            x = np.asarray(x, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"x must be {layouts.NX} real numbers [q; v], got {x!r}") from None
+        if x.shape != (layouts.NX,):
+            raise InputError(f"x must be {layouts.NX} numbers [q; v], got shape {x.shape}")
+        if not np.isfinite(x).all():
+            bad = np.flatnonzero(~np.isfinite(x)).tolist()
+            raise InputError(f"x must be finite; entries {bad} are {x[bad].tolist()} (x = [q; v], "
+                             "q = theta_body, hip_l, hip_r, knee_l, knee_r)")
+        self._last_t = float(t)
         seg = self.segment
         if seg is None:
             seg = self.start(t, x, mode)
@@ -314,9 +443,10 @@ class Controller:
     def anchor_time(self) -> Optional[float]:
         """When the re-planning law stops re-planning in the current segment (None: it does not)."""
         seg = self.segment
-        if seg is None or self.fb[0] <= 0 or seg.anchored or seg.h <= self.fb[0]:
+        replan = self.feedback.replan
+        if seg is None or replan <= 0 or seg.anchored or seg.h <= replan:
             return None
-        return seg.t0 + seg.h - self.fb[0]
+        return seg.t0 + seg.h - replan
 
     def anchor_due(self, t) -> bool:
         ta = self.anchor_time()

@@ -1,0 +1,695 @@
+"""The hybrid simulator: the plant's stance dynamics with the controller in the loop, impacts located
+by root finding, contact checked at every tick.
+
+The hot loop is compiled (model.closed_loop's tick_<mode>, chained by runtime.sim.loop): one call
+integrates a segment's control ticks of the *plant* (its own parameters) with the controller's law
+inside, RK4 over each tick with the torque held. Python handles only what happens between calls:
+events, the controller's waypoint bookkeeping, the log. An impact is the swing ankle reaching the
+ground (its height above the stance ankle crossing zero downward), located inside its tick by the
+Illinois method on the tick's length, never taken from the schedule. A run ends as a fall (a Failure:
+kind, time, detail) when the contact breaks (lambda_y <= 0, the centre of pressure off the sole, the
+friction ratio over a bound if one is set), an impact is not a valid one (A.12: no upward impulse, the
+old foot does not lift off), the hip drops below `hip_min`, the foot does not land `late_limit` after
+the plan, or a number stops being finite.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import asdict, dataclass, field
+from typing import NamedTuple, Optional
+
+import numpy as np
+
+from contract.layouts import GROUND_FORCE, IMPACT_MARGINS, STANCE_MARGINS, TORQUES
+
+from ..core.controller import DEFAULT_LAW, Controller, ControllerConfig
+from ..core.errors import InputError
+from ..core.modes import Mode, stance_legs
+from .loop import TickLoop
+from .result import (MARGIN_NAMES, Event, Failure, FailureKind, PhaseResult, SegmentRecord, SimResult,
+                     WaypointVisit)
+from .scenario import resolve
+
+SM, IM = STANCE_MARGINS, IMPACT_MARGINS
+GROUND_TOL = 1e-9   # m: a swing ankle this close to the ground at a tick's start is on it (just lifted)
+ROOT_TOL = 1e-12    # s: the impact time's bracket
+LATE_CHUNK = 16     # ticks per compiled call past a heel strike's planned time (a late landing)
+
+
+@dataclass(frozen=True)
+class Push:
+    """A horizontal (and optionally vertical) impulse on the body's centre of mass at time t (N s)."""
+
+    t: float
+    impulse_x: float
+    impulse_y: float = 0.0
+
+
+LEGS = ("alike", "apart")   # how model error treats the two legs (perturbed_params)
+
+
+def _legs(value, name="legs"):
+    if not isinstance(value, str) or value not in LEGS:
+        raise InputError(f"{name} must be one of {', '.join(map(repr, LEGS))}, got {value!r}")
+    return value
+
+
+def perturbed_params(nominal: np.ndarray, layout, level: float, rng, legs: str = "alike") -> np.ndarray:
+    """Each physical parameter off by a factor uniform in [1 - level, 1 + level]; gravity is not a
+    property of the robot and stays. legs="alike" (the paper's Table 1, one row per link kind): a right
+    leg's entry (name ending _r) takes its left counterpart's factor, so the robot stays symmetric;
+    "apart": every entry on its own. One draw for the whole vector either way, so that "apart"
+    repeats the runs made before the choice existed, seed for seed."""
+    legs = _legs(legs)
+    layout = list(layout)
+    p = np.array(nominal, dtype=np.float64)
+    f = 1.0 + rng.uniform(-level, level, size=p.shape)
+    if legs == "alike":
+        idx = {n: i for i, n in enumerate(layout)}
+        for i, name in enumerate(layout):
+            if name.endswith("_r") and name[:-2] + "_l" in idx:
+                f[i] = f[idx[name[:-2] + "_l"]]
+    for i, name in enumerate(layout):
+        if name != "g":
+            p[i] *= f[i]
+    return p
+
+
+def _number(value, name, lo, hi, lo_open=False):
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number, got {value!r}") from None
+    if isinstance(value, bool) or not math.isfinite(x) or x > hi or x < lo or (lo_open and x == lo):
+        raise InputError(f"{name} must be in {'(' if lo_open else '['}{lo}, {hi}], got {value!r}")
+    return x
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """One run's settings, checked once. Units: s, fractions, N s.
+
+    noise: uniform white noise on the controller-to-robot torque, +-noise times its norm, per tick.
+    model_error: the plant's physical parameters each off by up to +-model_error (relative), drawn from
+    the seed; plant_params overrides it. model_error_legs: "alike" (both legs off by the same factors)
+    or "apart". dt: control tick. late_limit: how long after a heel strike's planned time the foot may
+    still land; hip_min: the lowest hip height above the stance ankle; friction_limit: None (no bound)
+    or the largest friction ratio; max_time: the longest run. controller: the Controller's settings
+    (its hold is the tick dt).
+    """
+
+    noise: float = 0.0
+    model_error: float = 0.0
+    model_error_legs: str = "alike"
+    seed: int = 0
+    dt: float = 1e-3
+    plant_params: Optional[tuple] = None
+    pushes: tuple = ()
+    late_limit: float = 0.15
+    hip_min: float = 0.35
+    friction_limit: Optional[float] = None
+    max_time: float = 120.0
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+    def __post_init__(self):
+        put = lambda k, v: object.__setattr__(self, k, v)
+        put("noise", _number(self.noise, "noise", 0.0, 0.5))
+        put("model_error", _number(self.model_error, "model_error", 0.0, 0.5))
+        put("model_error_legs", _legs(self.model_error_legs, "model_error_legs"))
+        put("dt", _number(self.dt, "dt", 0.0, 0.02, lo_open=True))
+        put("late_limit", _number(self.late_limit, "late_limit", 0.0, 5.0))
+        put("hip_min", _number(self.hip_min, "hip_min", 0.0, 2.0))
+        put("max_time", _number(self.max_time, "max_time", 0.0, 1e5, lo_open=True))
+        if self.friction_limit is not None:
+            put("friction_limit", _number(self.friction_limit, "friction_limit", 0.0, 100.0, lo_open=True))
+        seed = self.seed
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise InputError(f"seed must be a non-negative integer, got {seed!r}")
+        put("seed", int(seed))
+        pushes = tuple(self.pushes)
+        for p in pushes:
+            if not isinstance(p, Push):
+                raise InputError(f"pushes must be Push objects, got {type(p).__name__}")
+        put("pushes", tuple(sorted(pushes, key=lambda p: p.t)))
+        if self.plant_params is not None:
+            try:
+                pp = np.asarray(self.plant_params, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise InputError(f"plant_params must be numbers, got {self.plant_params!r}") from None
+            if pp.ndim != 1 or not np.isfinite(pp).all() or (pp <= 0).any():
+                raise InputError("plant_params must be a vector of finite positive numbers")
+            put("plant_params", tuple(pp.tolist()))
+        if not isinstance(self.controller, ControllerConfig):
+            raise InputError(f"controller must be a ControllerConfig, got {type(self.controller).__name__}")
+        if self.controller.hold != self.dt:
+            put("controller", _with_hold(self.controller, self.dt))
+
+    def settings(self, scenario_name: str) -> dict:
+        """The run's settings as SimResult.settings records them."""
+        return {"scenario": scenario_name, "noise": self.noise, "model_error": self.model_error,
+                "model_error_legs": self.model_error_legs, "seed": self.seed, "dt": self.dt,
+                "law": self.controller.law, "late_limit": self.late_limit, "hip_min": self.hip_min,
+                "friction_limit": self.friction_limit,
+                "pushes": [[p.t, p.impulse_x, p.impulse_y] for p in self.pushes]}
+
+
+def _with_hold(cfg: ControllerConfig, hold: float) -> ControllerConfig:
+    d = {k: v for k, v in asdict(cfg).items() if k != "replanner"}
+    d.update(hold=hold, replanner=cfg.replanner)
+    return ControllerConfig(**d)
+
+
+class Outcome(enum.Enum):
+    """What one compiled chunk of ticks ended with."""
+
+    CONTINUE = "continue"   # more ticks of the same stretch follow (a late landing, run in short chunks)
+    END = "end"             # the stretch's end was reached without an event
+    EVENT = "event"         # an impact was located inside the last tick
+    FAIL = "fail"           # the run failed (self.failure is set)
+
+
+class _Rows(NamedTuple):
+    """A block of logged rows (copies: the hot loop's buffers are reused by the next chunk)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    mode: np.ndarray
+    u: np.ndarray
+    lam: np.ndarray
+    margins: np.ndarray
+    sx: np.ndarray
+
+
+class _PhaseMark(NamedTuple):
+    phase: int      # index into the scenario's phases
+    t: float        # when it began (s)
+
+
+class _Log:
+    """Rows appended in blocks; concatenated once at the end."""
+
+    def __init__(self):
+        self.blocks: list[_Rows] = []
+
+    def add(self, t, x, mode, u, lam, mar, sx):
+        n = len(t)
+        self.blocks.append(_Rows(np.array(t, float), np.array(x, float).reshape(n, -1), np.full(n, str(mode)),
+                                 np.array(u, float).reshape(n, -1), np.array(lam, float).reshape(n, -1),
+                                 np.array(mar, float).reshape(n, -1), np.full(n, sx)))
+
+    @property
+    def last(self) -> Optional[_Rows]:
+        return self.blocks[-1] if self.blocks else None
+
+    def arrays(self) -> _Rows:
+        if not self.blocks:
+            return _Rows(np.zeros(0), np.zeros((0, 10)), np.zeros(0, "<U1"), np.zeros((0, len(TORQUES))),
+                         np.zeros((0, 2)), np.zeros((0, len(SM))), np.zeros(0))
+        rows = _Rows(*(np.concatenate(a) for a in zip(*self.blocks)))
+        return rows._replace(mode=rows.mode.astype("<U1"))
+
+
+class Simulator:
+    """One run of `scenario` under `config`. Use `simulate()`; this class holds the loop's state."""
+
+    def __init__(self, model, graphs, scenario, config: SimConfig):
+        self.m, self.g, self.sc, self.cfg = model, graphs, scenario, config
+        self.pc = np.array(graphs.params, dtype=np.float64)
+        rng_p = np.random.default_rng([config.seed, 1])
+        self.rng = np.random.default_rng([config.seed, 2])
+        if config.plant_params is not None:
+            self.pp = np.array(config.plant_params, dtype=np.float64)
+        elif config.model_error > 0:
+            self.pp = perturbed_params(self.pc, graphs.param_layout, config.model_error, rng_p,
+                                       config.model_error_legs)
+        else:
+            self.pp = self.pc.copy()
+        self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, config=config.controller)
+        self.loops = {m: TickLoop(model, m) for m in Mode}
+        self.tick = {m: model.function("tick_" + m) for m in Mode}
+        self._loaded = {m: None for m in Mode}   # the segment whose fixed inputs each loop holds
+        self.log = _Log()
+        self.events: list[Event] = []
+        self.waypoints: list[WaypointVisit] = []
+        self.segments: list[SegmentRecord] = []
+        self.phase_marks: list[_PhaseMark] = []
+        self.failure: Optional[Failure] = None
+        idx = {n: i for i, n in enumerate(graphs.param_layout)}
+        self.w_toe, self.w_heel = self.pp[idx["w_toe"]], self.pp[idx["w_heel"]]
+        node = graphs.index(scenario.start)
+        self.x = np.array(graphs.waypoints[node], dtype=np.float64)
+        self.mode = Mode(str(graphs.modes[node]))
+        self.t, self.sx = 0.0, 0.0     # time, and the stance ankle's world x
+        self.phase, self.phase_impacts, self.rest_since = 0, 0, None
+        self.u_at_event = np.zeros(len(TORQUES))
+        self._start = node
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def run(self) -> SimResult:
+        g, ctrl, cfg = self.g, self.ctrl, self.cfg
+        self.phase_marks.append(_PhaseMark(0, 0.0))
+        seg = ctrl.start(0.0, self.x, self.mode, self._start)
+        self._note_segment(seg)
+        self.waypoints.append(WaypointVisit(0.0, g.waypoint_names[self._start], 0.0))
+        pushes, push_i = cfg.pushes, 0
+        while self.failure is None:
+            seg = ctrl.segment
+            tau = self.t - seg.t0
+            end = seg.h if not seg.impact else seg.h + cfg.late_limit
+            if push_i < len(pushes):
+                end = min(end, pushes[push_i].t - seg.t0)
+            for tc in (ctrl.anchor_time(), ctrl.check_time()):
+                if tc is not None:
+                    end = min(end, tc - seg.t0)
+            if self.t >= cfg.max_time:
+                self._fail(FailureKind.MAX_TIME, self.t,
+                           f"the scenario did not finish within max_time = {cfg.max_time} s")
+                break
+            outcome = self._chunk(seg, tau, end)
+            if outcome is Outcome.CONTINUE:
+                continue
+            if outcome is Outcome.EVENT:
+                if self._impact(seg):
+                    continue
+                break
+            if outcome is Outcome.FAIL:
+                break
+            # Outcome.END: reached `end` without an event.
+            if ctrl.anchor_due(self.t):
+                ctrl.reanchor(self.t, self.x)
+                continue
+            if ctrl.check_due(self.t):
+                self._recheck(seg)
+                continue
+            if push_i < len(pushes) and abs(self.t - pushes[push_i].t) < 1e-12:
+                self._push(pushes[push_i])
+                push_i += 1
+                # The measured velocity jumps: levels 2/3 re-check at this tick, not at the next period.
+                if self.failure is None and ctrl.check_time() is not None:
+                    self._recheck(seg)
+                continue
+            if seg.impact:
+                self._fail(FailureKind.LATE, self.t,
+                           f"no landing within {cfg.late_limit} s after the planned {seg.h:.4f} s edge "
+                           f"{g.waypoint_names[seg.source]}->{g.waypoint_names[seg.target]}")
+                break
+            if self._arrive(seg):
+                break
+        self._final_row()
+        return self.result()
+
+    def _chunk(self, seg, tau, end) -> Outcome:
+        """Run the ticks from segment time tau toward `end` in one C call (past the planned end of an
+        impact edge, LATE_CHUNK at a time); log them; detect problems and the impact."""
+        dt = self.cfg.dt
+        left = end - tau
+        if left <= 1e-12:
+            return Outcome.END
+        k_need = int(math.ceil(left / dt - 1e-9))
+        # Up to the planned end in one go; past it (a late landing) in short runs.
+        to_h = seg.h - tau
+        k = k_need if to_h <= 1e-12 and k_need <= LATE_CHUNK \
+            else min(k_need, max(int(math.ceil(to_h / dt - 1e-9)), LATE_CHUNK))
+        loop = self.loops[self.mode]
+        loop.reserve(k)
+        per = loop.per
+        taus = per["t"][:k]
+        taus[:] = tau + dt * np.arange(k)
+        dts = per["dt"][:k]
+        dts[:] = dt
+        if k == k_need:
+            dts[k - 1] = left - dt * (k - 1)
+        per["hold"][:k] = dts
+        w = per["w"][:k]
+        if self.cfg.noise > 0:
+            w[:] = self.rng.uniform(-self.cfg.noise, self.cfg.noise, size=(k, len(TORQUES)))
+        else:
+            w[:] = 0.0
+        if self._loaded[self.mode] is not seg:
+            loop.set_segment(xs=seg.xs, xf=seg.xf, h=seg.h, fb=self.ctrl.fb, pc=self.pc, pp=self.pp)
+            self._loaded[self.mode] = seg
+        loop.run(self.x, k)
+        S, out = loop.S, loop.out
+        starts, X = S[:k], S[1:k + 1]
+        U, LAM, mar = out["u"][:k], out["lam"][:k], out["margins"][:k]
+        clr, hip = out["clearance_next"][:k, 0], out["hip_height_next"][:k, 0]
+        # One pass: any row with a problem at its start, an impact or a stuck foot at its end.
+        finite = np.isfinite(X).all(1) & np.isfinite(U).all(1) & np.isfinite(mar).all(1)
+        problem = ~finite | (mar[:, SM.lambda_y] <= 0) | (mar[:, SM.toe_margin] < 0) | (mar[:, SM.heel_margin] < 0)
+        if self.cfg.friction_limit is not None:
+            problem |= mar[:, SM.friction_ratio] > self.cfg.friction_limit
+        lifted = mar[:, SM.clearance] > GROUND_TOL
+        ended = clr <= 0
+        low = hip < self.cfg.hip_min
+        flags = problem | ended | low
+        ts = seg.t0 + taus
+        if not flags.any():
+            self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx)
+            self.x = X[k - 1].copy()
+            self.t = seg.t0 + taus[k - 1] + dts[k - 1]
+            return Outcome.END if k == k_need else Outcome.CONTINUE
+        kk = int(np.argmax(flags))
+        self.log.add(ts[:kk + 1], starts[:kk + 1], self.mode, U[:kk + 1], LAM[:kk + 1], mar[:kk + 1], self.sx)
+        if problem[kk]:
+            # A problem at a tick's start ends the run there.
+            self.x, self.t = starts[kk].copy(), ts[kk]
+            kind, detail = self._cause(mar[kk], finite[kk])
+            self._fail(kind, ts[kk], detail)
+            return Outcome.FAIL
+        if ended[kk] and not lifted[kk]:
+            self.x, self.t = starts[kk].copy(), ts[kk]
+            self._fail(FailureKind.SCUFF, ts[kk], "the swing ankle is on or below the ground without a "
+                                                  "landing (it did not lift off, or started below the ground)")
+            return Outcome.FAIL
+        if ended[kk]:
+            # An impact inside tick kk: locate it.
+            self._locate(seg, starts[kk].copy(), taus[kk], dts[kk], w[kk].copy(), U[kk].copy())
+            return Outcome.EVENT
+        self.x, self.t = X[kk].copy(), ts[kk] + dts[kk]
+        self._fail(FailureKind.HIP_LOW, self.t, f"the hip dropped below {self.cfg.hip_min} m above the stance ankle")
+        return Outcome.FAIL
+
+    def _tick_at(self, seg, x0, tau, s, hold, w) -> dict:
+        """One tick of the plant from x0 at segment time tau, integrated over s (<= hold); outputs by name."""
+        f = self.tick[self.mode]
+        out = f(x0, seg.xs, seg.xf, seg.h, tau, s, hold, w, self.ctrl.fb, self.pc, self.pp)
+        return dict(zip(f.out_names, out))
+
+    def _locate(self, seg, x0, tau, dt, w, u):
+        """Illinois root finding of the clearance over the tick's length s in (0, dt], the tick's torque
+        held (its hold stays dt)."""
+        a, b = 0.0, dt
+        fa = float(self._tick_at(seg, x0, tau, 0.0, dt, w)["margins"][SM.clearance])
+        out = self._tick_at(seg, x0, tau, b, dt, w)
+        fb = float(out["clearance_next"])
+        side = 0
+        for _ in range(100):
+            if b - a < ROOT_TOL:
+                break
+            c = b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)
+            if not a < c < b:
+                c = 0.5 * (a + b)
+            oc = self._tick_at(seg, x0, tau, c, dt, w)
+            fc = float(oc["clearance_next"])
+            if abs(fc) < 1e-13:
+                b, out = c, oc
+                break
+            if fc <= 0:
+                b, fb, out = c, fc, oc
+                if side == -1:
+                    fa *= 0.5
+                side = -1
+            else:
+                a, fa = c, fc
+                if side == 1:
+                    fb *= 0.5
+                side = 1
+        self.x = np.array(out["x_next"], dtype=np.float64)
+        self.t = seg.t0 + tau + b
+        self.u_at_event = np.array(u, dtype=np.float64)
+
+    def _log_state(self, u):
+        """One row at (t, x) under torque u, with the plant's contact and margins there."""
+        q, v = self.x[:5], self.x[5:]
+        _, lam = self.m.function("forward_" + self.mode)(q, v, u, self.pp)
+        mar = self.m.function("stance_margins_" + self.mode)(q, v, u, self.pp)
+        self.log.add([self.t], self.x[None], self.mode, u[None], lam[None], mar[None], self.sx)
+
+    def _impact(self, seg) -> bool:
+        """Apply the impact at (self.t, self.x); False (and a failure) if it is not a valid one."""
+        m, old = self.m, self.mode
+        new, ev = old.other, old.event
+        q, v = self.x[:5], self.x[5:]
+        self._log_state(self.u_at_event)
+        im = m.function("impact_margins_" + ev)(q, v, self.pp)
+        if not np.isfinite(im).all():
+            self._fail(FailureKind.NON_FINITE, self.t, "non-finite state at the impact")
+            return False
+        if im[IM.impulse_y] <= 0:
+            self._fail(FailureKind.IMPULSE, self.t,
+                       f"impact {ev}: the vertical impulse {im[IM.impulse_y]:.3g} N s is not upward")
+            return False
+        if im[IM.lift_off_speed] <= 0:
+            self._fail(FailureKind.NO_LIFT_OFF, self.t, f"impact {ev}: the old stance foot does not lift off "
+                                                        f"(lift-off speed {im[IM.lift_off_speed]:.3g} m/s)")
+            return False
+        feet = m.function("feet")(q, self.pp)
+        self.sx += feet[new.leg, 0] - feet[old.leg, 0]
+        v_plus, _ = m.function("impact_" + ev)(q, v, self.pp)
+        self.x = np.concatenate([q, v_plus])
+        self.mode = new
+        self.events.append(Event(self.t, ev))
+        # Phase bookkeeping before the controller continues: a switch takes effect at the landing.
+        self.phase_impacts += 1
+        ph = self.sc.phases[self.phase]
+        if ph.strides is not None and self.phase_impacts >= ph.strides:
+            if not self._next_phase():
+                return False
+        # A rest phase that still steps: caught here too (a robot walking on may never arrive at an
+        # ordinary waypoint by time, only land).
+        if self._unsettled():
+            return False
+        seg2 = self.ctrl.land(self.t, self.x, new)
+        node = seg2.source
+        err = float(np.linalg.norm(self.x - self.g.waypoints[node]))
+        self.waypoints.append(WaypointVisit(self.t, self.g.waypoint_names[node], err))
+        self._note_segment(seg2)
+        return True
+
+    def _arrive(self, seg) -> bool:
+        """The segment's time ran out at an ordinary target. True when the scenario is over."""
+        g = self.g
+        err = float(np.linalg.norm(self.x - g.waypoints[seg.target]))
+        self.waypoints.append(WaypointVisit(self.t, g.waypoint_names[seg.target], err))
+        ph = self.sc.phases[self.phase]
+        if ph.rest is not None:
+            if seg.source == seg.target:
+                if self.rest_since is None:
+                    self.rest_since = seg.t0
+                if self.t - self.rest_since >= ph.rest - 1e-9:
+                    if not self._next_phase():
+                        return True
+            else:
+                self.rest_since = None
+                if self._unsettled():
+                    return True
+        seg2 = self.ctrl.arrive(self.t, self.x)
+        self._note_segment(seg2)
+        return False
+
+    def _unsettled(self) -> bool:
+        """True (and a failure) when a rest phase has not come to rest within its settle time."""
+        ph = self.sc.phases[self.phase]
+        if ph.rest is None or self.t - self.phase_start() <= ph.settle:
+            return False
+        self._fail(FailureKind.UNSETTLED, self.t,
+                   f"phase {self.phase + 1} ({ph.graph}) did not come to rest within {ph.settle} s")
+        return True
+
+    def phase_start(self) -> float:
+        return self.phase_marks[-1].t
+
+    def _next_phase(self) -> bool:
+        """Move to the next phase (request its graph). False when the scenario is complete."""
+        if self.phase + 1 >= len(self.sc.phases):
+            return False
+        self.phase += 1
+        self.phase_impacts, self.rest_since = 0, None
+        self.phase_marks.append(_PhaseMark(self.phase, self.t))
+        self.ctrl.set_graph(self.sc.phases[self.phase].graph)
+        return True
+
+    def _push(self, push):
+        q, v = self.x[:5], self.x[5:]
+        self._log_state(self.log.last.u[-1])
+        v_plus, Lam = self.m.function("push_" + self.mode)(q, v, np.array([push.impulse_x, push.impulse_y]),
+                                                          self.pp)
+        if Lam[GROUND_FORCE.y] < 0:
+            self._fail(FailureKind.PUSH_LIFTS, self.t,
+                       f"the push ({push.impulse_x:g}, {push.impulse_y:g}) N s lifts the stance foot")
+        self.x = np.concatenate([q, v_plus])
+
+    def _recheck(self, seg):
+        """Levels 2/3 re-check now; a new continuation is logged as a segment."""
+        if self.ctrl.recheck(self.t, self.x) is not seg:
+            self._note_segment(self.ctrl.segment)
+
+    def _note_segment(self, seg):
+        g = self.g
+        self.segments.append(SegmentRecord(seg.t0, seg.edge, g.waypoint_names[seg.source],
+                                           g.waypoint_names[seg.target], seg.h, seg.graph))
+
+    def _cause(self, mar, finite) -> tuple:
+        """(kind, detail) of a problem at a tick's start."""
+        if not finite:
+            return FailureKind.NON_FINITE, "non-finite state or torque (numerical failure)"
+        if mar[SM.lambda_y] <= 0:
+            return FailureKind.LIFT_OFF, f"lambda_y = {mar[SM.lambda_y]:.3g} N <= 0: the stance foot lifts off"
+        if mar[SM.toe_margin] < 0:
+            return FailureKind.TOE, (f"centre of pressure at {mar[SM.cop]:+.3f} m from the ankle, beyond the "
+                                     f"toe ({self.w_toe:.3f} m)")
+        if mar[SM.heel_margin] < 0:
+            return FailureKind.HEEL, (f"centre of pressure at {mar[SM.cop]:+.3f} m from the ankle, behind the "
+                                      f"heel ({-self.w_heel:.3f} m)")
+        return FailureKind.SLIP, (f"friction ratio {mar[SM.friction_ratio]:.3f} over the limit "
+                                  f"{self.cfg.friction_limit}")
+
+    def _fail(self, kind: FailureKind, t, detail: str):
+        if self.failure is None:
+            self.failure = Failure(kind, float(t), detail)
+
+    def _final_row(self):
+        """The state the run ended in, with the law's torque there (noise-free)."""
+        seg = self.ctrl.segment
+        out = self._tick_at(seg, self.x, self.t - seg.t0, 0.0, self.cfg.dt, np.zeros(len(TORQUES)))
+        last = self.log.last
+        if last is not None and last.t[-1] == self.t and np.array_equal(last.x[-1], self.x):
+            return
+        self.log.add([self.t], self.x[None], self.mode, out["u"][None], out["lam"][None], out["margins"][None],
+                     self.sx)
+
+    # ---- the result -------------------------------------------------------------------------
+    def result(self) -> SimResult:
+        rows = self.log.arrays()
+        t, x, mode, u, lam, mar, sx = rows
+        m, pp = self.m, self.pp
+        K = len(t)
+        (feet,) = m.batch("feet", q=x[:, :5], p=pp) if K else (np.zeros((0, 2, 2)),)
+        st = stance_legs(mode)
+        hip = np.stack([sx - feet[np.arange(K), st, 0], -feet[np.arange(K), st, 1]], axis=1)
+        ankles = hip[:, None, :] + feet
+        kin = np.zeros(K)
+        for md in Mode:
+            sel = mode == md.value
+            if sel.any():
+                k_, _ = m.batch("energy_" + md, q=x[sel, :5], v=x[sel, 5:], p=pp)
+                kin[sel] = k_
+        phases = self._phases(t, x, mode, u, mar, hip, ankles)
+        return SimResult(t=t, x=x, mode=mode, u=u, lam=lam, margins=mar, hip=hip, ankles=ankles,
+                         kinetic=kin, events=list(self.events), waypoints=list(self.waypoints),
+                         segments=list(self.segments), phases=phases, success=self.failure is None,
+                         failure=self.failure, params_plant=pp.copy(), params_controller=self.pc.copy(),
+                         settings=self.cfg.settings(self.sc.name))
+
+    def _phases(self, t, x, mode, u, mar, hip, ankles) -> list:
+        out = []
+        t_end = float(t[-1]) if len(t) else 0.0
+        ev_t = np.array([e.t for e in self.events])
+        # Landing foot positions: the new stance ankle at each impact (the row just before it).
+        land_x = []
+        for e in self.events:
+            i = int(np.searchsorted(t, e.t, side="left"))
+            land_x.append(ankles[i, Mode(e.event[1]).leg, 0])
+        land_x = np.array(land_x)
+        dtk = np.diff(t, append=t[-1]) if len(t) else t
+        st = stance_legs(mode)
+        v = x[:, 5:]
+        # Joint rates in the torque order; the stance ankle's is the sole's rate relative to the shank.
+        omega = np.stack([v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 0] + np.where(st == 0, v[:, 1] + v[:, 3],
+                                                                                 v[:, 2] + v[:, 4])], axis=1)
+        power = np.abs(u * omega).sum(axis=1)
+        cop = mar[:, SM.cop]
+        cop_use = np.where(cop >= 0, cop / self.w_toe, -cop / self.w_heel)
+        for i, (pi, t0) in enumerate(self.phase_marks):
+            t1 = self.phase_marks[i + 1].t if i + 1 < len(self.phase_marks) else t_end
+            completed = i + 1 < len(self.phase_marks) or self.failure is None
+            ph = self.sc.phases[pi]
+            sel = (t >= t0) & (t <= t1)
+            rows = np.flatnonzero(sel)
+            hx = np.interp([t0, t1], t, hip[:, 0]) if len(t) else np.zeros(2)
+            dur = t1 - t0
+            travel = hx[1] - hx[0]
+            ie = np.flatnonzero((ev_t > t0 + 1e-12) & (ev_t <= t1 + 1e-12)) if len(ev_t) else np.array([], int)
+            stride = period = steady = s_stride = s_period = None
+            if len(ie) >= 1:
+                prev = np.concatenate([[ie[0] - 1] if ie[0] > 0 else [], ie]).astype(int)
+                if len(prev) >= 2:
+                    strides = np.diff(land_x[prev])
+                    periods = np.diff(ev_t[prev])
+                    stride, period = float(strides.mean()), float(periods.mean())
+                    a, b = prev[-2], prev[-1]
+                    s_stride, s_period = float(strides[-1]), float(periods[-1])
+                    ha, hb = np.interp([ev_t[a], ev_t[b]], t, hip[:, 0])
+                    steady = float((hb - ha) / (ev_t[b] - ev_t[a]))
+            work = float((power[rows] * dtk[rows]).sum()) if len(rows) else 0.0
+            out.append(PhaseResult(
+                graph=ph.graph, start=float(t0), end=float(t1), strides=int(len(ie)),
+                mean_speed=float(travel / dur) if dur > 0 else 0.0, stride=stride, period=period,
+                steady_speed=steady, steady_stride=s_stride, steady_period=s_period,
+                energy_per_m=work / travel if travel > 1e-6 else None,
+                cop_use=float(np.nanmax(cop_use[rows])) if len(rows) else 0.0,
+                friction=float(np.nanmax(mar[rows, SM.friction_ratio])) if len(rows) else 0.0,
+                completed=bool(completed)))
+        return out
+
+
+def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: int = 0, *, model=None,
+             graphs=None, dt: float = 1e-3, law: str = DEFAULT_LAW, plant_params=None, pushes=(),
+             late_limit: float = 0.15, hip_min: float = 0.35, friction_limit: Optional[float] = None,
+             max_time: float = 120.0, controller_options: Optional[dict] = None,
+             model_error_legs: str = "alike", config: Optional[SimConfig] = None) -> SimResult:
+    """Simulate a scenario in closed loop on the project's rigid-contact plant.
+
+    Parameters
+    ----------
+    scenario : None (the paper's), a Scenario, a mapping, or a TOML path
+    noise : float
+        Uniform white noise on the controller-to-robot torque, +-noise times its norm, per tick.
+    model_error : float
+        The plant's physical parameters each off by up to +-model_error (relative), drawn from seed.
+    seed : int
+        Seeds the model error, the noise and level 3's sampling.
+    model, graphs : Model, GraphSet, optional
+        Default: runtime.load_model() and runtime.load_graphs(model=model).
+    dt : float
+        The control tick (s); the controller holds each torque over it.
+    law : str
+        A controller variant (runtime.Controller; default DEFAULT_LAW, "level1" is the paper's).
+    plant_params : array, optional
+        The plant's parameter vector (overrides model_error).
+    pushes : sequence of Push
+    late_limit, hip_min, friction_limit, max_time : float
+        The simulator's checks (SimConfig).
+    controller_options : dict, optional
+        More Controller keywords (omega, guard, clamp, late, seed, replanner_options).
+    model_error_legs : "alike" (default, the paper's symmetric robot) or "apart" (each leg on its own).
+    config : SimConfig, optional
+        All of the above at once (then the keywords other than scenario, model and graphs are unused).
+
+    Returns
+    -------
+    SimResult
+
+    Raises
+    ------
+    InputError
+        Bad numbers, an unknown law, model_error_legs, option, graph or start waypoint.
+    """
+    from contract import graphfile
+    from ..core.model import load_model
+
+    if config is None:
+        opts = dict(controller_options or {})
+        bad = sorted(set(opts) - {"omega", "guard", "clamp", "late", "seed", "replanner_options"})
+        if bad:
+            raise InputError(f"unknown controller option(s) {', '.join(bad)}; expected omega, guard, clamp, "
+                             "late, seed, replanner_options")
+        replanner = opts.pop("replanner_options", None)
+        from ..core.controller import ReplannerConfig
+        ctrl = ControllerConfig(law=law, hold=float(dt) if isinstance(dt, (int, float)) else 0.0,
+                                replanner=ReplannerConfig.of(replanner), **opts)
+        config = SimConfig(noise=noise, model_error=model_error, model_error_legs=model_error_legs, seed=seed,
+                           dt=dt, plant_params=plant_params, pushes=tuple(pushes), late_limit=late_limit,
+                           hip_min=hip_min, friction_limit=friction_limit, max_time=max_time, controller=ctrl)
+    model = load_model() if model is None else model
+    graphs = graphfile.load_graphs(model=model) if graphs is None else graphs
+    sc = resolve(scenario)
+    sc.check(graphs)
+    if config.plant_params is not None and len(config.plant_params) != graphs.params.shape[0]:
+        raise InputError(f"plant_params must be {graphs.params.shape[0]} finite positive numbers "
+                         f"in the layout {', '.join(graphs.param_layout)}")
+    return Simulator(model, graphs, sc, config).run()
+
+
+__all__ = ["simulate", "SimConfig", "Push", "perturbed_params", "Simulator", "Outcome", "MARGIN_NAMES"]
