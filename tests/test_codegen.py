@@ -19,6 +19,7 @@ from model import functions as mfn
 from model.params import LAYOUT, Params
 from runtime import load_model
 from contract import manifest as mf
+from contract import layouts
 from contract.layouts import Feedback, LateRule
 
 REPO = Path(__file__).resolve().parent.parent
@@ -268,11 +269,31 @@ def test_manifest_contents(lib):
     import casadi
     assert man["casadi_version"] == casadi.__version__
     assert man["compiler_version"] and "-Werror" in man["flags"]
+    assert man["layouts"] == layouts.manifest()
+    # The manifest's functions are exactly the contract's signatures: the runtime reads them by name.
+    sig = layouts.signatures(len(LAYOUT))
+    assert {e["name"] for e in man["functions"]} == set(sig)
+
+
+def test_codegen_refuses_a_function_off_the_contract():
+    import casadi as ca
+    from codegen.errors import CodegenError
+    from codegen.library import check_signatures
+    fs = mfn.build("ldl")
+    check_signatures(fs, len(LAYOUT))
+    renamed = [f if f.name() != "feet" else ca.Function("feet", [ca.SX.sym("q", 5), ca.SX.sym("p", len(LAYOUT))],
+                                                           [ca.SX.zeros(2, 2)], ["q_typo", "p"], ["feet"])
+               for f in fs]
+    with pytest.raises(CodegenError, match="function 'feet' has inputs/outputs.*contract"):
+        check_signatures(renamed, len(LAYOUT))
+    with pytest.raises(CodegenError, match="missing \\['feet'\\]"):
+        check_signatures([f for f in fs if f.name() != "feet"], len(LAYOUT))
 
 
 def test_source_hash_covers_sources(tmp_path):
-    """The hash changes with any byte of model/ or codegen/, and with the tool versions."""
-    for d in ("model", "codegen"):
+    """The hash changes with any byte of the modules the library is generated from, and with the tool
+    versions."""
+    for d in ("model", "codegen", "contract"):
         (tmp_path / d).mkdir()
         for f in (REPO / d).glob("*.py"):
             (tmp_path / d / f.name).write_bytes(f.read_bytes())

@@ -90,13 +90,14 @@ def test_feasibility_catches_planted_violations(built, model):
 
     # early touchdown: the stance knee arriving fast brings the swing foot down before the end
     m = planted(8, 8.0)
-    assert m[0] < 0 and m[1] > 0 and not fz.satisfied(m, lim).all()
+    M = fz.M
+    assert m[M.clearance_min] < 0 and m[M.lambda_y_min] > 0 and not fz.satisfied(m, lim).all()
     # CoP beyond the toe with the foot still pressed down (lambda_y > 0)
     m = planted(7, 4.0)
-    assert m[1] > 0 and m[2] > 1 and not fz.satisfied(m, lim).all()
+    assert m[M.lambda_y_min] > 0 and m[M.cop_use_max] > 1 and not fz.satisfied(m, lim).all()
     # lambda_y < 0: the body thrown upwards
     m = planted(5, -8.0)
-    assert m[1] < 0 and not fz.satisfied(m, lim).all()
+    assert m[M.lambda_y_min] < 0 and not fz.satisfied(m, lim).all()
 
 
 @pytest.mark.parametrize("text, match", [

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from contract.layouts import STANCE_MARGINS
 from model import functions as model_functions
 from model.params import LAYOUT, Params, mirror_vector
 from helpers import assert_rel, ev
@@ -279,8 +280,9 @@ def test_stance_margins_match_forward_and_feet(fns, make_rng, mode):
         (ft,) = ev(fns["feet"], q, p)
         (m,) = ev(fns["stance_margins_" + mode], q, v, u, p)
         cop = u[4] / lam[1]
-        expected = [lam[1], cop, P["w_toe"] - cop, cop + P["w_heel"], ft[1 - k, 1] - ft[k, 1],
-                    abs(lam[0]) / lam[1]]
-        assert m.shape == (6,)
+        by_name = dict(lambda_y=lam[1], cop=cop, toe_margin=P["w_toe"] - cop, heel_margin=cop + P["w_heel"],
+                       clearance=ft[1 - k, 1] - ft[k, 1], friction_ratio=abs(lam[0]) / lam[1])
+        expected = [by_name[n] for n in STANCE_MARGINS]   # the layout's order, written by name
+        assert m.shape == (len(STANCE_MARGINS),)
         np.testing.assert_allclose(m, expected, rtol=1e-10, atol=1e-10)
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from contract.layouts import IMPACT_MARGINS
 from model.functions import MIRROR_Q
 from model.params import LAYOUT, Params, mirror_vector
 from helpers import ev
@@ -249,14 +250,15 @@ def test_heel_strike_has_positive_impact_margins(fns, p_default, event):
     (m,) = ev(fns["impact_margins_" + event], q, vm, p_default)
     vp, Lam = ev(fns["impact_" + event], q, vm, p_default)
     assert m.shape == (4,)
-    assert abs(m[0]) < 1e-12          # both feet on the ground
-    assert m[1] > 0                    # the new foot approaches
-    assert m[2] > 0 and Lam[1] > 0     # the ground pushes up
-    assert m[3] > 0                    # the old foot lifts off
+    I = IMPACT_MARGINS
+    assert abs(m[I.height]) < 1e-12                 # both feet on the ground
+    assert m[I.approach_speed] > 0                  # the new foot approaches
+    assert m[I.impulse_y] > 0 and Lam[1] > 0        # the ground pushes up
+    assert m[I.lift_off_speed] > 0                  # the old foot lifts off
     # Lift-off, from the independent kinematics: the old ankle's world velocity after the impact.
     after, pts_a = world_kinematics(q, vp, p_default, new)
     assert pts_a["ankle_" + old][1][1] > 0
-    assert_rel(m[3], pts_a["ankle_" + old][1][1], 1e-10)
+    assert_rel(m[I.lift_off_speed], pts_a["ankle_" + old][1][1], 1e-10)
 
 
 @pytest.mark.parametrize("event", list(EVENTS))
@@ -275,7 +277,9 @@ def test_impact_margins_consistent_with_feet_and_impact(fns, make_rng, event):
         # World velocities: before, the old ankle is at rest; after, the new one.
         new_world_before = fvm[kn] - fvm[ko]
         old_world_after = fvp[ko] - fvp[kn]
-        expected = [ft[kn, 1] - ft[ko, 1], -new_world_before[1], Lam[1], old_world_after[1]]
+        by_name = dict(height=ft[kn, 1] - ft[ko, 1], approach_speed=-new_world_before[1], impulse_y=Lam[1],
+                       lift_off_speed=old_world_after[1])
+        expected = [by_name[n] for n in IMPACT_MARGINS]   # the layout's order, written by name
         assert_rel(m, expected, 1e-10, "impact margins")
 
 

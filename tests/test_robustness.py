@@ -194,7 +194,7 @@ def test_every_edge_stores_the_error_it_absorbs(default_build, graphs):
     from graphbuild import robustness
     names = graphs.edges.margin_names
     assert names[-1] == "absorbed_error"
-    col = graphs.edges.margins[:, -1]
+    col = graphs.edges.margins[:, names.index("absorbed_error")]
     assert set(np.unique(col)) <= set((0.0,) + robustness.LADDER)
     assert (col > 0).mean() > 0.5   # most edges absorb at least the smallest error
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contract.layouts import IMPACT_MARGINS, STANCE_MARGINS
 import runtime
 from runtime import InputError, LibraryMismatch, LibraryMissing
 from contract import manifest as mf
@@ -106,8 +107,8 @@ def test_mode_methods(m, sym, rng, mode):
         k2, p2 = (np_(x) for x in sym["energy_" + mode](q, v, p))
         assert kin == pytest.approx(k2, rel=1e-12) and pot == pytest.approx(p2, rel=1e-12)
         margins = m.stance_margins(mode, q, v, u, p)
-        assert margins.shape == (6,)
-        assert margins[0] == pytest.approx(lam[1], rel=1e-12)
+        assert margins.shape == (len(STANCE_MARGINS),)
+        assert margins[STANCE_MARGINS.lambda_y] == pytest.approx(lam[1], rel=1e-12)
         xs, xf = rng.uniform(-0.5, 0.5, (2, 10))
         J = m.jstar(mode, xs, xf, 0.4, params=p)
         assert isinstance(J, float)
@@ -132,7 +133,8 @@ def test_event_methods(m, sym, rng, event):
         assert v_plus.shape == (5,) and impulse.shape == (2,)
         np.testing.assert_allclose(v_plus, H @ v, rtol=1e-9, atol=1e-12)
         mg = m.impact_margins(event, q, v)
-        assert mg.shape == (4,) and mg[2] == pytest.approx(impulse[1], rel=1e-12)
+        assert mg.shape == (len(IMPACT_MARGINS),)
+        assert mg[IMPACT_MARGINS.impulse_y] == pytest.approx(impulse[1], rel=1e-12)
 
 
 def test_kinematics_and_trajectory(m, sym, rng):
@@ -301,6 +303,14 @@ def _edit_manifest(d, fn):
     data = json.loads(path.read_text())
     fn(data)
     path.write_text(json.dumps(data))
+
+
+def test_other_layouts_are_refused(copied_build):
+    """A library generated with another feedback layout (or margins, contact limits) than this
+    runtime's contract would have its inputs read at the wrong entries: refused."""
+    _edit_manifest(copied_build, lambda d: d["layouts"]["vectors"]["feedback"].reverse())
+    with pytest.raises(LibraryMismatch, match="other layouts.*make codegen"):
+        runtime.load_model(copied_build)
 
 
 def test_tampered_library_bytes(copied_build):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from contract.layouts import STANCE_MARGINS
 import runtime
 from runtime import FailureKind, InputError, Push
 from runtime.sim.scenario import PAPER, Phase, Scenario
@@ -130,8 +131,8 @@ def test_impacts_happen_when_the_swing_foot_reaches_the_ground(nominal, fns):
         assert abs(clearance(fns, r.x[i], ev[0], p)) < 1e-10
     # never below the ground between impacts: every tick start has the swing ankle above it, except
     # at the impacts themselves
-    c = r.margins[:, 4]
-    at_impact = np.isin(r.t, [e[0] for e in r.events])
+    c = r.margins[:, STANCE_MARGINS.clearance]
+    at_impact = np.isin(r.t, [e.t for e in r.events])
     assert (c[~at_impact] > -1e-12).all()
 
 
