@@ -27,7 +27,7 @@ def _load():
 def run_one(args):
     axis, level, seed, law, options = args
     import runtime
-    from runtime.command import on_command, tolerance_for
+    from runtime.core.command import on_command, tolerance_for
     m, g = _load()
     kw = dict(model=m, graphs=g, seed=seed, law=law, friction_limit=1.0, controller_options=options or None)
     if axis == "noise":
@@ -39,7 +39,7 @@ def run_one(args):
     if opts.pop("_oracle", False) and axis != "noise":
         # The controller told the plant's parameters (an upper bound for what estimation can give).
         import numpy as np
-        from runtime.simulator import perturbed_params
+        from runtime.sim.simulator import perturbed_params
         pp = perturbed_params(g.params, g.param_layout, level, np.random.default_rng([seed, 1]),
                               kw.pop("model_error_legs"))
         kw.pop("model_error")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import runtime
-from runtime.command import gait_of, on_command, tolerance_for
+from runtime.core.command import gait_of, on_command, tolerance_for
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def test_a_real_limp_is_caught(model, graphs):
 
 
 def test_bad_input(nominal, graphs):
-    from runtime.errors import InputError
+    from runtime.core.errors import InputError
     for tol in (0, 1, -0.1, float("nan"), True, "0.05"):
         with pytest.raises(InputError):
             on_command(nominal, graphs, tol=tol)

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import runtime
-from runtime.estimation import Estimator
-from runtime.errors import InputError
-from runtime.targets import corrected_waypoints, ground_gap
+from runtime.core.estimation import Estimator
+from runtime.core.errors import InputError
+from runtime.core.targets import corrected_waypoints, ground_gap
 
 
 @pytest.fixture(scope="module")

@@ -123,6 +123,7 @@ class Estimator:
         """One measurement: time, state [q; v], the torque applied from t on, the stance mode."""
         x = np.array(x, dtype=np.float64)
         u = np.array(u, dtype=np.float64)
+        mode = str(getattr(mode, "value", mode))
         last, self._last = self._last, (float(t), x, u, mode)
         if last is None or last[3] != mode:
             return
@@ -150,7 +151,10 @@ class Estimator:
             return
         x = np.asarray(x, float).reshape(K, 10)
         u = np.asarray(u, float).reshape(K, 5)
-        modes = np.full(K, mode) if isinstance(mode, str) else np.asarray(mode).ravel()
+        if isinstance(mode, str):
+            modes = np.full(K, str(getattr(mode, "value", mode)))
+        else:
+            modes = np.array([str(getattr(m, "value", m)) for m in np.ravel(mode)])
         if self._last is not None:
             lt, lx, lu, lm = self._last
             t = np.concatenate([[lt], t]); x = np.vstack([lx, x]); u = np.vstack([lu, u])

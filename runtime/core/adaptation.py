@@ -1,7 +1,7 @@
 """The controller on an estimate of the robot: building its estimator and adopting new parameters.
 
-Kept apart from runtime/controller.py (which calls these two functions): the estimator is
-runtime/estimation.py, the target correction runtime/targets.py; docs/robustness.md ("Walking at the
+Kept apart from runtime/core/controller.py (which calls these two functions): the estimator is
+runtime/core/estimation.py, the target correction runtime/core/targets.py; docs/robustness.md ("Walking at the
 commanded speed") has what each contributes, measured.
 """
 from __future__ import annotations

@@ -12,7 +12,7 @@ of the cycle's waypoints, its speed the cycle's travel over its duration. A grap
 travel (the stand-still self-loop) makes a standing phase: it is not judged here (the simulator already
 fails a run that does not come to rest).
 
-Pure functions of a SimResult (runtime.result) and a GraphSet (runtime.graphs): no simulation.
+Pure functions of a SimResult (runtime.sim.result) and a GraphSet (contract.graphfile): no simulation.
 """
 from __future__ import annotations
 
@@ -118,10 +118,11 @@ def on_command(result, graphs, tol: float = TOLERANCE) -> OnCommand:
     gaits = {}
     records, reason = [], None
     if not result.success:
-        cause = result.failure[1] if result.failure else "did not complete"
+        f = result.failure
+        cause = "did not complete" if f is None else getattr(f, "detail", None) or str(f)
         reason = f"the run did not complete: {cause}"
     t, hip = np.asarray(result.t), np.asarray(result.hip)
-    ev_t = np.array([e[0] for e in result.events], dtype=float)
+    ev_t = np.array([e[0] for e in result.events], dtype=float)   # Event(t, event)
     for k, ph in enumerate(result.phases):
         if ph.graph not in gaits:
             gaits[ph.graph] = gait_of(graphs, ph.graph)
@@ -137,6 +138,7 @@ def on_command(result, graphs, tol: float = TOLERANCE) -> OnCommand:
             ha, hb = np.interp([a, b], t, hip[:, 0])
             speed = float((hb - ha) / (b - a))
             rel = abs(speed - gait.speed) / abs(gait.speed)
+            # SegmentRecord(t0, edge, source, target, h, graph)
             segs = [s for s in result.segments if a - 1e-12 <= s[0] < b - 1e-12]
             wps = tuple(dict.fromkeys(n for s in segs for n in (s[2], s[3])))
             on_gait = bool(segs) and all(graphs.gaits[names.index(n)] == gait.gait for n in wps)
