@@ -18,8 +18,9 @@ the masses; in the lengths each update re-linearizes around a better point, so a
 Estimated: the five masses and five lengths (runtime's layout names starting m_ and l_). The sole
 (w_heel, w_toe) does not enter the dynamics and gravity is not the robot's: both stay nominal.
 
-Cost: `observe` per tick buffers; every `chunk` samples one batch call of chunk x 11 inverse
-dynamics (about 0.1 ms for 8); `estimate` is a 10 x 10 solve.
+Cost: `observe` per tick buffers; every TICK_CHUNK samples (8 ticks) one batch call per mode of
+(TICK_CHUNK new + refresh x as many stored) x 11 inverse dynamics, about 0.5 ms from Python; `add` (rows
+in bulk) linearizes once `chunk` samples are pending; `estimate` is a 10 x 10 solve.
 """
 from __future__ import annotations
 
@@ -31,7 +32,9 @@ from .errors import InputError
 
 PRIOR = 0.2         # relative standard deviation of the prior around the nominal parameters
 EVERY = 2           # use every EVERY-th tick's sample
-CHUNK = 4           # samples linearized per batch call
+CHUNK = 4           # samples linearized per batch call (add)
+TICK_CHUNK = 4      # observe (one tick at a time): new samples linearized together (a batch call's
+                    # fixed cost, about 0.3 ms from Python, dominates: 1 at a time costs more ticks)
 FD_STEP = 1e-6      # relative finite-difference step for the Jacobian in the lengths
 DT_MIN, DT_MAX = 2e-4, 0.011   # s: a pair of measurements this far apart forms a sample
 SCALE = 2.0         # N m: residual scale (the information is J^T J / SCALE^2)
@@ -72,6 +75,7 @@ class Estimator:
         self.names = estimated_names(self.layout)
         self.idx = np.array([self.layout.index(n) for n in self.names])
         self.prior, self.every, self.chunk, self.scale = float(prior), int(every), int(chunk), float(scale)
+        self.tick_chunk = TICK_CHUNK   # observe(): linearize this many new samples at a time
         self.window, self.refresh = int(window), int(refresh)
         n = self.idx.size
         # Unknowns: theta = p[idx] / nominal[idx] - 1 (relative deviations).
@@ -138,7 +142,7 @@ class Estimator:
         self._pend.append(((0.5 * (x0[:5] + x[:5]))[None], (0.5 * (x0[5:] + x[5:]))[None],
                            ((x[5:] - x0[5:]) / dt)[None], last[2][None],
                            np.array([1 if mode == "R" else 0], np.int8)))
-        if len(self._pend) >= self.chunk:
+        if len(self._pend) >= self.tick_chunk:
             self.flush()
 
     def add(self, t, x, u, mode) -> None:
