@@ -102,9 +102,13 @@ def test_the_clamp_is_what_carries_a_landing_far_off_its_waypoint(model, graphs)
     continuation, the plan's first tick tips the foot. Without the clamp that is a fall there; with
     it the run completes and the plant's CoP stays on its sole at every tick."""
     kw = dict(model_error=0.03, seed=7, model=model, graphs=graphs, law="level2")
-    bare = runtime.simulate(controller_options={"clamp": 0.0}, **kw)
+    # Level 2 as it was (nominal model, any stored alternative): the case the clamp was made for.
+    old = {"estimate": False, "scope": "all", "replanner_options": {"clearance_tol": 0.0}}
+    bare = runtime.simulate(controller_options={**old, "clamp": 0.0}, **kw)
     assert not bare.success and bare.failure.kind is FailureKind.TOE and "beyond the toe" in bare.failure.detail
-    r = runtime.simulate(**kw)
+    # The default (on the estimate, alternatives on the path) does not land that far off.
+    assert runtime.simulate(controller_options={"clamp": 0.0}, **kw).success
+    r = runtime.simulate(controller_options=old, **kw)
     assert r.success, r.failure
     lay = list(graphs.param_layout)
     w_toe, w_heel = r.params_plant[lay.index("w_toe")], r.params_plant[lay.index("w_heel")]
