@@ -20,7 +20,7 @@ import h5py
 import numpy as np
 
 __all__ = [
-    "GraphFileError", "GraphSet", "Edges", "Graph", "load_graphs", "default_path", "content_digest",
+    "GraphFileError", "GraphSet", "Edges", "Graph", "Refused", "load_graphs", "default_path", "content_digest",
     "FORMAT", "SCHEMA_VERSION", "REBUILD",
 ]
 
@@ -199,6 +199,32 @@ class Edges:
 
 
 @dataclass(frozen=True)
+class Refused:
+    """The optional /refused group: the candidates the build refused and the first check each failed;
+    arrays (C,), read-only. ``source``/``target``/``duration_index``/``duration`` as in Edges; ``jstar``
+    and ``travel`` (J* may be non-finite); ``margins`` (C, k) the edge margins with ``margin_names``;
+    ``constraint`` the check's name (an edge-margin name, "jstar", "impact_conditions" or a build rule);
+    ``at`` normalized time along the edge (NaN: not a point of the edge); ``value`` and ``limit`` the
+    measured quantity there and what the check demands (NaN where none)."""
+
+    source: np.ndarray
+    target: np.ndarray
+    duration: np.ndarray
+    duration_index: np.ndarray
+    jstar: np.ndarray
+    travel: np.ndarray
+    margins: np.ndarray
+    margin_names: tuple
+    constraint: tuple
+    at: np.ndarray
+    value: np.ndarray
+    limit: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.source.shape[0])
+
+
+@dataclass(frozen=True)
 class Graph:
     """One graph (one gamma): ``successor`` (n,) edge index or -1 (impact waypoints), ``value`` (n,)
     N-step optimal cost ((N m)^2 s), ``gamma`` ((N m)^2 s per metre), ``n_steps``."""
@@ -233,6 +259,7 @@ class GraphSet:
     checksum: str
     schema_version: int
     extra: Mapping[str, object] = field(default_factory=dict)
+    refused: Optional[Refused] = None   # None: a file built without the optional /refused group
 
     @property
     def n_waypoints(self) -> int:
@@ -412,6 +439,7 @@ def _assemble(path, datasets, attrs) -> GraphSet:
         raise _Invalid("units must be a JSON object")
     extra = {k[1]: v for k, v in attrs.items() if k[0] == "/" and k[1] not in ROOT_ATTRS}
 
+    refused = _refused(datasets, attrs, n, m) if any(p.startswith("/refused/") for p in datasets) else None
     edges = Edges(_frozen(source), _frozen(target), _frozen(dest), _frozen(durations[dur_i]), _frozen(dur_i),
                   _frozen(jstar), _frozen(travel), _frozen(margins), margin_names)
     return GraphSet(
@@ -419,7 +447,28 @@ def _assemble(path, datasets, attrs) -> GraphSet:
         after_impact=_frozen(after), durations=_frozen(durations), edges=edges,
         graphs=types.MappingProxyType(graphs), params=_frozen(params), param_layout=layout, R=_frozen(R),
         library_hash=library_hash, config=config, created=created, units=types.MappingProxyType(units),
-        checksum=stored, schema_version=int(version), extra=types.MappingProxyType(extra))
+        checksum=stored, schema_version=int(version), extra=types.MappingProxyType(extra), refused=refused)
+
+
+def _refused(datasets, attrs, n: int, m: int) -> Refused:
+    """The optional /refused group, checked like /edges (files built before it simply lack it)."""
+    base = "/refused"
+    source = _numeric(_get(datasets, f"{base}/source"), f"{base}/source", "iu", (None,))
+    k = source.shape[0]
+    target = _numeric(_get(datasets, f"{base}/target"), f"{base}/target", "iu", (k,))
+    dur_i = _numeric(_get(datasets, f"{base}/duration"), f"{base}/duration", "iu", (k,))
+    _in_range(source, 0, n, f"{base}/source")
+    _in_range(target, 0, n, f"{base}/target")
+    _in_range(dur_i, 0, m, f"{base}/duration")
+    fl = {key: _numeric(_get(datasets, f"{base}/{key}"), f"{base}/{key}", "f", (k,))
+          for key in ("jstar", "travel", "at", "value", "limit")}
+    margins = _numeric(_get(datasets, f"{base}/margins"), f"{base}/margins", "f", (k, None))
+    names = _strings(_attr(attrs, f"{base}/margins", "names"), f"{base}/margins@names", margins.shape[1])
+    constraint = _strings(_get(datasets, f"{base}/constraint"), f"{base}/constraint", k)
+    durations = _get(datasets, "/durations")
+    return Refused(_frozen(source), _frozen(target), _frozen(np.asarray(durations, float)[dur_i]), _frozen(dur_i),
+                   _frozen(fl["jstar"]), _frozen(fl["travel"]), _frozen(margins), names, constraint,
+                   _frozen(fl["at"]), _frozen(fl["value"]), _frozen(fl["limit"]))
 
 
 def _check_model(gs: GraphSet, model) -> None:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -17,7 +18,7 @@ import numpy as np
 from model.params import LAYOUT
 
 from . import config as cfgmod
-from . import dp, edges, feasibility as fz, gaits, graphfile, postures, robustness, stop as stopmod
+from . import dp, edges, feasibility as fz, gaits, gamma as gammamod, graphfile, postures, robustness, stop as stopmod
 
 MARGIN_NAMES = fz.MARGIN_NAMES + ("absorbed_error",)
 MARGIN_UNITS = fz.MARGIN_UNITS + ("1 (scaled state: rad and 0.25 s x rad/s)",)
@@ -47,6 +48,11 @@ class BuildResult:
     timings: dict = field(default_factory=dict)
     params: np.ndarray | None = None
     stop: stopmod.StopResult | None = None
+    refused: dict | None = None     # the refused candidates and why (edges.refusals)
+    gammas: dict | None = None      # graph name -> gamma used ("auto" resolved)
+    bands: dict | None = None       # graph name -> gamma.Band
+    lines: list | None = None       # gamma.CycleLine of every graph's cycle
+    auto: tuple = ()                # the graphs whose gamma was "auto"
 
     @property
     def ok(self):
@@ -193,6 +199,8 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     i0 = X.index("a0")
     d0 = int(np.argmin(np.abs(durations - cfg.stand.duration)))
     self_loop = (ed["source"] == i0) & (ed["target"] == i0)
+    rule = np.full(ed["source"].size, None, dtype=object)
+    rule[ed["feasible"] & self_loop & (ed["duration"] != d0)] = edges.STAND_DURATION
     ed["feasible"] &= ~self_loop | (ed["duration"] == d0)
     # A transition gait cannot form a cycle: its landing waypoints (x_a, x_d) lead to other gaits
     # only, so the robot passes through it (e.g. high -> b3 -> c3 -> d3 -> low) and never stays.
@@ -202,9 +210,11 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     landing[X.after_impact[X.after_impact >= 0]] = True
     internal = (np.isin(gait_of[ed["source"]], transition) & landing[ed["source"]]
                 & (gait_of[ed["source"]] == gait_of[ed["target"]]))
+    rule[ed["feasible"] & internal] = edges.TRANSITION
     ed["feasible"] &= ~internal
     n_candidates = ed["source"].size
     keep = ed.pop("feasible")
+    refused = edges.refusals(model, X, durations, lim, cfg.check_points, params, ed, ~keep, rule)
     ed = {k: v[keep] for k, v in ed.items()}
     t_edges = time.perf_counter()
     # How large a state error each feasible edge absorbs under level 1 (an extra margins column).
@@ -215,24 +225,87 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     dest = dp.effective_targets(ed["target"], X.after_impact)
     n = len(X.names)
     dp.check_connectivity(n, ed["source"], dest, after_impact=X.after_impact, names=X.names)
+    gammas, bands, lines = resolve_gammas(cfg, X, ed, dest)
+    t_bands = time.perf_counter()
     graphs, summaries = {}, []
-    for name, gamma in cfg.graph_gammas().items():
-        cost = dp.edge_costs(ed["jstar"], ed["travel"], gamma)
-        tail = dp.tail_value(n, ed["source"], dest, cost, cfg.n_steps) if cfg.tail_value else None
-        succ, value = dp.solve(n, ed["source"], dest, cost, cfg.n_steps, terminal=tail,
-                               after_impact=X.after_impact)
+    for name, gamma in gammas.items():
+        succ, value = solve_gamma(cfg, X, ed, dest, gamma)
         graphs[name] = (succ, value)
         summaries.append(summarize(name, gamma, X, succ, dest))
     t_dp = time.perf_counter()
     result = BuildResult(out, X, durations, results, ed, n_candidates, graphs, summaries,
                          dict(gaits=t_gaits - t0, edges=t_edges - t_gaits, robustness=t_robust - t_edges,
-                              dp=t_dp - t_robust))
+                              bands=t_bands - t_robust, dp=t_dp - t_bands))
     result.params = params
     result.stop = stop
+    result.refused, result.gammas, result.bands, result.lines = refused, gammas, bands, lines
+    result.auto = tuple(g for g, v in cfg.graph_gammas().items() if v == gammamod.AUTO)
     if out is not None:
         write(out, model, cfg, result)
     result.timings["total"] = time.perf_counter() - t0
     return result
+
+
+def solve_gamma(cfg, X, ed, dest, gamma):
+    """The graph for one gamma: (successor, value), as the file stores it."""
+    n = len(X.names)
+    cost = dp.edge_costs(ed["jstar"], ed["travel"], gamma)
+    tail = dp.tail_value(n, ed["source"], dest, cost, cfg.n_steps) if cfg.tail_value else None
+    return dp.solve(n, ed["source"], dest, cost, cfg.n_steps, terminal=tail, after_impact=X.after_impact)
+
+
+def cycle_pairs(X, gait):
+    """The intended cycle as raw (source, target) name pairs: a->b, b->c, d->e, e->f; a0->a0 for stand."""
+    if gait == "stand":
+        return [("a0", "a0")]
+    label = next(nm[1:] for nm, g in zip(X.names, X.gaits) if g == gait)
+    return [(a + label, b + label) for a, b in ("ab", "bc", "de", "ef")]
+
+
+def resolve_gammas(cfg, X, ed, dest):
+    """Every graph's gamma band (graphbuild/gamma.py), and the gammas to build with: a gait's
+    ``gamma = "auto"`` becomes the middle of its band. Returns (gammas, bands, lines)."""
+    wanted = cfg.graph_gammas()
+    names = list(wanted)
+    lines = [gammamod.cycle_line(g, cycle_pairs(X, g), X.names, ed["source"], ed["target"], ed["jstar"],
+                                 ed["travel"]) for g in names]
+    per_m = [ln.jstar / ln.travel for ln in lines if ln.missing is None and ln.travel > 0]
+    fixed = [float(v) for v in wanted.values() if v != gammamod.AUTO]
+    env0 = gammamod.envelope(lines, 1.0)
+    cuts = sorted({c for span in env0.values() if span for c in span if math.isfinite(c)})
+    top = 2.0 * max(per_m + fixed + cuts + [1.0])
+    env = gammamod.envelope(lines, top)
+    spans = [s for s in env.values() if s is not None]
+    hints = [0.5 * (a + min(b, top)) for a, b in spans] + [c for a, b in spans for c in (a, b) if math.isfinite(c)]
+
+    def on_cycle(gamma):
+        succ, _ = solve_gamma(cfg, X, ed, dest, gamma)
+        return {g: summarize(g, gamma, X, succ, dest).on_gait for g in names}
+
+    memo, bands = {}, {}
+    for ln in lines:
+        b = gammamod.band(ln.gait, on_cycle, top, hints, memo=memo)
+        b.envelope = env[ln.gait]
+        if not b.exists:
+            if ln.missing is not None:
+                b.reason = f"its cycle lacks a feasible edge {ln.missing}"
+            elif env[ln.gait] is None:
+                b.reason = gammamod.why_dominated(ln, lines, top)
+            else:
+                lo, hi = env[ln.gait]
+                b.reason = (f"its cycle is the cheapest per edge for gamma in [{lo:.0f}, {hi:.0f}], but there the "
+                            "DP settles elsewhere or some waypoint does not enter it (cycles mixing gaits, entries)")
+        bands[ln.gait] = b
+    gammas = {}
+    for g, v in wanted.items():
+        if v == gammamod.AUTO:
+            if not bands[g].exists:
+                raise GraphBuildError(f"gait {g!r} has gamma = \"auto\" but no gamma settles the DP on its cycle: "
+                                      f"{bands[g].reason}; change the gait or make it a transition gait (no gamma)")
+            gammas[g] = float(round(bands[g].auto))
+        else:
+            gammas[g] = float(v)
+    return gammas, bands, lines
 
 
 def _effective_cycle(X, gait):
@@ -272,10 +345,11 @@ def write(path, model, cfg, r: BuildResult):
                    jstar=r.edges["jstar"], travel=r.edges["travel"], margins=r.edges["margins"],
                    margin_names=list(MARGIN_NAMES)),
         graphs={name: dict(gamma=float(g), n_steps=cfg.n_steps, successor=r.graphs[name][0],
-                           value=r.graphs[name][1]) for name, g in cfg.graph_gammas().items()},
+                           value=r.graphs[name][1]) for name, g in r.gammas.items()},
+        refused=r.refused,
         params=params, param_layout=list(model.param_layout), R=cfg.R,
         library_hash=model.manifest_hash, config=cfgmod.to_toml(cfg),
-        extra={"gait_summary": json.dumps(gait_table(r)), "stop_summary": json.dumps(stop_row(r)), "margin_units": json.dumps(dict(
+        extra={"gamma_bands": json.dumps(band_table(r)), "gait_summary": json.dumps(gait_table(r)), "stop_summary": json.dumps(stop_row(r)), "margin_units": json.dumps(dict(
             zip(MARGIN_NAMES, MARGIN_UNITS))), "absorbed_error": json.dumps(dict(
                 ladder=list(robustness.LADDER), samples=robustness.SAMPLES, v_scale=robustness.V_SCALE))},
     )
@@ -289,6 +363,18 @@ def _worst(margins) -> dict:
                 lambda_y_min=float(margins[:, M.lambda_y_min].min()),
                 cop_use_max=float(margins[:, M.cop_use_max].max()),
                 friction_max=float(margins[:, M.friction_max].max()))
+
+
+def band_table(r: BuildResult):
+    """One row per graph: its gamma, the band where the DP settles on its cycle, the cycle's line."""
+    rows = []
+    lines = {ln.gait: ln for ln in r.lines or []}
+    for name, b in (r.bands or {}).items():
+        ln = lines[name]
+        rows.append(dict(graph=name, gamma=r.gammas[name], from_auto=name in (r.auto or ()),
+                         inside=b.contains(r.gammas[name]), jstar_per_edge=None if ln.missing else ln.jstar,
+                         travel_per_edge=None if ln.missing else ln.travel, **b.as_dict()))
+    return rows
 
 
 def gait_table(r: BuildResult):
@@ -326,6 +412,16 @@ def report(r: BuildResult, out=print):
             f"friction {st['friction_max']:.2f}")
     out(f"Waypoints {len(r.waypoints.names)}, durations {len(r.durations)}, "
         f"edges {r.edges['source'].size} feasible of {r.n_candidates} candidates")
+    out("Gamma bands (where the DP settles on the graph's cycle; (N m)^2 s per m):")
+    for row in band_table(r):
+        if row["lo"] is None:
+            out(f"  {row['graph']:>6}: no band: {row['reason']}")
+            continue
+        hi = "inf" if row["open"] else f"{row['hi']:.0f}"
+        more = "".join(f" and [{a:.0f}, {'inf' if b is None or math.isinf(b) else f'{b:.0f}'}]" for a, b in row["others"])
+        flag = "" if row["inside"] else "  OUTSIDE ITS BAND"
+        out(f"  {row['graph']:>6}: [{row['lo']:.0f}, {hi}]{more}, middle {row['auto']:.0f}; "
+            f"gamma {row['gamma']:.0f}{' (auto)' if row['from_auto'] else ''}{flag}")
     out("Graphs:")
     for s in r.summaries:
         status = "on its gait" if s.on_gait else "MISSES ITS GAIT"

@@ -29,7 +29,8 @@ class Gait:
     stride: float           # m, one step's length
     period: float           # s, one step's duration
     clearance: float        # m, swing ankle height at mid-swing
-    gamma: float | None = None   # weight of travel in its own graph; None: a transition gait
+    gamma: float | str | None = None   # weight of travel in its own graph; None: a transition gait;
+    # "auto": the middle of the band of gamma where the DP settles on this gait's cycle (docs/inspect.md)
     # (no graph of its own, and no edges between its own waypoints: it is passed, never cycled)
     extension: float = 0.95      # hip-to-ankle distance / leg length, stance leg at heel strike
     extension_swing: float = 0.97  # same for the stance leg at mid-swing
@@ -130,7 +131,7 @@ def _typed(cls, data, where):
         if f.name not in data:
             continue
         value = data[f.name]
-        if f.type in ("float", "float | None") and isinstance(value, int) and not isinstance(value, bool):
+        if f.type in ("float", "float | None", "float | str | None") and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         kwargs[f.name] = value
     try:
@@ -203,8 +204,9 @@ def validate(cfg: BuildConfig) -> BuildConfig:
         names.add(g.name)
         for fname in ("stride", "period", "clearance", "extension", "extension_swing"):
             _positive(getattr(g, fname), where, fname)
-        if g.gamma is not None and not (isinstance(g.gamma, (int, float)) and g.gamma >= 0):
-            raise ConfigError(f"{where}: gamma must be a non-negative number, got {g.gamma!r}")
+        if g.gamma is not None and g.gamma != "auto" and not (
+                isinstance(g.gamma, (int, float)) and not isinstance(g.gamma, bool) and g.gamma >= 0):
+            raise ConfigError(f"{where}: gamma must be a non-negative number or \"auto\", got {g.gamma!r}")
         for fname in ("extension", "extension_swing"):
             if getattr(g, fname) >= 1.0:
                 raise ConfigError(f"{where}: {fname} must be below 1 (a straight leg is singular)")

@@ -109,3 +109,51 @@ def check(model, X: WaypointSet, durations, limits: fz.Limits, n_points, params,
         trav[sel] = travel(model, mode, X.states[src[sel], :5], X.states[dst[sel], :5], params)
     return dict(source=src, target=dst, duration=dur, jstar=jstar, travel=trav, margins=margins,
                 feasible=ok)
+
+
+# Names of the refusals that are not an edge margin (those are named by contract.layouts.EDGE_MARGINS).
+JSTAR = "jstar"                    # J* not finite (a singular plan)
+IMPACT = "impact_conditions"       # the target is a heel strike whose impact conditions fail
+STAND_DURATION = "stand_duration"  # build rule: the stand-still self-loop keeps its own duration only
+TRANSITION = "transition_gait"     # build rule: no edges inside a transition gait from its landings
+REFUSALS = fz.MARGIN_NAMES + (JSTAR, IMPACT, STAND_DURATION, TRANSITION)
+
+
+def refusals(model, X: WaypointSet, durations, limits: fz.Limits, n_points, params, ed, refused, rule):
+    """Why each refused candidate was refused: the first check it fails (docs/graph-file.md, /refused).
+
+    ``ed``: `check`'s output over all candidates; ``refused`` (C,) bool; ``rule`` (C,) object array, the
+    build rule's name where one removed the candidate (else None). Returns a dict over the refused
+    candidates: source, target, duration, jstar, travel, margins (the edge margins), constraint (names
+    from REFUSALS), at (normalized time along the edge; NaN for a build rule or J*), value, limit (NaN
+    where not a measured quantity). Contact checks come first (the earliest failing point in time),
+    then J*, the impact conditions (at the end, 1.0), the build rules.
+    """
+    idx = np.flatnonzero(refused)
+    src, dst, dur = ed["source"][idx], ed["target"][idx], ed["duration"][idx]
+    h = np.asarray(durations, float)[dur]
+    constraint = np.full(idx.size, -1)
+    at, value, limit = (np.full(idx.size, np.nan) for _ in range(3))
+    modes = np.array(X.modes)
+    s = fz.grid(n_points)
+    for mode in ("L", "R"):
+        sel = np.flatnonzero(modes[src] == mode)
+        if sel.size:
+            c, a, v, lm = fz.first_failure(model, mode, X.states[src[sel]], X.states[dst[sel]], h[sel], s,
+                                           params, limits)
+            constraint[sel], at[sel], value[sel], limit[sel] = c, a, v, lm
+    names = np.array([REFUSALS[c] if c >= 0 else None for c in constraint], dtype=object)
+    rest = constraint < 0
+    bad_impact = np.zeros(len(X.names), bool)
+    for i in np.flatnonzero(X.after_impact >= 0):
+        event = "LR" if X.modes[i] == "L" else "RL"
+        bad_impact[i] = not fz.impact_ok(model, event, X.states[i, :5], X.states[i, 5:], params)[0]
+    for cond, name, where in ((~np.isfinite(ed["jstar"][idx]), JSTAR, np.nan), (bad_impact[dst], IMPACT, 1.0)):
+        hit = rest & cond
+        names[hit], at[hit] = name, where
+        rest &= ~hit
+    names[rest] = np.asarray(rule, dtype=object)[idx][rest]
+    if any(n is None for n in names):
+        raise ValueError("a refused candidate has no reason: the edge check and refusals disagree")
+    return dict(source=src, target=dst, duration=dur, jstar=ed["jstar"][idx], travel=ed["travel"][idx],
+                margins=ed["margins"][idx], constraint=names, at=at, value=value, limit=limit)

@@ -19,7 +19,11 @@ import numpy as np
 from contract.graphfile import (CHECKSUM_ATTR, FORMAT, N_INPUT, N_STATE, ROOT_ATTRS, SCHEMA_VERSION,
                             GraphFileError, content_digest, load_graphs, read_tree)
 
+from contract.layouts import EDGE_MARGINS
+
 from .errors import GraphBuildError
+
+REFUSED_MARGINS = EDGE_MARGINS.names   # the columns of /refused/margins
 
 import tomllib
 
@@ -42,6 +46,7 @@ UNITS = {
 }
 
 _EDGE_KEYS = ("source", "target", "duration", "jstar", "travel", "margins")
+_REFUSED_KEYS = _EDGE_KEYS + ("constraint", "at", "value", "limit")
 _GRAPH_KEYS = ("gamma", "n_steps", "successor", "value")
 
 
@@ -89,8 +94,22 @@ def _graph_fields(name, g):
         raise GraphBuildError(f"graph {name!r} lacks a field: {e}") from None
 
 
+def _refused(refused, n_margins):
+    """The optional /refused group (docs/graph-file.md): the refused candidates and why."""
+    unknown = set(refused) - set(_REFUSED_KEYS)
+    missing = set(_REFUSED_KEYS) - set(refused)
+    if unknown or missing:
+        raise GraphBuildError(f"refused: unknown keys {sorted(unknown)}, missing {sorted(missing)}")
+    k = _ints(refused["source"], "refused source").shape[0]
+    out = {key: _ints(refused[key], f"refused {key}", (k,)) for key in ("source", "target", "duration")}
+    out.update({key: _floats(refused[key], f"refused {key}", (k,)) for key in ("jstar", "travel", "at", "value", "limit")})
+    out["margins"] = _floats(refused["margins"], "refused margins", (k, n_margins))
+    out["constraint"] = _texts(refused["constraint"], "refused constraint", k)
+    return out
+
+
 def _prepare(waypoints, names, gaits, modes, after_impact, durations, edges, margin_names, graphs, params,
-             param_layout, R, library_hash, config, extra):
+             param_layout, R, library_hash, config, extra, refused=None):
     state = _floats(waypoints, "waypoints", (None, N_STATE))
     n = state.shape[0]
     out = {
@@ -160,6 +179,7 @@ def _prepare(waypoints, names, gaits, modes, after_impact, durations, edges, mar
     if clash:
         raise GraphBuildError(f"extra attributes {clash} would overwrite the format's own attributes")
     out["extra"] = extra
+    out["refused"] = None if refused is None else _refused(refused, len(REFUSED_MARGINS))
     return out
 
 
@@ -198,22 +218,30 @@ def _write_contents(f: h5py.File, c: dict, created: str) -> None:
         grp.create_dataset("successor", data=g["successor"])
         grp.create_dataset("value", data=g["value"])
 
+    if c.get("refused") is not None:
+        r = f.create_group("refused")
+        for k, v in c["refused"].items():
+            r.create_dataset(k, data=v, dtype=text if k == "constraint" else None)
+        r["margins"].attrs.create("names", np.array(REFUSED_MARGINS, dtype=object), dtype=text)
+
 
 def write(path, *, waypoints, names: Sequence[str], gaits: Sequence[str], modes: Sequence[str], after_impact,
           durations, edges: Mapping, graphs: Mapping, params, param_layout: Sequence[str], R,
           library_hash: str, config: str, margin_names: Optional[Sequence[str]] = None,
-          extra: Optional[Mapping] = None, created: Optional[str] = None) -> Path:
+          extra: Optional[Mapping] = None, created: Optional[str] = None,
+          refused: Optional[Mapping] = None) -> Path:
     """Write the graph file to ``path`` atomically; return the path.
 
     ``edges``: source, target, duration (index into durations), jstar, travel, margins (E, k), and
     margin_names (here or as the argument). ``graphs``: name -> {gamma, n_steps, successor, value} (a
     mapping or an object with those attributes). ``extra``: further root attributes. ``created``
-    defaults to now (ISO 8601 UTC). The written file is read back with ``contract.graphfile.load_graphs``
+    defaults to now (ISO 8601 UTC). ``refused``: the optional /refused group (source, target, duration,
+    jstar, travel, margins (C, 4: the edge margins), constraint, at, value, limit). The written file is read back with ``contract.graphfile.load_graphs``
     before it replaces ``path``; any inconsistency raises GraphBuildError and leaves no file behind.
     """
     path = Path(path)
     contents = _prepare(waypoints, names, gaits, modes, after_impact, durations, edges, margin_names, graphs,
-                        params, param_layout, R, library_hash, config, extra)
+                        params, param_layout, R, library_hash, config, extra, refused)
     if created is None:
         created = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -69,12 +69,10 @@ def clearance_profile(s, h, c_start, c_end, height, ramp):
     return height * np.minimum(1.0, (t / ramp) ** 2) if ramp > 0 else np.full_like(t, height)
 
 
-def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
-    """Margins of many edges at once. xs, xf: (E, 10); h: (E,); s: (S,) normalized times;
-    clearance: the profile (height m, ramp s; Limits.clearance).
-
-    Returns (E, 4) margins, columns as EDGE_MARGINS.
-    """
+def _profile(model, mode, xs, xf, h, s, params, clearance):
+    """The contact quantities at every check point of many edges: a dict of (E, S+2) arrays over
+    [s..., 0, 1] (lam_y N, cop_use, friction) and of (E, S) arrays over the interior points (clear m,
+    need m: the profile's required height)."""
     xs, xf, h = np.atleast_2d(xs), np.atleast_2d(xf), np.atleast_1d(h)
     n_grid = s.size
     s = np.concatenate([s, [0.0, 1.0]])  # the ends: contact margins only (clearance is 0 at a touchdown)
@@ -95,9 +93,59 @@ def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
         fric = np.where(lam_y > 0, np.abs(lam[..., 0]) / lam_y, np.inf)
     need = clearance_profile(np.broadcast_to(s[:n_grid], (E, n_grid)), h, clr[:, n_grid], clr[:, n_grid + 1],
                              *clearance)
-    cols = dict(clearance_min=(clr[:, :n_grid] - need).min(1), lambda_y_min=lam_y.min(1),
-                cop_use_max=cop_use.max(1), friction_max=fric.max(1))
+    return dict(s=s, clear=clr[:, :n_grid], need=need, lam_y=lam_y, cop_use=cop_use, fric=fric)
+
+
+def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
+    """Margins of many edges at once. xs, xf: (E, 10); h: (E,); s: (S,) normalized times;
+    clearance: the profile (height m, ramp s; Limits.clearance).
+
+    Returns (E, 4) margins, columns as EDGE_MARGINS.
+    """
+    p = _profile(model, mode, xs, xf, h, s, params, clearance)
+    cols = dict(clearance_min=(p["clear"] - p["need"]).min(1), lambda_y_min=p["lam_y"].min(1),
+                cop_use_max=p["cop_use"].max(1), friction_max=p["fric"].max(1))
     return np.stack([cols[n] for n in M.names], axis=1)
+
+
+def first_failure(model, mode, xs, xf, h, s, params, limits: "Limits"):
+    """Where each edge first leaves the region the edge check demands, in time along the edge.
+
+    Returns (constraint, at, value, limit), each (E,): ``constraint`` the EDGE_MARGINS column index of
+    the first failing check (-1: none fails), ``at`` its normalized time in [0, 1], ``value`` the measured
+    quantity there (clearance_min: the swing ankle's height m; lambda_y_min: lambda_y N; cop_use_max,
+    friction_max: the ratio) and ``limit`` what the check demands there (clearance: the profile's
+    height). Among failures at one time the EDGE_MARGINS order decides. The same quantities and
+    limits as ``edge_margins`` + ``satisfied``: an edge fails there exactly when some point fails here.
+    """
+    p = _profile(model, mode, xs, xf, h, s, params, limits.clearance)
+    s_all, n_grid = p["s"], s.size
+    E = p["lam_y"].shape[0]
+    S = s_all.size
+    inf = np.full((E, S - n_grid), np.inf)
+    value = np.empty((len(M), E, S))
+    limit = np.empty((len(M), E, S))
+    fails = np.zeros((len(M), E, S), dtype=bool)
+    value[M.clearance_min] = np.concatenate([p["clear"], inf], axis=1)
+    limit[M.clearance_min] = np.concatenate([p["need"], -inf], axis=1)
+    fails[M.clearance_min] = ~(value[M.clearance_min] - limit[M.clearance_min] > 0)
+    value[M.lambda_y_min], limit[M.lambda_y_min] = p["lam_y"], limits.lambda_y_min
+    fails[M.lambda_y_min] = ~(p["lam_y"] >= limits.lambda_y_min)
+    value[M.cop_use_max], limit[M.cop_use_max] = p["cop_use"], limits.cop_fraction
+    fails[M.cop_use_max] = ~(p["cop_use"] <= limits.cop_fraction)
+    value[M.friction_max], limit[M.friction_max] = p["fric"], limits.friction_max
+    fails[M.friction_max] = ~(p["fric"] <= limits.friction_max)
+    order = np.argsort(s_all, kind="stable")        # the points in time order
+    any_fail = fails[:, :, order].any(0)             # (E, S) in time order
+    failing = any_fail.any(1)
+    first_pt = order[np.argmax(any_fail, axis=1)]    # (E,) point index
+    rows = np.arange(E)
+    which = np.argmax(fails[:, rows, first_pt], axis=0)
+    constraint = np.where(failing, which, -1)
+    at = np.where(failing, s_all[first_pt], np.nan)
+    val = np.where(failing, value[which, rows, first_pt], np.nan)
+    lim = np.where(failing, limit[which, rows, first_pt], np.nan)
+    return constraint, at, val, lim
 
 
 def satisfied(margins, limits: Limits):
