@@ -3,6 +3,7 @@
     python -m runtime simulate [--demo] ...   run a scenario in closed loop, print and write its
                                               summary, draw its figures (`gbmpc-simulate` too)
     python -m runtime sweep ...               robustness sweeps (runtime.analysis.sweep)
+    python -m runtime graphs info|edges|path|switch|plot   inspect the graph file (docs/inspect.md)
 
 `simulate --demo` is the main job behind `make demo`: the paper's scenario nominal, under signal
 noise and under model error, their figures, and success counts over seeds.
@@ -169,9 +170,15 @@ def _sweep_main(argv, output):
     return sweep_main(argv)
 
 
+def _graphs_main(argv, output):
+    from .graphs import main as graphs_main
+    return graphs_main(argv, output)
+
+
 COMMANDS = {
     "simulate": (simulate_main, "run a scenario in closed loop (--demo: the main job)"),
     "sweep": (_sweep_main, "robustness sweeps over seeds, per controller variant"),
+    "graphs": (_graphs_main, "look inside the graph file: info, edges, path, switch, plot"),
 }
 
 
