@@ -27,9 +27,12 @@ bench: graphs
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test,bench]'
 	$(BIN)/python -m bench
 
-# The main job: the paper's scenario nominal, under noise and under model error; figures in out/.
+# The main job: the paper's scenario nominal, under noise and under model error; figures in out/;
+# the graphs' own figures (paper Figs. 4-6, edge margins) and their switch table in out/graphs/.
 demo: graphs
 	$(BIN)/python -m runtime simulate --demo --out out
+	$(BIN)/python -m runtime graphs plot --out out/graphs
+	$(BIN)/python -m runtime graphs switch
 
 # Robustness sweeps (docs/robustness.md): every variant versus noise, model error and a push.
 sweeps: graphs

@@ -50,7 +50,9 @@ def main(argv=None) -> int:
         return 1
     build.report(result)
     if not result.ok:
-        print("graphbuild: a graph's cycle misses its gait; no file written (see the table above)",
+        outside = build.outside_bands(result)
+        hint = ("; " + "; ".join(outside) + ': set gamma = "auto" or a value in the band') if outside else ""
+        print(f"graphbuild: a graph's cycle misses its gait; no file written (see the table above){hint}",
               file=sys.stderr)
         return 1
     build.write(args.out, model, cfg, result)

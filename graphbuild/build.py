@@ -377,6 +377,18 @@ def band_table(r: BuildResult):
     return rows
 
 
+def outside_bands(r: BuildResult) -> list:
+    """'low: gamma 6000 is outside its band [3569, 5157]' for every graph whose gamma is out of its band."""
+    out = []
+    for row in band_table(r):
+        if row["lo"] is not None and not row["inside"]:
+            hi = "inf" if row["open"] else f"{row['hi']:.0f}"
+            out.append(f"{row['graph']}: gamma {row['gamma']:.0f} is outside its band [{row['lo']:.0f}, {hi}]")
+        elif row["lo"] is None:
+            out.append(f"{row['graph']}: no gamma settles on its cycle ({row['reason']})")
+    return out
+
+
 def gait_table(r: BuildResult):
     rows = []
     for g in r.gaits:

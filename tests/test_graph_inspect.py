@@ -293,3 +293,31 @@ def test_auto_gamma_is_accepted_and_refused_values_name_the_choice(tmp_path):
     p.write_text('[[gait]]\nname = "w"\nstride = 0.2\nperiod = 0.4\nclearance = 0.03\ngamma = "fast"\n')
     with pytest.raises(config.ConfigError, match='gamma must be a non-negative number or "auto"'):
         config.load(p)
+
+
+def test_a_gait_added_with_auto_gets_its_graph_and_the_others_keep_their_gammas(built, model, monkeypatch):
+    """configs/added-gait.toml: a fifth gait with gamma = "auto", low and high at the paper's gammas.
+    The four default gaits and the stop are reused from the default build (same configuration, same
+    seeded designs); only the new gait is designed here."""
+    from pathlib import Path
+    r0, _ = built
+    cfg = config.load(Path(__file__).resolve().parent.parent / "configs" / "added-gait.toml")
+    new = [g for g in cfg.gaits if g.name not in {x.name for x in r0.gaits}]
+    assert [g.gamma for g in new] == ["auto"]
+    assert [g.gamma for g in cfg.gaits[:2]] == [6000.0, 12000.0]
+
+    def design_gaits(model_, cfg_, params, progress=True, log=print, workers=None):
+        return r0.waypoints.states[0], list(r0.gaits) + [build._design_one(model_, cfg_, params, new[0])]
+
+    monkeypatch.setattr(build, "design_gaits", design_gaits)
+    monkeypatch.setattr(build, "design_stop", lambda *a, **k: r0.stop)
+    r = build.run(model, cfg, out=None, progress=False)
+    assert r.ok, [(s.name, s.cycle) for s in r.summaries]
+    name = new[0].name
+    b = r.bands[name]
+    assert b.exists and r.gammas[name] == round(b.auto) and b.lo < r.gammas[name] < b.hi
+    assert r.gammas["low"] == 6000.0 and r.gammas["high"] == 12000.0
+    label = new[0].label
+    assert sorted(next(s for s in r.summaries if s.name == name).cycle) == sorted(c + label for c in "abde")
+    # its band lies between the paper's gammas, inside the others' bands' gap
+    assert r.bands["low"].hi < b.lo and b.hi < r.bands["high"].lo
