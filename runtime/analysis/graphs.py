@@ -263,8 +263,10 @@ def edges(gs: GraphSet, source: int, out: TextIO, graph: Optional[str] = None) -
     taken = {g: int(gs.graphs[g].successor[source]) for g in names}
     sel = np.flatnonzero(E.source == source)
     sel = sel[np.lexsort((E.duration[sel], E.target[sel]))]
+    n_refused = "" if gs.refused is None else f" of {sel.size + int((gs.refused.source == source).sum())} candidates"
     print(f"edges out of {_name(gs, source)} (gait {gs.gaits[source]}, mode {gs.modes[source]}): "
-          f"{sel.size} feasible", file=out)
+          f"{sel.size} feasible{n_refused}; path cost J* - gamma d per graph, margins as docs/graph-file.md",
+          file=out)
     if gs.after_impact[source] >= 0:
         print(f"  {_name(gs, source)} is an impact waypoint: the state jumps at once to "
               f"{_name(gs, gs.after_impact[source])}; no edge leaves it", file=out)
@@ -427,4 +429,8 @@ def main(argv: Optional[list] = None, output: Optional[TextIO] = None) -> int:
     except (GraphFileError, InspectError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (`| head`): not an error of ours
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     return 0
