@@ -271,9 +271,11 @@ def resolve_gammas(cfg, X, ed, dest):
                                  ed["travel"]) for g in names]
     per_m = [ln.jstar / ln.travel for ln in lines if ln.missing is None and ln.travel > 0]
     fixed = [float(v) for v in wanted.values() if v != gammamod.AUTO]
-    env0 = gammamod.envelope(lines, 1.0)
-    cuts = sorted({c for span in env0.values() if span for c in span if math.isfinite(c)})
-    top = 2.0 * max(per_m + fixed + cuts + [1.0])
+    # the scan's top: twice the largest of the gaits' J* per metre, the fixed gammas and the envelope's
+    # breakpoints (beyond them the cycle of the largest travel per edge wins)
+    breaks = [c for span in gammamod.envelope(lines, 1e12).values() if span for c in span
+              if math.isfinite(c) and c < 1e12]
+    top = 2.0 * max(per_m + fixed + breaks + [1.0])
     env = gammamod.envelope(lines, top)
     spans = [s for s in env.values() if s is not None]
     hints = [0.5 * (a + min(b, top)) for a, b in spans] + [c for a, b in spans for c in (a, b) if math.isfinite(c)]
