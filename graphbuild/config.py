@@ -29,9 +29,9 @@ class Gait:
     stride: float           # m, one step's length
     period: float           # s, one step's duration
     clearance: float        # m, swing ankle height at mid-swing
-    gamma: float | str | None = None   # weight of travel in its own graph; None: a transition gait;
+    gamma: float | str | None = None   # weight of travel in its own graph; None: a transition gait
+    # (no graph of its own, and no edges between its own waypoints: it is passed, never cycled);
     # "auto": the middle of the band of gamma where the DP settles on this gait's cycle (docs/inspect.md)
-    # (no graph of its own, and no edges between its own waypoints: it is passed, never cycled)
     extension: float = 0.95      # hip-to-ankle distance / leg length, stance leg at heel strike
     extension_swing: float = 0.97  # same for the stance leg at mid-swing
     label: str = ""         # waypoint suffix ("1" gives a1..f1); defaults to the gait's position
