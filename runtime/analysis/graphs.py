@@ -318,6 +318,10 @@ def edges(gs: GraphSet, source: int, out: TextIO, graph: Optional[str] = None) -
 
 def path(gs: GraphSet, graph: str, start: int, steps: int, out: TextIO) -> None:
     gamma = gs.graphs[graph].gamma
+    if gs.after_impact[start] >= 0:
+        print(f"{_name(gs, start)} is a heel strike: the state continues at once from "
+              f"{_name(gs, gs.after_impact[start])}", file=out)
+        start = int(gs.after_impact[start])
     st = walk(gs, graph, start, steps)
     cyc = set(cycle(gs, graph))
     print(f"graph {graph} (gamma {gamma:g}) from {_name(gs, start)}, {len(st)} steps:", file=out)
