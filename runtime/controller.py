@@ -41,6 +41,12 @@ CHECK_TAIL = 0.03       # s: and not in a segment's last instants (a short horiz
 GUARD = 0.9             # the contact guard's usable fraction of the sole (model/closed_loop.py)
 CLAMP = 0.85            # the ankle clamp's (docs/robustness.md: measured over 0.8..1.0)
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
+# Landings that take time (docs/mujoco.md: a real foot's impact lasts ms and rings), Controller(landing=):
+LANDINGS = ("predict", "measured")
+LANDING_SETTLE = 0.02   # s: after a predicted landing the law's state moves from the plan to the measurement
+LANDING_TOL = 0.3       # rad/s: a landing measured within this of the impact map's prediction is rigid: as is
+LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
+LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
 
 
 def _sole_fraction(value, name, default) -> float:
@@ -102,7 +108,8 @@ class Controller:
     def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = DEFAULT_LAW,
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
                  clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0,
-                 replanner_options: Optional[dict] = None):
+                 replanner_options: Optional[dict] = None, landing: str = "predict",
+                 landing_settle: float = LANDING_SETTLE):
         self.model = model
         self.graphs = graphs
         if law not in LAWS:
@@ -123,6 +130,15 @@ class Controller:
             raise InputError(f"unknown late-landing rule {late!r}; expected one of {', '.join(LATE)}")
         guard = _sole_fraction(guard, "guard", 0.0 if law == "level1" else GUARD)
         clamp = _sole_fraction(clamp, "clamp", 0.0 if law == "level1" else CLAMP)
+        if landing not in LANDINGS:
+            raise InputError(f"unknown landing rule {landing!r}; expected one of {', '.join(LANDINGS)}")
+        if isinstance(landing_settle, bool) or not isinstance(landing_settle, (int, float, np.floating)) \
+                or not (np.isfinite(landing_settle) and 0 <= landing_settle <= 1):
+            raise InputError(f"landing_settle must be a number of seconds in [0, 1], got {landing_settle!r}")
+        self.landing, self.landing_settle = landing, float(landing_settle)
+        self._recent: list = []        # (t, x) measured in the current mode, the last LANDING_LOOKBACK s
+        self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
+        self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
         self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, guard, LATE[late], clamp])
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
@@ -139,6 +155,8 @@ class Controller:
         self._modes = np.asarray(graphs.modes)
         self._wp = np.asarray(wp, dtype=np.float64)
         self._law = {m: model.function("law_" + m) for m in ("L", "R")}
+        self._traj = model.function("trajectory")
+        self._H = {e: model.function("H_" + e) for e in ("LR", "RL")}
         self.level = LEVEL[law]
         self.replanner = None
         self._next_check = np.inf
@@ -298,18 +316,82 @@ class Controller:
         if x.shape != (10,) or not np.isfinite(x).all():
             raise InputError(f"x must be 10 finite numbers [q; v], got shape {x.shape}")
         seg = self.segment
+        raw = x
         if seg is None:
             seg = self.start(t, x, mode)
         elif mode != seg.mode:
-            seg = self.land(t, x, mode)
+            seg = self._landing(t, x, mode)
         else:
+            x = self._settled(t, x)
             while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
                 seg = self.arrive(seg.t0 + seg.h, x)
+        x = self._settled(t, raw)
+        self._remember(t, raw)
         if self.anchor_due(t):
             seg = self.reanchor(t, x)
         if self.check_due(t):
             seg = self.recheck(t, x)
         return self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
+
+    # ---- landings that take time (the `landing` option) ------------------------------------------
+    def _remember(self, t, x) -> None:
+        """Keep the measurement with the plan's acceleration at it (for pre_impact)."""
+        seg, rec = self.segment, self._recent
+        _, _, acc = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
+        rec.append((float(t), x.copy(), np.asarray(acc, dtype=np.float64).ravel()))
+        while rec and rec[0][0] < t - LANDING_LOOKBACK - 1e-12:
+            rec.pop(0)
+
+    def pre_impact(self, t) -> Optional[tuple]:
+        """(time, state, planned acceleration) of the last measurement before an impact under way
+        began: the earliest tick in the recent measurements whose velocity changed by more than
+        LANDING_JUMP from what the plan's acceleration explains, the one before it; with none the
+        latest. None without measurements in the current mode."""
+        rec = self._recent
+        if not rec:
+            return None
+        for i in range(1, len(rec)):
+            (ta, xa, aa), (tb, xb, ab) = rec[i - 1], rec[i]
+            dt = tb - ta
+            if dt > 0 and np.abs(xb[5:] - xa[5:] - 0.5 * dt * (aa + ab)).max() > LANDING_JUMP * dt:
+                return rec[i - 1]
+        return rec[-1]
+
+    def _landing(self, t, x, mode) -> Segment:
+        """step's landing: the `landing` rule (class doc), then land()."""
+        seg = self.segment
+        pre = self.pre_impact(t) if self.landing == "predict" else None
+        self._recent, self._settle_from = [], None
+        if pre is None:
+            self.last_landing = {"t": float(t), "measured": x.copy(), "used": x.copy(), "predicted": None}
+            return self.land(t, x, mode)
+        tp, xp, acc = pre
+        # the velocity just before the impact: the last clean measurement, on with the plan's acceleration
+        v_minus = xp[5:] + (t - tp) * acc
+        H = self._H[seg.mode + mode](x[:5], self.params)
+        pred = np.concatenate([x[:5], np.asarray(H) @ v_minus])
+        use = x if np.abs(x[5:] - pred[5:]).max() <= LANDING_TOL else pred
+        self.last_landing = {"t": float(t), "measured": x.copy(), "predicted": pred, "used": use.copy()}
+        seg = self.land(t, use, mode)
+        if use is pred and self.landing_settle > 0:
+            self._settle_from = float(t)
+        return seg
+
+    def _settled(self, t, x) -> np.ndarray:
+        """The state the law is evaluated on: within a predicted landing's window, the plan's state
+        blended into the measurement; else the measurement."""
+        t0 = self._settle_from
+        if t0 is None:
+            return x
+        s = (t - t0) / self.landing_settle
+        if s >= 1:
+            self._settle_from = None
+            return x
+        seg = self.segment
+        q, v, _ = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
+        ref = np.concatenate([np.asarray(q).ravel(), np.asarray(v).ravel()])
+        w = max(s, 0.0) ** 2 * (3 - 2 * max(s, 0.0))
+        return ref + w * (x - ref)
 
     def anchor_time(self) -> Optional[float]:
         """When the re-planning law stops re-planning in the current segment (None: it does not)."""
