@@ -43,7 +43,7 @@ CLAMP = 0.85            # the ankle clamp's (docs/robustness.md: measured over 0
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
 # Landings that take time (docs/mujoco.md: a real foot's impact lasts ms and rings), Controller(landing=):
 LANDINGS = ("predict", "measured")
-LANDING_SETTLE = 0.02   # s: after a predicted landing the law's state moves from the plan to the measurement
+LANDING_SETTLE = 0.04   # s: after a predicted landing the law's state moves from the plan to the measurement
 LANDING_TOL = 0.3       # rad/s: a landing measured within this of the impact map's prediction is rigid: as is
 LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
 LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
@@ -139,6 +139,7 @@ class Controller:
         self._recent: list = []        # (t, x) measured in the current mode, the last LANDING_LOOKBACK s
         self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
         self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
+        self._absorbing: Optional[Segment] = None   # the edge from a predicted landing (no mid checks)
         self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, guard, LATE[late], clamp])
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
@@ -230,7 +231,8 @@ class Controller:
     def check_time(self) -> Optional[float]:
         """When levels 2/3 next re-check the segment from the measured state (None: no more checks)."""
         seg = self.segment
-        if self.replanner is None or seg is None or self._next_check > seg.t0 + seg.h - CHECK_TAIL:
+        if self.replanner is None or seg is None or self._next_check > seg.t0 + seg.h - CHECK_TAIL \
+                or seg is self._absorbing:
             return None
         return self._next_check
 
@@ -373,8 +375,10 @@ class Controller:
         use = x if np.abs(x[5:] - pred[5:]).max() <= LANDING_TOL else pred
         self.last_landing = {"t": float(t), "measured": x.copy(), "predicted": pred, "used": use.copy()}
         seg = self.land(t, use, mode)
-        if use is pred and self.landing_settle > 0:
-            self._settle_from = float(t)
+        if use is pred:
+            self._absorbing = seg
+            if self.landing_settle > 0:
+                self._settle_from = float(t)
         return seg
 
     def _settled(self, t, x) -> np.ndarray:

@@ -42,10 +42,14 @@ FOOT_MASS = 0.05        # kg per foot (the model's feet are massless)
 CONTACT_TIME = 0.01     # s: MuJoCo's soft-contact time constant (solref[0]), critically damped
 TIMESTEP = 2e-4         # s: MuJoCo's step; five per 1 ms control tick
 FRICTION = 1.0          # sole-ground friction coefficient
+SOLIMP = "0.9 0.95 0.001"     # MuJoCo's default impedance (docs/mujoco.md: harder tips light feet)
 SOLE_THICKNESS = 0.02   # m: the box sole, its bottom at the ankle's height (MODEL.md: ankle on the sole)
 SOLE_WIDTH = 0.10       # m: across the walking plane (out of the plane: no effect on the planar motion)
+ANKLE_ARMATURE = 0.01   # kg m^2: the ankle motor's reflected rotor inertia (joint armature)
 SWING_OMEGA = 60.0      # rad/s: the swing ankle servo's natural frequency (critically damped)
 TILT_LIMIT = 0.35       # rad: a stance foot tilted more than this has tipped over (a fall)
+LOAD_MARGIN = 0.1       # the loaded foot changes when the other carries this fraction of the weight more
+LOAD_DWELL = 0.05       # s: and not within this long of the last change (a foot switch's debounce)
 LIFT_TIME = 0.03        # s: the loaded foot carrying no load this long: the robot is in the air (a fall)
 # qpos/qvel indices of q = [pitch, hip_l, hip_r, knee_l, knee_r] (joint order of mjcf())
 Q_IDX = np.array([2, 3, 6, 4, 7])
@@ -91,11 +95,12 @@ def foot_inertia(foot_mass, w_heel, w_toe):
 
 
 def mjcf(params, layout, foot_mass=FOOT_MASS, contact_time=CONTACT_TIME, timestep=TIMESTEP,
-         friction=FRICTION) -> str:
+         friction=FRICTION, armature=None) -> str:
     """The MJCF of the biped for parameter vector `params` (layout `layout`, model.params.LAYOUT).
     Joint order: root_x, root_z (the hip's world position), root_pitch (theta_body), hip_l, knee_l,
     ankle_l, hip_r, knee_r, ankle_r."""
     P = {n: float(v) for n, v in zip(layout, params)}
+    armature = ANKLE_ARMATURE if armature is None else float(armature)
     cx, cz, iy = foot_inertia(foot_mass, P["w_heel"], P["w_toe"])
     hx, hz = (P["w_heel"] + P["w_toe"]) / 2, SOLE_THICKNESS / 2
     solref = f'{contact_time!r} 1'
@@ -106,11 +111,11 @@ def mjcf(params, layout, foot_mass=FOOT_MASS, contact_time=CONTACT_TIME, timeste
                 f'{_rod("thigh_" + side, P["m_thigh_" + side], lt, False)}'
                 f'<body name="shank_{side}" pos="0 0 {-lt!r}"><joint name="knee_{side}"/>'
                 f'{_rod("shank_" + side, P["m_shank_" + side], ls, False)}'
-                f'<body name="foot_{side}" pos="0 0 {-ls!r}"><joint name="ankle_{side}"/>'
+                f'<body name="foot_{side}" pos="0 0 {-ls!r}"><joint name="ankle_{side}" armature="{armature!r}"/>'
                 f'<inertial pos="{cx!r} 0 {cz!r}" mass="{foot_mass!r}" diaginertia="{iy!r} {iy!r} {iy!r}"/>'
                 f'<geom name="sole_{side}" type="box" size="{hx!r} {SOLE_WIDTH / 2!r} {hz!r}" '
                 f'pos="{cx!r} 0 {hz!r}" contype="1" conaffinity="0" mass="0" friction="{friction!r} 0.005 0.0001" '
-                f'solref="{solref}" condim="3"/></body></body></body>')
+                f'solref="{solref}" solimp="{SOLIMP}" condim="3"/></body></body></body>')
 
     motors = "".join(f'<motor name="{j}" joint="{j}"/>' for j in
                      ("hip_l", "hip_r", "knee_l", "knee_r", "ankle_l", "ankle_r"))
@@ -122,7 +127,7 @@ def mjcf(params, layout, foot_mass=FOOT_MASS, contact_time=CONTACT_TIME, timeste
   <default><joint type="hinge" axis="0 -1 0" limited="false"/><motor ctrllimited="false"/>
     <general ctrllimited="false"/></default>
   <worldbody>
-    <geom name="ground" type="plane" size="50 1 0.1" contype="0" conaffinity="1" friction="{friction!r} 0.005 0.0001" solref="{solref}" condim="3"/>
+    <geom name="ground" type="plane" size="50 1 0.1" contype="0" conaffinity="1" friction="{friction!r} 0.005 0.0001" solref="{solref}" solimp="{SOLIMP}" condim="3"/>
     <body name="torso">
       <joint name="root_x" type="slide" axis="1 0 0"/><joint name="root_z" type="slide" axis="0 0 1"/>
       <joint name="root_pitch"/>{_rod("torso", P["m_body"], P["l_body"], True)}
@@ -151,7 +156,7 @@ class MujocoBiped:
         self.sole = [self.model.geom("sole_" + s).id for s in "lr"]
         self.torso = self.model.body("torso").id
         cx, cz, iy = foot_inertia(foot_mass, self.P["w_heel"], self.P["w_toe"])
-        i_ankle = iy + foot_mass * (cx ** 2 + cz ** 2)
+        i_ankle = iy + foot_mass * (cx ** 2 + cz ** 2) + float(self.model.dof_armature[ANKLE_IDX[0]])
         self.servo_kp, self.servo_kd = i_ankle * SWING_OMEGA ** 2, 2 * i_ankle * SWING_OMEGA
         self._f6 = np.zeros(6)
 
@@ -359,7 +364,8 @@ class MujocoSimulator(Simulator):
                     airborne[f], touch["first"][f] = True, None
                 elif airborne[f] and touch["first"][f] is None:
                     touch["first"][f] = t
-            landed = force[other, 1] > force[st, 1] and force[other, 1] > 0
+            landed = (force[other, 1] > force[st, 1] + LOAD_MARGIN * self.weight
+                      and t - last_landing >= LOAD_DWELL)
             stats["penetration"] = max(stats["penetration"], depth)
             stats["peak_force"] = max(stats["peak_force"], float(force[:, 1].max()))
             if not np.isfinite(x).all():
