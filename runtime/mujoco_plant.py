@@ -143,12 +143,12 @@ class MujocoBiped:
     """The MuJoCo model and data of one robot, and the mapping to the model's coordinates."""
 
     def __init__(self, params, layout, foot_mass=FOOT_MASS, contact_time=CONTACT_TIME, timestep=TIMESTEP,
-                 friction=FRICTION):
+                 friction=FRICTION, armature=None):
         mj = _mujoco()
         self.mj = mj
         self.layout = list(layout)
         self.P = {n: float(v) for n, v in zip(layout, params)}
-        self.xml = mjcf(params, layout, foot_mass, contact_time, timestep, friction)
+        self.xml = mjcf(params, layout, foot_mass, contact_time, timestep, friction, armature)
         self.model = mj.MjModel.from_xml_string(self.xml)
         self.data = mj.MjData(self.model)
         self.timestep = timestep
@@ -325,6 +325,7 @@ class MujocoSimulator(Simulator):
         self.substeps = int(round(dt / timestep))
         if self.substeps < 1 or abs(self.substeps * timestep - dt) > 1e-12:
             raise InputError(f"dt ({dt}) must be a whole number of MuJoCo timesteps ({timestep})")
+        self._u_last = np.zeros(5)
         self.plant = MujocoBiped(self.pp, graphs.param_layout, foot_mass, contact_time, timestep, friction)
         self.weight = float(self.plant.model.body_subtreemass[self.plant.torso] * self.pp[idx["g"]])
 
@@ -481,7 +482,9 @@ class MujocoSimulator(Simulator):
 
     def _log(self, rows, t, x, ctrl_u, force, cop_w, ank, hip, tilt):
         st = LEG[self.mode]
-        u = np.zeros(5) if ctrl_u is None else ctrl_u
+        # the last row of a run (no new torque computed): the torque held from the tick before
+        u = self._u_last if ctrl_u is None else ctrl_u
+        self._u_last = np.array(u, float)
         lam = force[st]
         cop = cop_w[st] - ank[st, 0] if np.isfinite(cop_w[st]) else np.nan
         ly = lam[1]
