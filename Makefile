@@ -22,7 +22,8 @@ graphs: codegen
 test: codegen
 	$(BIN)/python -m pytest
 
-# MuJoCo (the closed-loop benchmark's reference) is an optional dependency: installed here only.
+# MuJoCo (the benchmark's reference and the tests' second plant, runtime/mujoco_plant.py) comes with
+# the test extra; the runtime proper does not need it.
 bench: graphs
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test,bench]'
 	$(BIN)/python -m bench

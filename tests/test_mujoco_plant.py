@@ -264,10 +264,15 @@ def test_paper_scenario_on_mujoco_default_law(model, graphs, foot_mass, contact_
 
 @pytest.mark.slow
 def test_handed_the_state_as_measured_without_the_rule_it_does_not_walk_as_well(model, graphs):
-    """The same run with landing="measured" (the state handed over as it is at the load switch)."""
-    r = mp.simulate_mujoco(model=model, graphs=graphs, controller_options={"landing": "measured"})
-    off = (not r.success) or any(s is None or abs(s - w) > 0.05 * w for s, w in zip(_speeds(r), GAIT_SPEEDS))
-    assert off
+    """landing="measured" (the state handed over as it is at the load switch): the paper's law falls
+    at the first landing; level 2 walks off its gaits' speeds (20 ms contact); with the rule both walk."""
+    r = mp.simulate_mujoco(model=model, graphs=graphs, law="level1", controller_options={"landing": "measured"})
+    assert not r.success and r.failure[0] < 1.3 and len(r.events) == 1
+    r = mp.simulate_mujoco(model=model, graphs=graphs, law="level1")
+    assert r.success, r.failure
+    r = mp.simulate_mujoco(model=model, graphs=graphs, contact_time=0.02,
+                           controller_options={"landing": "measured"})
+    assert any(s is None or abs(s - w) > 0.05 * w for s, w in zip(_speeds(r), GAIT_SPEEDS))
 
 
 @pytest.mark.slow
