@@ -45,6 +45,8 @@ TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' 
 LANDINGS = ("predict", "measured")
 LANDING_SETTLE = 0.04   # s: after a predicted landing the law's state moves from the plan to the measurement
 LANDING_TOL = 0.3       # rad/s: a landing measured within this of the impact map's prediction is rigid: as is
+LANDING_POSTURE_TOL = 0.01  # rad: and a prediction this close in posture (and LANDING_TOL in velocity)
+#                             to the landing waypoint is that waypoint's landing (no level-2 search)
 LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
 LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
 
@@ -140,6 +142,7 @@ class Controller:
         self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
         self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
         self._absorbing: Optional[Segment] = None   # the edge from a predicted landing (no mid checks)
+        self._on_graph = False   # a predicted landing within its uncertainty of the landing waypoint
         self.fb = np.array([REPLAN_MIN if law == "replan" else 0.0, kp, kd, guard, LATE[late], clamp])
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
@@ -212,7 +215,7 @@ class Controller:
         E = self.graphs.edges
         target, h, xf = int(E.target[e]), float(E.duration[e]), self._wp[int(E.target[e])].copy()
         mode = str(self._modes[node])
-        if self.replanner is not None:
+        if self.replanner is not None and not self._on_graph:
             choice = self._search(t, x, mode, xf, h, "")
             if choice is not None:
                 e, target, h, xf = -1, choice.target, choice.h, choice.xf
@@ -374,7 +377,19 @@ class Controller:
         pred = np.concatenate([x[:5], np.asarray(H) @ v_minus])
         use = x if np.abs(x[5:] - pred[5:]).max() <= LANDING_TOL else pred
         self.last_landing = {"t": float(t), "measured": x.copy(), "predicted": pred, "used": use.copy()}
-        seg = self.land(t, use, mode)
+        if use is pred:
+            # A prediction as close to the landing waypoint as its own uncertainty: the landing the graph
+            # planned; levels 2/3 then take the graph's edge (a region check from an estimate that
+            # close judges the estimate's error, not the plan: the edges' margins are thinner).
+            node, _ = self.landing_waypoint(mode)
+            if node >= 0:
+                d = pred - self._wp[node]
+                self._on_graph = bool(np.abs(d[:5]).max() <= LANDING_POSTURE_TOL
+                                      and np.abs(d[5:]).max() <= LANDING_TOL)
+        try:
+            seg = self.land(t, use, mode)
+        finally:
+            self._on_graph = False
         if use is pred:
             self._absorbing = seg
             if self.landing_settle > 0:

@@ -50,6 +50,7 @@ SWING_OMEGA = 60.0      # rad/s: the swing ankle servo's natural frequency (crit
 TILT_LIMIT = 0.35       # rad: a stance foot tilted more than this has tipped over (a fall)
 LOAD_MARGIN = 0.1       # the loaded foot changes when the other carries this fraction of the weight more
 LOAD_DWELL = 0.05       # s: and not within this long of the last change (a foot switch's debounce)
+SLIDE_AFTER = 0.05      # s: a landing foot's slide is measured from its first contact to this after the load
 LIFT_TIME = 0.03        # s: the loaded foot carrying no load this long: the robot is in the air (a fall)
 # qpos/qvel indices of q = [pitch, hip_l, hip_r, knee_l, knee_r] (joint order of mjcf())
 Q_IDX = np.array([2, 3, 6, 4, 7])
@@ -276,7 +277,8 @@ class MujocoBiped:
 class MujocoResult(SimResult):
     """A SimResult from the MuJoCo plant, with what only a soft-contact plant has (docs/mujoco.md).
 
-    contact: touchdowns [(first contact time, load time)] of every landing foot; largest
+    contact: touchdowns [(first contact time, load time)] of every landing foot; slides (m, the
+    landing ankle's x from its first contact to SLIDE_AFTER after the load switch); largest
     penetration (m), stance-foot slip (m/s, largest |ankle speed| while loaded, outside the first
     `settle` s after each landing) and foot tilt (rad, while loaded); the largest normal force (N).
     foot_tilt (K,): the stance foot's absolute angle at every tick.
@@ -342,7 +344,7 @@ class MujocoSimulator(Simulator):
         self._note_segment(seg)
         self.waypoints.append((0.0, g.waypoint_names[node], 0.0))
         rows = {k: [] for k in ("t", "x", "mode", "u", "lam", "mar", "hip", "ankles", "tilt")}
-        touch = {"first": [None, None], "list": []}
+        touch = {"first": [None, None], "list": [], "x0": [None, None], "slides": [], "pending": []}
         airborne = [self.mode != "L", self.mode != "R"]
         unloaded_since = None
         last_landing = 0.0
@@ -364,7 +366,10 @@ class MujocoSimulator(Simulator):
                 if ncon[f] == 0:
                     airborne[f], touch["first"][f] = True, None
                 elif airborne[f] and touch["first"][f] is None:
-                    touch["first"][f] = t
+                    touch["first"][f], touch["x0"][f] = t, float(ank[f, 0])
+            while touch["pending"] and t >= touch["pending"][0][0]:
+                _, f, x_first = touch["pending"].pop(0)
+                touch["slides"].append(float(ank[f, 0]) - x_first)
             landed = (force[other, 1] > force[st, 1] + LOAD_MARGIN * self.weight
                       and t - last_landing >= LOAD_DWELL)
             stats["penetration"] = max(stats["penetration"], depth)
@@ -377,6 +382,8 @@ class MujocoSimulator(Simulator):
                 ev = EVENT[self.mode]
                 self.events.append((t, ev))
                 touch["list"].append((touch["first"][other] if touch["first"][other] is not None else t, t))
+                x_first = touch["x0"][other] if touch["first"][other] is not None else float(ank[other, 0])
+                touch["pending"].append((t + SLIDE_AFTER, other, x_first))
                 touch["first"][other] = None
                 airborne[other] = False
                 last_landing = t
@@ -456,6 +463,8 @@ class MujocoSimulator(Simulator):
         self.contact_stats = {
             "touchdowns": touch["list"],
             "load_delay_max": max((b - a for a, b in touch["list"]), default=0.0),
+            "slides": touch["slides"],
+            "slide_max": max((abs(v) for v in touch["slides"]), default=0.0),
             "penetration_max": stats["penetration"], "slip_max": stats["slip"],
             "tilt_max": stats["tilt"], "normal_force_max": stats["peak_force"],
         }

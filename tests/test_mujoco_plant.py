@@ -288,3 +288,14 @@ def test_figures_draw_a_mujoco_result(standing, tmp_path):
     figures.stick_diagram(standing, tmp_path / "stick.png")
     figures.margins(standing, tmp_path / "margins.png")
     assert (tmp_path / "stick.png").stat().st_size > 0
+
+
+def test_the_runtime_imports_no_mujoco():
+    """The runtime proper, the plant module included, does not import mujoco (nor casadi) until a
+    MuJoCo plant is made."""
+    import subprocess
+    import sys
+    code = ("import sys, runtime, runtime.mujoco_plant, runtime.controller; "
+            "bad = [m for m in ('mujoco', 'casadi') if m in sys.modules]; print(bad); sys.exit(bool(bad))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr

@@ -1,0 +1,180 @@
+"""The numbers of docs/mujoco.md: the paper's scenario on the MuJoCo plant per law and landing rule,
+sweeps over foot mass and contact time, noise and model error over seeds, touchdown times against
+the project's own simulator, CoP use, slip and penetration.
+
+    python -m runtime.mujoco_sweep [--seeds 20] [--workers 2] [--out out/mujoco]
+
+prints the tables as Markdown and writes them with every run's numbers to OUT/mujoco_sweep.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+GAIT_SPEEDS = (0.5, 0.8, 0.5)
+LAWS = ("level1", "tracking", "replan", "level2", "level3")
+FOOT_MASSES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
+CONTACT_TIMES = (0.005, 0.01, 0.02)
+
+_CACHE = {}
+
+
+def _loaded():
+    if not _CACHE:
+        import runtime
+        m = runtime.load_model()
+        _CACHE["m"], _CACHE["g"] = m, runtime.load_graphs(model=m)
+    return _CACHE["m"], _CACHE["g"]
+
+
+def _own_events(law):
+    key = ("own", law)
+    if key not in _CACHE:
+        from .simulator import simulate
+        m, g = _loaded()
+        _CACHE[key] = [e[0] for e in simulate(model=m, graphs=g, law=law).events]
+    return _CACHE[key]
+
+
+def run_one(kw: dict) -> dict:
+    """One MuJoCo run of the paper's scenario; its numbers as a dict (JSON-ready)."""
+    from .mujoco_plant import simulate_mujoco
+    m, g = _loaded()
+    kw = dict(kw)
+    t0 = time.perf_counter()
+    r = simulate_mujoco(model=m, graphs=g, **kw)
+    wall = time.perf_counter() - t0
+    speeds = [p.steady_speed for p in r.phases[1:4]] if len(r.phases) >= 4 else []
+    walking = [p for p in r.phases if p.graph != "stand"]
+    within = (r.success and len(speeds) == 3 and all(s is not None for s in speeds)
+              and all(abs(s - w) <= 0.05 * w for s, w in zip(speeds, GAIT_SPEEDS)))
+    own = _own_events(kw.get("law", "level2")) if kw.get("noise", 0) == 0 and kw.get("model_error", 0) == 0 \
+        else None
+    ev = [e[0] for e in r.events]
+    dtd = None
+    if own is not None and len(ev) == len(own) and ev:
+        dtd = float(np.max(np.abs(np.array(ev) - np.array(own))))
+    weight = float(r.lam[0, 1]) if len(r.lam) else 1.0
+    loaded = r.lam[:, 1] > 0.1 * max(weight, 1.0)
+    demand = np.abs(r.u[loaded, 4] / r.lam[loaded, 1]) / 0.15 if loaded.any() else np.zeros(1)
+    return {
+        "settings": {k: v for k, v in kw.items()},
+        "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure[0]), r.failure[1]],
+        "speeds": [None if s is None else float(s) for s in speeds], "within_5pct": bool(within),
+        "impacts": len(ev), "touchdown_diff_max": dtd,
+        "cop_use": max((p.cop_use for p in walking), default=0.0),
+        "ankle_demand": float(np.nanmax(demand)),
+        "slide_max": r.contact["slide_max"], "slip_max": r.contact["slip_max"],
+        "penetration_max": r.contact["penetration_max"], "tilt_max": r.contact["tilt_max"],
+        "normal_force_max": r.contact["normal_force_max"], "load_delay_max": r.contact["load_delay_max"],
+        "wall_s": wall,
+    }
+
+
+def _fmt_run(o) -> str:
+    if not o["success"]:
+        return f"falls {o['failure'][0]:.2f} s"
+    sp = "/".join("-" if s is None else f"{s:.3f}" for s in o["speeds"])
+    return f"completes {sp}" + ("" if o["within_5pct"] else " (off)")
+
+
+def tables(runs: list, seeds: int) -> str:
+    out = []
+    out.append("### The paper's scenario per law (foot 0.05 kg, contact 10 ms)\n")
+    out.append("| law | landing=measured | landing=predict (default) | touchdowns vs own sim | CoP use | "
+               "ankle demand | slide | penetration | foot tilt |")
+    out.append("|---|---|---|---|---|---|---|---|---|")
+    for law in LAWS:
+        row = {}
+        for landing in ("measured", "predict"):
+            sel = [o for o in runs if o["settings"].get("law") == law
+                   and o["settings"].get("controller_options", {}).get("landing", "predict") == landing
+                   and "foot_mass" not in o["settings"] and "noise" not in o["settings"]
+                   and "model_error" not in o["settings"]]
+            row[landing] = sel[0] if sel else None
+        p = row["predict"]
+        if p is None:
+            continue
+        td = "-" if p["touchdown_diff_max"] is None else f"{p['touchdown_diff_max'] * 1e3:.1f} ms"
+        out.append(f"| {law} | {_fmt_run(row['measured']) if row['measured'] else '-'} | {_fmt_run(p)} | {td} | "
+                   f"{p['cop_use']:.2f} | {p['ankle_demand']:.2f} | {p['slide_max'] * 1e3:.1f} mm | "
+                   f"{p['penetration_max'] * 1e3:.1f} mm | {np.degrees(p['tilt_max']):.1f} deg |")
+    out.append("\n### Foot mass and contact time constant (level 2, landing=predict)\n")
+    out.append("| foot mass (kg) | " + " | ".join(f"contact {c * 1e3:g} ms" for c in CONTACT_TIMES) + " |")
+    out.append("|---|" + "---|" * len(CONTACT_TIMES))
+    for fm in FOOT_MASSES:
+        cells = []
+        for c in CONTACT_TIMES:
+            sel = [o for o in runs if o["settings"].get("foot_mass") == fm and o["settings"].get("contact_time") == c]
+            if not sel:
+                cells.append("-")
+                continue
+            o = sel[0]
+            td = "" if o["touchdown_diff_max"] is None else f", td {o['touchdown_diff_max'] * 1e3:.0f} ms"
+            cells.append(_fmt_run(o) + td + f", slide {o['slide_max'] * 1e3:.0f} mm")
+        out.append(f"| {fm:g} | " + " | ".join(cells) + " |")
+    out.append(f"\n### Noise and model error over {seeds} seeds (foot 0.05 kg, contact 10 ms)\n")
+    out.append("| law | noise +-1 %: complete | within 5 % | model error +-3 %: complete | within 5 % |")
+    out.append("|---|---|---|---|---|")
+    for law in ("level1", "level2"):
+        cells = []
+        for key, lev in (("noise", 0.01), ("model_error", 0.03)):
+            sel = [o for o in runs if o["settings"].get(key) == lev and o["settings"].get("law") == law]
+            if not sel:
+                cells += ["-", "-"]
+                continue
+            cells += [f"{sum(o['success'] for o in sel)}/{len(sel)}", f"{sum(o['within_5pct'] for o in sel)}/{len(sel)}"]
+        out.append(f"| {law} | " + " | ".join(cells) + " |")
+    fails = [o for o in runs if not o["success"] and ("noise" in o["settings"] or "model_error" in o["settings"])]
+    if fails:
+        out.append("\nFailures: " + "; ".join(
+            f"{o['settings'].get('law')} seed {o['settings'].get('seed')} "
+            f"{'noise' if 'noise' in o['settings'] else 'model error'}: {o['failure'][1]} at {o['failure'][0]:.2f} s"
+            for o in fails))
+    return "\n".join(out) + "\n"
+
+
+def grid(seeds: int = 20) -> list:
+    runs = []
+    for law in LAWS:
+        for landing in ("measured", "predict"):
+            runs.append({"law": law, "controller_options": {"landing": landing}})
+    for fm in FOOT_MASSES:
+        for c in CONTACT_TIMES:
+            runs.append({"law": "level2", "foot_mass": fm, "contact_time": c})
+    for law in ("level1", "level2"):
+        for s in range(seeds):
+            runs.append({"law": law, "noise": 0.01, "seed": s})
+            runs.append({"law": law, "model_error": 0.03, "seed": s})
+    return runs
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m runtime.mujoco_sweep", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", default="out/mujoco")
+    a = ap.parse_args(argv)
+    jobs = grid(a.seeds)
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(a.workers) as ex:
+        runs = list(ex.map(run_one, jobs, chunksize=1))
+    text = tables(runs, a.seeds)
+    print(text)
+    print(f"({len(runs)} runs, {time.perf_counter() - t0:.0f} s wall on {a.workers} workers)", file=sys.stderr)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    from .atomic import write_text
+    write_text(out / "mujoco_sweep.json", json.dumps({"runs": runs, "tables": text}, indent=1) + "\n")
+    write_text(out / "mujoco_sweep.md", text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
