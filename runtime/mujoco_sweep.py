@@ -60,9 +60,14 @@ def run_one(kw: dict) -> dict:
     dtd = None
     if own is not None and len(ev) == len(own) and ev:
         dtd = float(np.max(np.abs(np.array(ev) - np.array(own))))
-    weight = float(r.lam[0, 1]) if len(r.lam) else 1.0
-    loaded = r.lam[:, 1] > 0.1 * max(weight, 1.0)
-    demand = np.abs(r.u[loaded, 4] / r.lam[loaded, 1]) / 0.15 if loaded.any() else np.zeros(1)
+    lay = list(g.param_layout)
+    pp = dict(zip(lay, r.params_plant))
+    weight = pp["g"] * (pp["m_body"] + pp["m_thigh_l"] + pp["m_thigh_r"] + pp["m_shank_l"] + pp["m_shank_r"])
+    loaded = r.lam[:, 1] > 0.1 * weight     # the stance foot carrying a tenth of the weight or more
+    # the ankle torque the controller asked for, as a CoP on the measured load: past 1 the sole cannot
+    # carry it (the foot rolls; MuJoCo's measured CoP stays on the sole, its cop_use at most 1)
+    cop = r.u[loaded, 4] / r.lam[loaded, 1]
+    demand = np.where(cop >= 0, cop / pp["w_toe"], -cop / pp["w_heel"]) if loaded.any() else np.zeros(1)
     return {
         "settings": {k: v for k, v in kw.items()},
         "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure[0]), r.failure[1]],
