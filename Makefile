@@ -22,7 +22,7 @@ graphs: codegen
 test: codegen
 	$(BIN)/python -m pytest
 
-# MuJoCo (the benchmark's reference and the tests' second plant, runtime/mujoco_plant.py) comes with
+# MuJoCo (the benchmark's reference and the tests' second plant, runtime/sim/mujoco_plant.py) comes with
 # the test extra; the runtime proper does not need it.
 bench: graphs
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -e '.[test,bench]'
@@ -30,11 +30,11 @@ bench: graphs
 
 # The main job: the paper's scenario nominal, under noise and under model error; figures in out/.
 demo: graphs
-	$(BIN)/python -m runtime.simulate --demo --out out
+	$(BIN)/python -m runtime simulate --demo --out out
 
 # Robustness sweeps (docs/robustness.md): every variant versus noise, model error and a push.
 sweeps: graphs
-	$(BIN)/python -m runtime.sweep --all --seeds 100 --out out/sweeps
+	$(BIN)/python -m runtime sweep --all --seeds 100 --out out/sweeps
 
 clean:
 	rm -rf build out

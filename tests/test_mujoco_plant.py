@@ -12,11 +12,14 @@ import numpy as np
 import pytest
 
 import runtime
+from contract.layouts import GROUND_FORCE as GF
+from contract.layouts import STANCE_MARGINS as SM
+from contract.layouts import TORQUES as TQ
 from runtime import InputError
-from runtime.controller import LANDING_TOL, Controller
+from runtime.core.controller import LANDING_TOL, Controller
 
 mujoco = pytest.importorskip("mujoco")
-from runtime import mujoco_plant as mp  # noqa: E402
+from runtime.sim import mujoco_plant as mp  # noqa: E402
 
 GAIT_SPEEDS = (0.5, 0.8, 0.5)
 
@@ -40,8 +43,8 @@ def test_kinematics_match_the_model(model, graphs, make_rng, fields):
         pl.set_state(q, v, mode, model.feet(q, p))
         np.testing.assert_allclose(pl.ankles() - pl.hip(), model.feet(q, p), atol=1e-12)
         np.testing.assert_allclose(pl.foot_angles(), 0, atol=1e-12)
-        np.testing.assert_allclose(pl.ankles()[mp.LEG[mode]], 0, atol=1e-12)
-        np.testing.assert_allclose(pl.stance_velocity(mp.LEG[mode]), 0, atol=1e-12)
+        np.testing.assert_allclose(pl.ankles()[mp.Mode(mode).leg], 0, atol=1e-12)
+        np.testing.assert_allclose(pl.stance_velocity(mp.Mode(mode).leg), 0, atol=1e-12)
         np.testing.assert_allclose(pl.measure(), np.r_[q, v], atol=0)
 
 
@@ -100,12 +103,12 @@ def test_pinned_foot_dynamics_match_F_u_plus_G(model, graphs, make_rng):
         pl.actuate(u, mode)
         pl.model.actuator_gainprm[6:, 0] = 0        # no swing servo: the model's swing ankle is free
         pl.model.actuator_biasprm[6:, :] = 0
-        acc, f = _pinned_acceleration(pl, mp.LEG[mode])
+        acc, f = _pinned_acceleration(pl, mp.Mode(mode).leg)
         vdot, lam = model.forward(mode, q, v, u)
         np.testing.assert_allclose(acc[mp.Q_IDX], vdot, atol=1e-5 * (1 + np.abs(vdot).max()))
         np.testing.assert_allclose(f[:2], lam, rtol=1e-5, atol=1e-4)
         # the moment the ground puts on the held foot about the ankle: the ankle torque's reaction
-        assert f[2] == pytest.approx(-u[4], abs=1e-4)
+        assert f[2] == pytest.approx(-u[TQ.ankle], abs=1e-4)
 
 
 @pytest.fixture(scope="module")
@@ -123,10 +126,10 @@ def test_stands_at_a0_and_the_ground_carries_the_weight(standing, model, graphs)
         sum(r.params_plant[list(graphs.param_layout).index(n)] for n in
             ("m_body", "m_thigh_l", "m_thigh_r", "m_shank_l", "m_shank_r")) + 2 * mp.FOOT_MASS)
     late = r.t > 1.0
-    np.testing.assert_allclose(r.lam[late, 1], weight, rtol=2e-3)
-    np.testing.assert_allclose(r.lam[late, 0], 0, atol=0.5)
-    # the measured centre of pressure is where the ankle torque puts it: u4 / lambda_y
-    np.testing.assert_allclose(r.margins[late, 1], r.u[late, 4] / r.lam[late, 1], atol=2e-3)
+    np.testing.assert_allclose(r.lam[late, GF.y], weight, rtol=2e-3)
+    np.testing.assert_allclose(r.lam[late, GF.x], 0, atol=0.5)
+    # the measured centre of pressure is where the ankle torque puts it: u_ankle / lambda_y
+    np.testing.assert_allclose(r.margins[late, SM.cop], r.u[late, TQ.ankle] / r.lam[late, GF.y], atol=2e-3)
     # and the model's ground force for the measured state and torque agrees
     k = int(np.flatnonzero(late)[-1])
     lam_model = model.ground_force("L", r.x[k, :5], r.x[k, 5:], r.u[k])
@@ -138,7 +141,7 @@ def test_result_has_what_the_simulator_records(standing, tmp_path):
     r = standing
     K = len(r.t)
     assert r.x.shape == (K, 10) and r.u.shape == (K, 5) and r.lam.shape == (K, 2)
-    assert r.margins.shape == (K, 6) and r.hip.shape == (K, 2) and r.ankles.shape == (K, 2, 2)
+    assert r.margins.shape == (K, len(SM)) and r.hip.shape == (K, 2) and r.ankles.shape == (K, 2, 2)
     assert r.kinetic.shape == (K,) and set(r.mode) == {"L"} and r.foot_tilt.shape == (K,)
     assert r.segments[0][2] == "a0" and r.waypoints[0][1] == "a0"
     s = json.loads(json.dumps(r.summary()))
@@ -267,7 +270,7 @@ def test_handed_the_state_as_measured_without_the_rule_it_does_not_walk_as_well(
     """landing="measured" (the state handed over as it is at the load switch): the paper's law falls
     at the first landing; level 2 walks off its gaits' speeds (20 ms contact); with the rule both walk."""
     r = mp.simulate_mujoco(model=model, graphs=graphs, law="level1", controller_options={"landing": "measured"})
-    assert not r.success and r.failure[0] < 1.3 and len(r.events) == 1
+    assert not r.success and r.failure.t < 1.3 and len(r.events) == 1
     r = mp.simulate_mujoco(model=model, graphs=graphs, law="level1")
     assert r.success, r.failure
     r = mp.simulate_mujoco(model=model, graphs=graphs, contact_time=0.02,
@@ -284,7 +287,7 @@ def test_noise_and_model_error_on_mujoco(model, graphs):
 
 
 def test_figures_draw_a_mujoco_result(standing, tmp_path):
-    from runtime import figures
+    from runtime.analysis import figures
     figures.stick_diagram(standing, tmp_path / "stick.png")
     figures.margins(standing, tmp_path / "margins.png")
     assert (tmp_path / "stick.png").stat().st_size > 0
@@ -295,7 +298,7 @@ def test_the_runtime_imports_no_mujoco():
     MuJoCo plant is made."""
     import subprocess
     import sys
-    code = ("import sys, runtime, runtime.mujoco_plant, runtime.controller; "
+    code = ("import sys, runtime, runtime.sim.mujoco_plant, runtime.core.controller; "
             "bad = [m for m in ('mujoco', 'casadi') if m in sys.modules]; print(bad); sys.exit(bool(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contract.layouts import IMPACT_MARGINS, STANCE_MARGINS
 import runtime
 from runtime import InputError, LibraryMismatch, LibraryMissing
-from runtime import manifest as mf
+from contract import manifest as mf
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -106,8 +107,8 @@ def test_mode_methods(m, sym, rng, mode):
         k2, p2 = (np_(x) for x in sym["energy_" + mode](q, v, p))
         assert kin == pytest.approx(k2, rel=1e-12) and pot == pytest.approx(p2, rel=1e-12)
         margins = m.stance_margins(mode, q, v, u, p)
-        assert margins.shape == (6,)
-        assert margins[0] == pytest.approx(lam[1], rel=1e-12)
+        assert margins.shape == (len(STANCE_MARGINS),)
+        assert margins[STANCE_MARGINS.lambda_y] == pytest.approx(lam[1], rel=1e-12)
         xs, xf = rng.uniform(-0.5, 0.5, (2, 10))
         J = m.jstar(mode, xs, xf, 0.4, params=p)
         assert isinstance(J, float)
@@ -132,7 +133,8 @@ def test_event_methods(m, sym, rng, event):
         assert v_plus.shape == (5,) and impulse.shape == (2,)
         np.testing.assert_allclose(v_plus, H @ v, rtol=1e-9, atol=1e-12)
         mg = m.impact_margins(event, q, v)
-        assert mg.shape == (4,) and mg[2] == pytest.approx(impulse[1], rel=1e-12)
+        assert mg.shape == (len(IMPACT_MARGINS),)
+        assert mg[IMPACT_MARGINS.impulse_y] == pytest.approx(impulse[1], rel=1e-12)
 
 
 def test_kinematics_and_trajectory(m, sym, rng):
@@ -303,6 +305,14 @@ def _edit_manifest(d, fn):
     path.write_text(json.dumps(data))
 
 
+def test_other_layouts_are_refused(copied_build):
+    """A library generated with another feedback layout (or margins, contact limits) than this
+    runtime's contract would have its inputs read at the wrong entries: refused."""
+    _edit_manifest(copied_build, lambda d: d["layouts"]["vectors"]["feedback"].reverse())
+    with pytest.raises(LibraryMismatch, match="other layouts.*make codegen"):
+        runtime.load_model(copied_build)
+
+
 def test_tampered_library_bytes(copied_build):
     lib = copied_build / mf.LIBRARY_NAME
     data = bytearray(lib.read_bytes())
@@ -327,13 +337,20 @@ def test_source_hash_mismatch(copied_build):
 def test_edited_source_is_detected(m, copied_build, tmp_path):
     """Sources next to the runtime that differ from those the library was built from."""
     root = tmp_path / "repo"
-    for d in ("model", "codegen"):
+    for d in ("model", "codegen", "contract"):
         shutil.copytree(REPO / d, root / d, ignore=shutil.ignore_patterns("__pycache__"))
     assert runtime.load_model(copied_build, source_root=root).manifest_hash == m.manifest_hash
-    with open(root / "model" / "params.py", "a") as fh:
-        fh.write("\n# a changed model\n")
-    with pytest.raises(LibraryMismatch, match="built from other sources.*make codegen"):
-        runtime.load_model(copied_build, source_root=root)
+    # A test-only module is not what the library is generated from: editing it refuses nothing.
+    with open(root / "model" / "pinned.py", "a") as fh:
+        fh.write("\n# a comment in the tests' second derivation\n")
+    assert runtime.load_model(copied_build, source_root=root).manifest_hash == m.manifest_hash
+    for edited in ("model/params.py", "contract/layouts.py"):
+        shutil.copy(REPO / edited, root / edited)
+        with open(root / edited, "a") as fh:
+            fh.write("\n# a changed model\n")
+        with pytest.raises(LibraryMismatch, match="built from other sources.*make codegen"):
+            runtime.load_model(copied_build, source_root=root)
+        shutil.copy(REPO / edited, root / edited)
     # Without the sources (an installed runtime) there is nothing to compare with.
     assert runtime.load_model(copied_build, source_root=tmp_path / "none").manifest_hash == m.manifest_hash
 

@@ -32,11 +32,18 @@ from typing import Optional
 
 import numpy as np
 
-from .controller import DEFAULT_LAW, Controller
-from .errors import InputError
-from .result import SimResult, _clean
+from contract.layouts import STANCE_MARGINS, TORQUES
+
+from ..core.controller import DEFAULT_LAW, Controller, ControllerConfig, ReplannerConfig
+from ..core.errors import InputError
+from ..core.modes import Mode
+from .result import Event, Failure, FailureKind, SimResult, WaypointVisit, _clean
 from .scenario import resolve
-from .simulator import EVENT, LEG, OTHER, Push, Simulator, _legs, _number, perturbed_params
+from .simulator import Push, SimConfig, Simulator, _PhaseMark, perturbed_params
+
+SM = STANCE_MARGINS
+CONTROLLER_OPTIONS = ("omega", "guard", "clamp", "late", "seed", "replanner_options", "landing",
+                      "landing_settle")
 
 FOOT_MASS = 0.05        # kg per foot (the model's feet are massless)
 CONTACT_TIME = 0.01     # s: MuJoCo's soft-contact time constant (solref[0]), critically damped
@@ -166,7 +173,7 @@ class MujocoBiped:
         """The model's state (q, v) with the stance ankle at the origin on the ground, both feet flat
         (each foot's absolute angle 0). feet_rel: Model.feet(q), ankles relative to the hip."""
         d = self.data
-        k = LEG[stance]
+        k = Mode(stance).leg
         d.qpos[:] = 0
         d.qvel[:] = 0
         d.qpos[0], d.qpos[1] = -feet_rel[k][0], -feet_rel[k][1]
@@ -248,7 +255,7 @@ class MujocoBiped:
         """u = u_I (hips, knees, stance ankle; MODEL.md signs); the swing ankle's servo keeps its sole
         parallel to the ground (setpoint and rate target from the measured angles, once per call)."""
         m, d = self.model, self.data
-        k = LEG[stance]
+        k = Mode(stance).leg
         ctrl = d.ctrl
         ctrl[0:4] = u[:4]
         ctrl[4 + k] = -u[4]           # the ankle torque on the shank; MuJoCo's on the foot
@@ -297,70 +304,69 @@ class MujocoSimulator(Simulator):
     """One MuJoCo run: the scenario's bookkeeping of the project's simulator (phases, rest, strides,
     waypoints, segments, the per-phase numbers), the plant replaced. Use `simulate_mujoco()`."""
 
-    def __init__(self, model, graphs, scenario, noise, model_error, seed, dt, law, plant_params, pushes,
-                 late_limit, hip_min, max_time, controller_options, model_error_legs, foot_mass,
-                 contact_time, timestep, friction, tilt_limit):
+    def __init__(self, model, graphs, scenario, config: SimConfig, foot_mass=FOOT_MASS,
+                 contact_time=CONTACT_TIME, timestep=TIMESTEP, friction=FRICTION, tilt_limit=TILT_LIMIT):
         # Not Simulator.__init__: no compiled tick loop here. The attributes its bookkeeping uses:
-        self.m, self.g, self.sc = model, graphs, scenario
-        self.noise, self.dt = noise, dt
-        self.late_limit, self.hip_min, self.max_time = late_limit, hip_min, max_time
-        self.friction_limit = None
-        self.tilt_limit = tilt_limit
+        self.m, self.g, self.sc, self.cfg = model, graphs, scenario, config
         self.pc = np.array(graphs.params, dtype=np.float64)
-        rng_p = np.random.default_rng([seed, 1])   # the same draws as the project's simulator
-        self.rng = np.random.default_rng([seed, 2])
-        if plant_params is not None:
-            self.pp = np.array(plant_params, dtype=np.float64)
-        elif model_error > 0:
-            self.pp = perturbed_params(self.pc, graphs.param_layout, model_error, rng_p, model_error_legs)
+        rng_p = np.random.default_rng([config.seed, 1])   # the same draws as the project's simulator
+        self.rng = np.random.default_rng([config.seed, 2])
+        if config.plant_params is not None:
+            self.pp = np.array(config.plant_params, dtype=np.float64)
+        elif config.model_error > 0:
+            self.pp = perturbed_params(self.pc, graphs.param_layout, config.model_error, rng_p,
+                                       config.model_error_legs)
         else:
             self.pp = self.pc.copy()
-        self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, law=law, hold=dt,
-                               **(controller_options or {}))
-        self.pushes = sorted(pushes, key=lambda p: p.t)
+        self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, config=config.controller)
         self.events, self.waypoints, self.segments = [], [], []
         self.phase_marks = []
-        self.failure = None
-        self.done = False
+        self.failure: Optional[Failure] = None
+        self.tilt_limit = tilt_limit
         idx = {n: i for i, n in enumerate(graphs.param_layout)}
         self.w_toe, self.w_heel = self.pp[idx["w_toe"]], self.pp[idx["w_heel"]]
-        self.substeps = int(round(dt / timestep))
-        if self.substeps < 1 or abs(self.substeps * timestep - dt) > 1e-12:
-            raise InputError(f"dt ({dt}) must be a whole number of MuJoCo timesteps ({timestep})")
-        self._u_last = np.zeros(5)
+        self.substeps = int(round(config.dt / timestep))
+        if self.substeps < 1 or abs(self.substeps * timestep - config.dt) > 1e-12:
+            raise InputError(f"dt ({config.dt}) must be a whole number of MuJoCo timesteps ({timestep})")
+        self._u_last = np.zeros(len(TORQUES))
         self.plant = MujocoBiped(self.pp, graphs.param_layout, foot_mass, contact_time, timestep, friction)
         self.weight = float(self.plant.model.body_subtreemass[self.plant.torso] * self.pp[idx["g"]])
 
+    def run(self) -> "MujocoResult":
+        self.execute()
+        return self.result()
+
     def execute(self):
-        g, ctrl, pl = self.g, self.ctrl, self.plant
+        g, ctrl, pl, cfg = self.g, self.ctrl, self.plant, self.cfg
+        dt = cfg.dt
         node = g.index(self.sc.start)
         x0 = np.array(g.waypoints[node], dtype=np.float64)
-        self.mode = str(g.modes[node])
+        self.mode = Mode(str(g.modes[node]))
         pl.set_state(x0[:5], x0[5:], self.mode, self.m.feet(x0[:5], self.pp))
         self.t, self.sx = 0.0, 0.0
         self.phase, self.phase_impacts, self.rest_since = 0, 0, None
-        self.phase_marks.append((0, 0.0))
+        self.phase_marks.append(_PhaseMark(0, 0.0))
         seg = ctrl.start(0.0, x0, self.mode, node)
         self._note_segment(seg)
-        self.waypoints.append((0.0, g.waypoint_names[node], 0.0))
+        self.waypoints.append(WaypointVisit(0.0, g.waypoint_names[node], 0.0))
         rows = {k: [] for k in ("t", "x", "mode", "u", "lam", "mar", "hip", "ankles", "tilt")}
         touch = {"first": [None, None], "list": [], "x0": [None, None], "slides": [], "pending": []}
-        airborne = [self.mode != "L", self.mode != "R"]
+        airborne = [self.mode is not Mode.L, self.mode is not Mode.R]
         unloaded_since = None
         last_landing = 0.0
         stats = {"penetration": 0.0, "slip": 0.0, "tilt": 0.0, "peak_force": 0.0}
-        push_i, k = 0, 0
-        settle = getattr(ctrl, "landing_settle", 0.0) or 0.02
+        pushes, push_i, k = cfg.pushes, 0, 0
+        settle = ctrl.landing_settle or 0.02
+        log = lambda u=None: self._log(rows, t, x, u, force, cop_w, ank, hip, tilt)
         while True:
-            t = k * self.dt
+            t = k * dt
             self.t = t
             x = pl.measure()
             force, cop_w, depth, ncon = pl.contact()
             ank = pl.ankles()
             hip = pl.hip()
             tilt = pl.foot_angles()
-            st = LEG[self.mode]
-            # which foot carries the load (foot force sensors): the other one when it carries more
+            st = self.mode.leg
             other = 1 - st
             for f in (0, 1):
                 if ncon[f] == 0:
@@ -370,45 +376,49 @@ class MujocoSimulator(Simulator):
             while touch["pending"] and t >= touch["pending"][0][0]:
                 _, f, x_first = touch["pending"].pop(0)
                 touch["slides"].append(float(ank[f, 0]) - x_first)
+            # which foot carries the load (foot force sensors): the other one when it carries clearly
+            # more, and not again within LOAD_DWELL of the last change
             landed = (force[other, 1] > force[st, 1] + LOAD_MARGIN * self.weight
                       and t - last_landing >= LOAD_DWELL)
             stats["penetration"] = max(stats["penetration"], depth)
             stats["peak_force"] = max(stats["peak_force"], float(force[:, 1].max()))
             if not np.isfinite(x).all():
-                self._fail(t, "non-finite state (numerical failure)")
+                self._fail(FailureKind.NON_FINITE, t, "non-finite state (numerical failure)")
                 break
             if landed:
-                new = OTHER[self.mode]
-                ev = EVENT[self.mode]
-                self.events.append((t, ev))
-                touch["list"].append((touch["first"][other] if touch["first"][other] is not None else t, t))
-                x_first = touch["x0"][other] if touch["first"][other] is not None else float(ank[other, 0])
+                ev = self.mode.event
+                self.events.append(Event(t, ev))
+                first = touch["first"][other]
+                touch["list"].append((first if first is not None else t, t))
+                x_first = touch["x0"][other] if first is not None else float(ank[other, 0])
                 touch["pending"].append((t + SLIDE_AFTER, other, x_first))
                 touch["first"][other] = None
                 airborne[other] = False
                 last_landing = t
-                self.mode = new
+                self.mode = self.mode.other
                 st, other = other, st
                 self.phase_impacts += 1
                 ph = self.sc.phases[self.phase]
                 if ph.strides is not None and self.phase_impacts >= ph.strides:
                     if not self._next_phase():
-                        self._log(rows, t, x, ctrl_u=None, force=force, cop_w=cop_w, ank=ank, hip=hip, tilt=tilt)
+                        log()
                         break
                 if self._unsettled():
                     break
-            # fall checks on what the plant does (not what the controller sees)
-            if hip[1] - max(0.0, ank[st, 1]) < self.hip_min:
-                self._fail(t, f"the hip dropped below {self.hip_min} m above the stance ankle")
+            # fall checks on what the plant does (not on what the controller sees)
+            if hip[1] - max(0.0, ank[st, 1]) < cfg.hip_min:
+                self._fail(FailureKind.HIP_LOW, t, f"the hip dropped below {cfg.hip_min} m above the stance ankle")
                 break
             if abs(tilt[st]) > self.tilt_limit:
-                self._fail(t, f"the stance foot tipped over ({math.degrees(tilt[st]):+.1f} deg, "
-                              f"{'toe' if tilt[st] < 0 else 'heel'} down)")
+                kind = FailureKind.TOE if tilt[st] < 0 else FailureKind.HEEL
+                self._fail(kind, t, f"the stance foot tipped over ({math.degrees(tilt[st]):+.1f} deg, "
+                                    f"{'toe' if tilt[st] < 0 else 'heel'} down)")
                 break
             if force[st, 1] <= 0:
                 unloaded_since = t if unloaded_since is None else unloaded_since
                 if t - unloaded_since > LIFT_TIME:
-                    self._fail(t, f"no foot carries the robot for {LIFT_TIME} s (it left the ground)")
+                    self._fail(FailureKind.LIFT_OFF, t,
+                               f"no foot carries the robot for {LIFT_TIME} s (it left the ground)")
                     break
             else:
                 unloaded_since = None
@@ -416,12 +426,13 @@ class MujocoSimulator(Simulator):
                 stats["slip"] = max(stats["slip"], abs(pl.stance_velocity(st)))
                 stats["tilt"] = max(stats["tilt"], abs(float(tilt[st])))
             seg = ctrl.segment
-            if seg.impact and t - seg.t0 > seg.h + self.late_limit + 1e-9:
-                self._fail(t, f"no landing within {self.late_limit} s after the planned {seg.h:.4f} s edge "
-                              f"{g.waypoint_names[seg.source]}->{g.waypoint_names[seg.target]}")
+            if seg.impact and t - seg.t0 > seg.h + cfg.late_limit + 1e-9:
+                self._fail(FailureKind.LATE, t,
+                           f"no landing within {cfg.late_limit} s after the planned {seg.h:.4f} s edge "
+                           f"{g.waypoint_names[seg.source]}->{g.waypoint_names[seg.target]}")
                 break
-            if t >= self.max_time:
-                self._fail(t, f"the scenario did not finish within max_time = {self.max_time} s")
+            if t >= cfg.max_time:
+                self._fail(FailureKind.MAX_TIME, t, f"the scenario did not finish within max_time = {cfg.max_time} s")
                 break
             # an arrival at an ordinary waypoint: the scenario's rest logic first (as the project's
             # simulator: a switch takes effect at the waypoint)
@@ -433,7 +444,7 @@ class MujocoSimulator(Simulator):
                 seg = ctrl.arrive(seg.t0 + seg.h, x)
                 self._note_segment(seg)
             if stop or self.failure is not None:
-                self._log(rows, t, x, ctrl_u=None, force=force, cop_w=cop_w, ank=ank, hip=hip, tilt=tilt)
+                log()
                 break
             prev = ctrl.segment
             u = ctrl.step(t, x, self.mode)
@@ -442,15 +453,15 @@ class MujocoSimulator(Simulator):
                 self._note_segment(seg)
                 if landed:
                     node = seg.source
-                    self.waypoints.append((t, g.waypoint_names[node],
-                                           float(np.linalg.norm(seg.xs - g.waypoints[node]))))
-            if self.noise > 0:
-                u = u + np.linalg.norm(u) * self.rng.uniform(-self.noise, self.noise, size=5)
-            self._log(rows, t, x, ctrl_u=u, force=force, cop_w=cop_w, ank=ank, hip=hip, tilt=tilt)
+                    self.waypoints.append(WaypointVisit(t, g.waypoint_names[node],
+                                                        float(np.linalg.norm(seg.xs - g.waypoints[node]))))
+            if cfg.noise > 0:
+                u = u + np.linalg.norm(u) * self.rng.uniform(-cfg.noise, cfg.noise, size=len(TORQUES))
+            log(u)
             pl.actuate(u, self.mode)
             n = self.substeps
-            if push_i < len(self.pushes) and self.pushes[push_i].t < t + self.dt - 1e-12:
-                p = self.pushes[push_i]
+            if push_i < len(pushes) and pushes[push_i].t < t + dt - 1e-12:
+                p = pushes[push_i]
                 push_i += 1
                 # the impulse as a force over one MuJoCo step at the body's centre of mass
                 pl.data.xfrc_applied[pl.torso, 0] = p.impulse_x / pl.timestep
@@ -473,8 +484,8 @@ class MujocoSimulator(Simulator):
     def _arrival(self, seg, x) -> bool:
         """The project simulator's _arrive bookkeeping without its controller call. True: stop."""
         g = self.g
-        self.waypoints.append((self.t, g.waypoint_names[seg.target],
-                               float(np.linalg.norm(x - g.waypoints[seg.target]))))
+        self.waypoints.append(WaypointVisit(self.t, g.waypoint_names[seg.target],
+                                            float(np.linalg.norm(x - g.waypoints[seg.target]))))
         ph = self.sc.phases[self.phase]
         if ph.rest is not None:
             if seg.source == seg.target:
@@ -490,33 +501,36 @@ class MujocoSimulator(Simulator):
         return False
 
     def _log(self, rows, t, x, ctrl_u, force, cop_w, ank, hip, tilt):
-        st = LEG[self.mode]
+        st = self.mode.leg
         # the last row of a run (no new torque computed): the torque held from the tick before
         u = self._u_last if ctrl_u is None else ctrl_u
         self._u_last = np.array(u, float)
         lam = force[st]
         cop = cop_w[st] - ank[st, 0] if np.isfinite(cop_w[st]) else np.nan
         ly = lam[1]
-        mar = np.array([ly, cop, self.w_toe - cop, cop + self.w_heel, ank[1 - st, 1] - ank[st, 1],
-                        abs(lam[0]) / ly if ly > 0 else np.nan])
-        for key, val in (("t", t), ("x", x.copy()), ("mode", self.mode), ("u", np.array(u, float)),
+        mar = np.zeros(len(SM))
+        mar[SM.lambda_y], mar[SM.cop] = ly, cop
+        mar[SM.toe_margin], mar[SM.heel_margin] = self.w_toe - cop, cop + self.w_heel
+        mar[SM.clearance] = ank[1 - st, 1] - ank[st, 1]
+        mar[SM.friction_ratio] = abs(lam[0]) / ly if ly > 0 else np.nan
+        for key, val in (("t", t), ("x", x.copy()), ("mode", self.mode.value), ("u", np.array(u, float)),
                          ("lam", lam.copy()), ("mar", mar), ("hip", hip), ("ankles", ank), ("tilt", tilt[st])):
             rows[key].append(val)
 
-    def result(self) -> MujocoResult:
+    def result(self) -> "MujocoResult":
         R = self.rows
         t = np.array(R["t"], float)
         K = len(t)
         x = np.array(R["x"], float).reshape(K, 10)
         mode = np.array(R["mode"], dtype="<U1")
-        u = np.array(R["u"], float).reshape(K, 5)
+        u = np.array(R["u"], float).reshape(K, len(TORQUES))
         lam = np.array(R["lam"], float).reshape(K, 2)
-        mar = np.array(R["mar"], float).reshape(K, 6)
+        mar = np.array(R["mar"], float).reshape(K, len(SM))
         hip = np.array(R["hip"], float).reshape(K, 2)
         ankles = np.array(R["ankles"], float).reshape(K, 2, 2)
         kin = np.zeros(K)
-        for md in "LR":
-            sel = mode == md
+        for md in Mode:
+            sel = mode == md.value
             if sel.any():
                 k_, _ = self.m.batch("energy_" + md, q=x[sel, :5], v=x[sel, 5:], p=self.pp)
                 kin[sel] = k_
@@ -535,27 +549,53 @@ def simulate_mujoco(scenario=None, noise: float = 0.0, model_error: float = 0.0,
                     controller_options: Optional[dict] = None, model_error_legs: str = "alike",
                     foot_mass: float = FOOT_MASS, contact_time: float = CONTACT_TIME,
                     timestep: float = TIMESTEP, friction: float = FRICTION,
-                    tilt_limit: float = TILT_LIMIT) -> MujocoResult:
+                    tilt_limit: float = TILT_LIMIT, config: Optional[SimConfig] = None) -> MujocoResult:
     """runtime.simulate's scenarios, laws, noise, model error and pushes on the MuJoCo plant (module
-    doc); the same SimResult (a MujocoResult: plus `contact` and `foot_tilt`).
+    doc; docs/mujoco.md); the same SimResult (a MujocoResult: plus `contact` and `foot_tilt`).
 
-    foot_mass: kg per foot (> 0); contact_time: the soft contact's time constant (s, >= 2 timesteps);
-    timestep: MuJoCo's step (s; dt a whole number of them); friction: sole-ground coefficient;
-    tilt_limit: a stance foot tilted more than this (rad) has tipped over. A run fails (with its time
-    and cause) when the hip drops below hip_min above the stance ankle, the stance foot tips over,
-    no foot carries the robot for LIFT_TIME, a heel strike does not land late_limit after its plan,
-    a rest phase does not come to rest, or a number stops being finite. The contact itself is
-    MuJoCo's: a CoP at the sole's edge is a foot that rolls, not a stop."""
-    from . import graphs as graphs_mod
-    from .model import load_model
+    Parameters
+    ----------
+    scenario, noise, model_error, seed, model, graphs, dt, law, plant_params, pushes, late_limit,
+    hip_min, max_time, controller_options, model_error_legs, config
+        As runtime.simulate (friction_limit does not apply: the friction is MuJoCo's). The controller
+        options include the landing rule's (landing, landing_settle).
+    foot_mass : float
+        kg per foot, > 0.
+    contact_time : float
+        The soft contact's time constant (s), at least two MuJoCo timesteps.
+    timestep : float
+        MuJoCo's step (s); dt must be a whole number of them.
+    friction : float
+        The sole-ground friction coefficient.
+    tilt_limit : float
+        A stance foot tilted more than this (rad) has tipped over: a fall.
 
-    noise = _number(noise, "noise", 0.0, 0.5)
-    model_error = _number(model_error, "model_error", 0.0, 0.5)
-    model_error_legs = _legs(model_error_legs, "model_error_legs")
-    dt = _number(dt, "dt", 0.0, 0.02, lo_open=True)
-    late_limit = _number(late_limit, "late_limit", 0.0, 5.0)
-    hip_min = _number(hip_min, "hip_min", 0.0, 2.0)
-    max_time = _number(max_time, "max_time", 0.0, 1e5, lo_open=True)
+    A run fails (with its kind, time and cause) when the hip drops below hip_min above the stance
+    ankle, the stance foot tips over, no foot carries the robot for LIFT_TIME, a heel strike does not
+    land late_limit after its plan, a rest phase does not come to rest, or a number stops being
+    finite. The contact itself is MuJoCo's: a CoP at the sole's edge is a foot that rolls, not a stop.
+
+    Raises
+    ------
+    InputError
+        Bad numbers (a foot mass <= 0, a contact faster than two steps, ...), an unknown option.
+    """
+    from contract import graphfile
+    from ..core.model import load_model
+
+    if config is None:
+        opts = dict(controller_options or {})
+        bad = sorted(set(opts) - set(CONTROLLER_OPTIONS))
+        if bad:
+            raise InputError(f"unknown controller option(s) {', '.join(bad)}; expected "
+                             f"{', '.join(CONTROLLER_OPTIONS)}")
+        replanner = opts.pop("replanner_options", None)
+        dt_f = float(dt) if isinstance(dt, (int, float)) and not isinstance(dt, bool) else 0.0
+        ctrl = ControllerConfig(law=law, hold=dt_f if math.isfinite(dt_f) and dt_f >= 0 else 0.0,
+                                replanner=ReplannerConfig.of(replanner), **opts)
+        config = SimConfig(noise=noise, model_error=model_error, model_error_legs=model_error_legs, seed=seed,
+                           dt=dt, plant_params=plant_params, pushes=tuple(pushes), late_limit=late_limit,
+                           hip_min=hip_min, max_time=max_time, controller=ctrl)
     foot_mass = _positive(foot_mass, "foot_mass", 10.0)
     timestep = _positive(timestep, "timestep", 0.01)
     contact_time = _positive(contact_time, "contact_time", 1.0)
@@ -564,33 +604,20 @@ def simulate_mujoco(scenario=None, noise: float = 0.0, model_error: float = 0.0,
                          f"({2 * timestep} s); MuJoCo stiffens a faster contact silently")
     friction = _positive(friction, "friction", 10.0)
     tilt_limit = _positive(tilt_limit, "tilt_limit", math.pi / 2)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise InputError(f"seed must be a non-negative integer, got {seed!r}")
-    pushes = tuple(pushes)
-    for p in pushes:
-        if not isinstance(p, Push):
-            raise InputError(f"pushes must be Push objects, got {type(p).__name__}")
     model = load_model() if model is None else model
-    graphs = graphs_mod.load_graphs(model=model) if graphs is None else graphs
+    graphs = graphfile.load_graphs(model=model) if graphs is None else graphs
     sc = resolve(scenario)
     sc.check(graphs)
-    if plant_params is not None:
-        plant_params = np.asarray(plant_params, dtype=np.float64)
-        if plant_params.shape != graphs.params.shape or not np.isfinite(plant_params).all() \
-                or (plant_params <= 0).any():
-            raise InputError(f"plant_params must be {graphs.params.shape[0]} finite positive numbers "
-                             f"in the layout {', '.join(graphs.param_layout)}")
-    sim = MujocoSimulator(model, graphs, sc, noise, model_error, int(seed), dt, law, plant_params, pushes,
-                          late_limit, hip_min, max_time, controller_options, model_error_legs, foot_mass,
-                          contact_time, timestep, friction, tilt_limit)
-    sim.settings = {"plant": "mujoco", "scenario": sc.name, "noise": noise, "model_error": model_error,
-                    "model_error_legs": model_error_legs, "seed": int(seed), "dt": dt, "law": law,
-                    "late_limit": late_limit, "hip_min": hip_min, "foot_mass": foot_mass,
-                    "contact_time": contact_time, "timestep": timestep, "friction": friction,
-                    "tilt_limit": tilt_limit, "controller_options": dict(controller_options or {}),
-                    "pushes": [[p.t, p.impulse_x, p.impulse_y] for p in pushes]}
-    sim.execute()
-    return sim.result()
+    if config.plant_params is not None and len(config.plant_params) != graphs.params.shape[0]:
+        raise InputError(f"plant_params must be {graphs.params.shape[0]} finite positive numbers "
+                         f"in the layout {', '.join(graphs.param_layout)}")
+    sim = MujocoSimulator(model, graphs, sc, config, foot_mass, contact_time, timestep, friction, tilt_limit)
+    sim.settings = dict(config.settings(sc.name), plant="mujoco", foot_mass=foot_mass,
+                        contact_time=contact_time, timestep=timestep, friction=friction,
+                        tilt_limit=tilt_limit, landing=config.controller.landing,
+                        landing_settle=config.controller.landing_settle)
+    return sim.run()
 
 
-__all__ = ["simulate_mujoco", "MujocoBiped", "MujocoResult", "mjcf", "FOOT_MASS", "CONTACT_TIME"]
+__all__ = ["simulate_mujoco", "MujocoBiped", "MujocoResult", "MujocoSimulator", "mjcf", "FOOT_MASS",
+           "CONTACT_TIME", "TIMESTEP"]

@@ -2,7 +2,7 @@
 sweeps over foot mass and contact time, noise and model error over seeds, touchdown times against
 the project's own simulator, CoP use, slip and penetration.
 
-    python -m runtime.mujoco_sweep [--seeds 20] [--workers 2] [--out out/mujoco]
+    python -m runtime.analysis.mujoco_sweep [--seeds 20] [--workers 2] [--out out/mujoco]
 
 prints the tables as Markdown and writes them with every run's numbers to OUT/mujoco_sweep.json.
 """
@@ -36,7 +36,7 @@ def _loaded():
 def _own_events(law):
     key = ("own", law)
     if key not in _CACHE:
-        from .simulator import simulate
+        from ..sim.simulator import simulate
         m, g = _loaded()
         _CACHE[key] = [e[0] for e in simulate(model=m, graphs=g, law=law).events]
     return _CACHE[key]
@@ -44,7 +44,7 @@ def _own_events(law):
 
 def run_one(kw: dict) -> dict:
     """One MuJoCo run of the paper's scenario; its numbers as a dict (JSON-ready)."""
-    from .mujoco_plant import simulate_mujoco
+    from ..sim.mujoco_plant import simulate_mujoco
     m, g = _loaded()
     kw = dict(kw)
     t0 = time.perf_counter()
@@ -70,7 +70,7 @@ def run_one(kw: dict) -> dict:
     demand = np.where(cop >= 0, cop / pp["w_toe"], -cop / pp["w_heel"]) if loaded.any() else np.zeros(1)
     return {
         "settings": {k: v for k, v in kw.items()},
-        "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure[0]), r.failure[1]],
+        "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure.t), r.failure.detail],
         "speeds": [None if s is None else float(s) for s in speeds], "within_5pct": bool(within),
         "impacts": len(ev), "touchdown_diff_max": dtd,
         "cop_use": max((p.cop_use for p in walking), default=0.0),
@@ -161,7 +161,7 @@ def grid(seeds: int = 20) -> list:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m runtime.mujoco_sweep", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m runtime.analysis.mujoco_sweep", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="out/mujoco")
@@ -175,7 +175,7 @@ def main(argv=None) -> int:
     print(f"({len(runs)} runs, {time.perf_counter() - t0:.0f} s wall on {a.workers} workers)", file=sys.stderr)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    from .atomic import write_text
+    from contract.atomic import write_text
     write_text(out / "mujoco_sweep.json", json.dumps({"runs": runs, "tables": text}, indent=1) + "\n")
     write_text(out / "mujoco_sweep.md", text)
     return 0
