@@ -491,6 +491,8 @@ class Controller:
     # ---- landings that take time (the `landing` option) ------------------------------------------
     def _remember(self, t, x) -> None:
         """Keep the measurement with the plan's acceleration at it (for pre_impact)."""
+        if self.landing != "predict":
+            return
         seg, rec = self.segment, self._recent
         _, _, acc = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
         rec.append((float(t), x.copy(), np.asarray(acc, dtype=np.float64).ravel()))
