@@ -175,10 +175,16 @@ def _graphs_main(argv, output):
     return graphs_main(argv, output)
 
 
+def _mujoco_main(argv, output) -> int:
+    from .mujoco_sweep import main as mujoco_main   # needs mujoco (the test extra)
+    return mujoco_main(argv)
+
+
 COMMANDS = {
     "simulate": (simulate_main, "run a scenario in closed loop (--demo: the main job)"),
     "sweep": (_sweep_main, "robustness sweeps over seeds, per controller variant"),
     "graphs": (_graphs_main, "look inside the graph file: info, edges, path, switch, plot"),
+    "mujoco": (_mujoco_main, "the paper's scenario and sweeps on the MuJoCo plant (docs/mujoco.md)"),
 }
 
 

@@ -46,6 +46,14 @@ CHECK_TAIL = 0.03       # s: and not in a segment's last instants (a short horiz
 GUARD = layouts.GUARD.cop    # the contact guard's usable fraction of the sole (model/closed_loop.py)
 CLAMP = layouts.CLAMP_COP    # the ankle clamp's (docs/robustness.md: measured over 0.8..1.0)
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
+# Landings that take time (docs/mujoco.md: a real foot's impact lasts ms and rings), Controller(landing=):
+LANDINGS = ("predict", "measured")
+LANDING_SETTLE = 0.04   # s: after a predicted landing the law's state moves from the plan to the measurement
+LANDING_TOL = 0.3       # rad/s: a landing measured within this of the impact map's prediction is rigid: as is
+LANDING_POSTURE_TOL = 0.01  # rad: and a prediction this close in posture (and LANDING_TOL in velocity)
+#                             to the landing waypoint is that waypoint's landing (no level-2 search)
+LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
+LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
 
 
 def _sole_fraction(value, name, default) -> float:
@@ -101,8 +109,16 @@ class ControllerConfig:
     late: Optional[str] = None
     seed: int = 0
     replanner: ReplannerConfig = field(default_factory=ReplannerConfig)
+    landing: str = "predict"
+    landing_settle: float = LANDING_SETTLE
 
     def __post_init__(self):
+        if self.landing not in LANDINGS:
+            raise InputError(f"unknown landing rule {self.landing!r}; expected one of {', '.join(LANDINGS)}")
+        v = self.landing_settle
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (math.isfinite(v) and 0 <= v <= 1):
+            raise InputError(f"landing_settle must be a number of seconds in [0, 1], got {v!r}")
+        object.__setattr__(self, "landing_settle", float(v))
         if self.law not in LAWS:
             raise InputError(f"unknown control law {self.law!r}; expected one of {', '.join(LAWS)}")
         for name in ("hold", "omega"):
@@ -193,6 +209,23 @@ class Controller:
         Seeds level 3's sampling.
     replanner_options : dict, optional
         ReplannerConfig fields (candidates, samples, batch, limits).
+    landing : str
+        What `step` does at a landing (a change of stance mode; docs/mujoco.md). "measured" starts
+        the next edge from the state handed over, as it is. "predict" (the default) starts it from the
+        controller's impact map applied to the last state measured before the impact began (the
+        posture as measured), when the measurement is farther than LANDING_TOL from that prediction:
+        a real foot's impact takes milliseconds and rings, and the velocities measured meanwhile are
+        not the rigid post-impact ones the graph was planned for. For `landing_settle` s the law then
+        runs on the plan's state blended into the measurement (weight smoothstep(t / settle)): the
+        plan's own torques through the impact, the feedback back in as the contact settles. The edge
+        that starts there absorbs the landing: levels 2/3 check it at its start (from the prediction;
+        not even then when the prediction lies within LANDING_POSTURE_TOL and LANDING_TOL of the
+        landing waypoint: the graph's own landing, otherwise judged by the estimate's error), not
+        during it (its tracking error is the landing's, decaying; a re-plan over the edge's last tens
+        of ms would read it as a plan leaving the region). A rigid impact (the project's simulator,
+        which calls `land` itself) is measured within the tolerance and nothing changes.
+    landing_settle : float
+        The blend's window (s), default LANDING_SETTLE.
     config : ControllerConfig, optional
         All of law..replanner_options at once (then those keywords are unused).
 
@@ -205,12 +238,14 @@ class Controller:
     def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = DEFAULT_LAW,
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
                  clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0,
-                 replanner_options: Optional[dict] = None, *, config: Optional[ControllerConfig] = None):
+                 replanner_options: Optional[dict] = None, landing: str = "predict",
+                 landing_settle: float = LANDING_SETTLE, *, config: Optional[ControllerConfig] = None):
         self.model = model
         self.graphs = graphs
         if config is None:
             config = ControllerConfig(law=law, hold=hold, omega=omega, guard=guard, clamp=clamp, late=late,
-                                      seed=seed, replanner=ReplannerConfig.of(replanner_options))
+                                      seed=seed, replanner=ReplannerConfig.of(replanner_options),
+                                      landing=landing, landing_settle=landing_settle)
         self.config = config
         self.law, self.hold = config.law, config.hold
         # The compiled law's selector: the paper's law as it is; the others guard the contact and let
@@ -218,6 +253,12 @@ class Controller:
         self.feedback = config.feedback()
         self.fb = np.array(self.feedback.vector())
         self._last_t = -math.inf
+        self.landing, self.landing_settle = config.landing, config.landing_settle
+        self._recent: list = []        # (t, x, planned acceleration) in the current mode, the last LANDING_LOOKBACK s
+        self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
+        self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
+        self._absorbing: Optional[Segment] = None   # the edge from a predicted landing (no mid checks)
+        self._on_graph = False   # a predicted landing within its uncertainty of the landing waypoint
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
         # A robot starts standing: "stand" when the file has it, else its first graph.
@@ -233,6 +274,8 @@ class Controller:
         self._modes = np.asarray(graphs.modes)
         self._wp = np.asarray(wp, dtype=np.float64)
         self._law = {m: model.function("law_" + m) for m in Mode}
+        self._traj = model.function("trajectory")
+        self._H = {e: model.function("H_" + e) for e in ("LR", "RL")}
         self.level = config.level
         self.replanner = None
         self._next_check = np.inf
@@ -289,7 +332,7 @@ class Controller:
         E = self.graphs.edges
         target, h, xf = int(E.target[e]), float(E.duration[e]), self._wp[int(E.target[e])].copy()
         mode = str(self._modes[node])
-        if self.replanner is not None:
+        if self.replanner is not None and not self._on_graph:
             choice = self._search(t, x, mode, xf, h, "")
             if choice is not None:
                 e, target, h, xf = -1, choice.target, choice.h, choice.xf
@@ -308,7 +351,8 @@ class Controller:
     def check_time(self) -> Optional[float]:
         """When levels 2/3 next re-check the segment from the measured state (None: no more checks)."""
         seg = self.segment
-        if self.replanner is None or seg is None or self._next_check > seg.t0 + seg.h - CHECK_TAIL:
+        if self.replanner is None or seg is None or self._next_check > seg.t0 + seg.h - CHECK_TAIL \
+                or seg is self._absorbing:
             return None
         return self._next_check
 
@@ -427,18 +471,98 @@ class Controller:
                              "q = theta_body, hip_l, hip_r, knee_l, knee_r)")
         self._last_t = float(t)
         seg = self.segment
+        raw = x
         if seg is None:
             seg = self.start(t, x, mode)
         elif mode != seg.mode:
-            seg = self.land(t, x, mode)
+            seg = self._landing(t, x, mode)
         else:
+            x = self._settled(t, x)
             while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
                 seg = self.arrive(seg.t0 + seg.h, x)
+        x = self._settled(t, raw)
+        self._remember(t, raw)
         if self.anchor_due(t):
             seg = self.reanchor(t, x)
         if self.check_due(t):
             seg = self.recheck(t, x)
         return self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
+
+    # ---- landings that take time (the `landing` option) ------------------------------------------
+    def _remember(self, t, x) -> None:
+        """Keep the measurement with the plan's acceleration at it (for pre_impact)."""
+        if self.landing != "predict":
+            return
+        seg, rec = self.segment, self._recent
+        _, _, acc = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
+        rec.append((float(t), x.copy(), np.asarray(acc, dtype=np.float64).ravel()))
+        while rec and rec[0][0] < t - LANDING_LOOKBACK - 1e-12:
+            rec.pop(0)
+
+    def pre_impact(self, t) -> Optional[tuple]:
+        """(time, state, planned acceleration) of the last measurement before an impact under way
+        began: the earliest tick in the recent measurements whose velocity changed by more than
+        LANDING_JUMP from what the plan's acceleration explains, the one before it; with none the
+        latest. None without measurements in the current mode."""
+        rec = self._recent
+        if not rec:
+            return None
+        for i in range(1, len(rec)):
+            (ta, xa, aa), (tb, xb, ab) = rec[i - 1], rec[i]
+            dt = tb - ta
+            if dt > 0 and np.abs(xb[5:] - xa[5:] - 0.5 * dt * (aa + ab)).max() > LANDING_JUMP * dt:
+                return rec[i - 1]
+        return rec[-1]
+
+    def _landing(self, t, x, mode) -> Segment:
+        """step's landing: the `landing` rule (class doc), then land()."""
+        seg = self.segment
+        pre = self.pre_impact(t) if self.landing == "predict" else None
+        self._recent, self._settle_from = [], None
+        if pre is None:
+            self.last_landing = {"t": float(t), "measured": x.copy(), "used": x.copy(), "predicted": None}
+            return self.land(t, x, mode)
+        tp, xp, acc = pre
+        # the velocity just before the impact: the last clean measurement, on with the plan's acceleration
+        v_minus = xp[5:] + (t - tp) * acc
+        H = self._H[seg.mode + mode](x[:5], self.params)
+        pred = np.concatenate([x[:5], np.asarray(H) @ v_minus])
+        use = x if np.abs(x[5:] - pred[5:]).max() <= LANDING_TOL else pred
+        self.last_landing = {"t": float(t), "measured": x.copy(), "predicted": pred, "used": use.copy()}
+        if use is pred:
+            # A prediction as close to the landing waypoint as its own uncertainty: the landing the graph
+            # planned; levels 2/3 then take the graph's edge (a region check from an estimate that
+            # close judges the estimate's error, not the plan: the edges' margins are thinner).
+            node, _ = self.landing_waypoint(mode)
+            if node >= 0:
+                d = pred - self._wp[node]
+                self._on_graph = bool(np.abs(d[:5]).max() <= LANDING_POSTURE_TOL
+                                      and np.abs(d[5:]).max() <= LANDING_TOL)
+        try:
+            seg = self.land(t, use, mode)
+        finally:
+            self._on_graph = False
+        if use is pred:
+            self._absorbing = seg
+            if self.landing_settle > 0:
+                self._settle_from = float(t)
+        return seg
+
+    def _settled(self, t, x) -> np.ndarray:
+        """The state the law is evaluated on: within a predicted landing's window, the plan's state
+        blended into the measurement; else the measurement."""
+        t0 = self._settle_from
+        if t0 is None:
+            return x
+        s = (t - t0) / self.landing_settle
+        if s >= 1:
+            self._settle_from = None
+            return x
+        seg = self.segment
+        q, v, _ = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
+        ref = np.concatenate([np.asarray(q).ravel(), np.asarray(v).ravel()])
+        w = max(s, 0.0) ** 2 * (3 - 2 * max(s, 0.0))
+        return ref + w * (x - ref)
 
     def anchor_time(self) -> Optional[float]:
         """When the re-planning law stops re-planning in the current segment (None: it does not)."""
