@@ -143,10 +143,26 @@ def test_result_has_what_the_simulator_records(standing, tmp_path):
     assert r.x.shape == (K, 10) and r.u.shape == (K, 5) and r.lam.shape == (K, 2)
     assert r.margins.shape == (K, len(SM)) and r.hip.shape == (K, 2) and r.ankles.shape == (K, 2, 2)
     assert r.kinetic.shape == (K,) and set(r.mode) == {"L"} and r.foot_tilt.shape == (K,)
-    assert r.segments[0][2] == "a0" and r.waypoints[0][1] == "a0"
+    assert r.segments[0].source == "a0" and r.waypoints[0].name == "a0"
     s = json.loads(json.dumps(r.summary()))
     assert s["settings"]["plant"] == "mujoco" and "contact" in s and s["success"]
     np.testing.assert_allclose(r.hip[:, 1], 0.776, atol=2e-3)
+
+
+def test_simulate_runs_the_mujoco_plant_by_name(standing, model, graphs):
+    """runtime.simulate(plant="mujoco") is the MuJoCo plant with the same settings; a bad plant name or
+    a setting that does not apply is refused."""
+    sc = runtime.Scenario(phases=(runtime.Phase("stand", rest=2.0),), name="stand")
+    r = runtime.simulate(sc, model=model, graphs=graphs, plant="mujoco", plant_options={"foot_mass": mp.FOOT_MASS})
+    np.testing.assert_array_equal(r.x, standing.x)
+    np.testing.assert_array_equal(r.u, standing.u)
+    assert r.settings["plant"] == "mujoco"
+    with pytest.raises(InputError, match="plant must be one of 'rigid', 'mujoco'"):
+        runtime.simulate(sc, model=model, graphs=graphs, plant="bullet")
+    with pytest.raises(InputError, match="friction_limit does not apply"):
+        runtime.simulate(sc, model=model, graphs=graphs, plant="mujoco", friction_limit=1.0)
+    with pytest.raises(InputError, match="plant_options apply to plant='mujoco' only"):
+        runtime.simulate(sc, model=model, graphs=graphs, plant_options={"foot_mass": 0.1})
 
 
 @pytest.mark.parametrize("kw, match", [

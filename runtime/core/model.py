@@ -321,7 +321,7 @@ class Model:
         sig = ([w.key] if w.key else []) + [n + ("=None" if n in opt else "") for n in names]
         sig += ["params=None", "check=True"] if has_p else ["check=True"]
         lines = [f"def {w.method}({', '.join(sig)}):"]
-        lines.append(f"    f = pick(table, {w.key}, {w.key!r})" if w.key else f"    f = table['']")
+        lines.append(f"    f = pick(table, {w.key}, {w.key!r})" if w.key else "    f = table['']")
         for n in names:
             if n in opt:
                 lines.append(f"    {n} = self.{opt[n]} if {n} is None else {n}")

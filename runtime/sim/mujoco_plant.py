@@ -34,16 +34,13 @@ import numpy as np
 
 from contract.layouts import STANCE_MARGINS, TORQUES
 
-from ..core.controller import DEFAULT_LAW, Controller, ControllerConfig, ReplannerConfig
+from ..core.controller import DEFAULT_LAW, Controller
 from ..core.errors import InputError
 from ..core.modes import Mode
 from .result import Event, Failure, FailureKind, SimResult, WaypointVisit, _clean
-from .scenario import resolve
-from .simulator import Push, SimConfig, Simulator, _PhaseMark, perturbed_params
+from .simulator import SimConfig, Simulator, _PhaseMark, perturbed_params, prepare, sim_config
 
 SM = STANCE_MARGINS
-CONTROLLER_OPTIONS = ("omega", "guard", "clamp", "late", "seed", "replanner_options", "landing",
-                      "landing_settle")
 
 FOOT_MASS = 0.05        # kg per foot (the model's feet are massless)
 CONTACT_TIME = 0.01     # s: MuJoCo's soft-contact time constant (solref[0]), critically damped
@@ -580,22 +577,10 @@ def simulate_mujoco(scenario=None, noise: float = 0.0, model_error: float = 0.0,
     InputError
         Bad numbers (a foot mass <= 0, a contact faster than two steps, ...), an unknown option.
     """
-    from contract import graphfile
-    from ..core.model import load_model
-
     if config is None:
-        opts = dict(controller_options or {})
-        bad = sorted(set(opts) - set(CONTROLLER_OPTIONS))
-        if bad:
-            raise InputError(f"unknown controller option(s) {', '.join(bad)}; expected "
-                             f"{', '.join(CONTROLLER_OPTIONS)}")
-        replanner = opts.pop("replanner_options", None)
-        dt_f = float(dt) if isinstance(dt, (int, float)) and not isinstance(dt, bool) else 0.0
-        ctrl = ControllerConfig(law=law, hold=dt_f if math.isfinite(dt_f) and dt_f >= 0 else 0.0,
-                                replanner=ReplannerConfig.of(replanner), **opts)
-        config = SimConfig(noise=noise, model_error=model_error, model_error_legs=model_error_legs, seed=seed,
-                           dt=dt, plant_params=plant_params, pushes=tuple(pushes), late_limit=late_limit,
-                           hip_min=hip_min, max_time=max_time, controller=ctrl)
+        config = sim_config(noise=noise, model_error=model_error, model_error_legs=model_error_legs, seed=seed,
+                            dt=dt, law=law, plant_params=plant_params, pushes=pushes, late_limit=late_limit,
+                            hip_min=hip_min, max_time=max_time, controller_options=controller_options)
     foot_mass = _positive(foot_mass, "foot_mass", 10.0)
     timestep = _positive(timestep, "timestep", 0.01)
     contact_time = _positive(contact_time, "contact_time", 1.0)
@@ -604,13 +589,7 @@ def simulate_mujoco(scenario=None, noise: float = 0.0, model_error: float = 0.0,
                          f"({2 * timestep} s); MuJoCo stiffens a faster contact silently")
     friction = _positive(friction, "friction", 10.0)
     tilt_limit = _positive(tilt_limit, "tilt_limit", math.pi / 2)
-    model = load_model() if model is None else model
-    graphs = graphfile.load_graphs(model=model) if graphs is None else graphs
-    sc = resolve(scenario)
-    sc.check(graphs)
-    if config.plant_params is not None and len(config.plant_params) != graphs.params.shape[0]:
-        raise InputError(f"plant_params must be {graphs.params.shape[0]} finite positive numbers "
-                         f"in the layout {', '.join(graphs.param_layout)}")
+    model, graphs, sc = prepare(model, graphs, scenario, config)
     sim = MujocoSimulator(model, graphs, sc, config, foot_mass, contact_time, timestep, friction, tilt_limit)
     sim.settings = dict(config.settings(sc.name), plant="mujoco", foot_mass=foot_mass,
                         contact_time=contact_time, timestep=timestep, friction=friction,

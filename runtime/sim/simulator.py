@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import NamedTuple, Optional
 
 import numpy as np
@@ -47,6 +47,7 @@ class Push:
 
 
 LEGS = ("alike", "apart")   # how model error treats the two legs (perturbed_params)
+PLANTS = ("rigid", "mujoco")   # simulate's plants
 
 
 def _legs(value, name="legs"):
@@ -624,12 +625,49 @@ class Simulator:
         return out
 
 
+# Controller keywords a simulation passes through (ControllerConfig's fields but those it sets itself).
+CONTROLLER_OPTIONS = tuple(f.name for f in fields(ControllerConfig) if f.name not in ("law", "hold", "replanner")) \
+    + ("replanner_options",)
+
+
+def sim_config(*, law: str = DEFAULT_LAW, controller_options: Optional[dict] = None, dt=1e-3, **settings) -> SimConfig:
+    """A SimConfig from simulate's keywords: `settings` are SimConfig fields, controller_options the
+    Controller's keywords (CONTROLLER_OPTIONS); the controller's hold is the tick dt."""
+    opts = dict(controller_options or {})
+    bad = sorted(set(opts) - set(CONTROLLER_OPTIONS))
+    if bad:
+        raise InputError(f"unknown controller option(s) {', '.join(bad)}; expected {', '.join(CONTROLLER_OPTIONS)}")
+    replanner = opts.pop("replanner_options", None)
+    from ..core.controller import ReplannerConfig
+    hold = float(dt) if isinstance(dt, (int, float)) and not isinstance(dt, bool) else 0.0
+    ctrl = ControllerConfig(law=law, hold=hold if math.isfinite(hold) and hold >= 0 else 0.0,
+                            replanner=ReplannerConfig.of(replanner), **opts)
+    settings["pushes"] = tuple(settings.get("pushes", ()))
+    return SimConfig(dt=dt, controller=ctrl, **settings)
+
+
+def prepare(model, graphs, scenario, config: SimConfig):
+    """The model, graphs (defaults: load them) and the resolved scenario of a run, checked together."""
+    from contract import graphfile
+    from ..core.model import load_model
+
+    model = load_model() if model is None else model
+    graphs = graphfile.load_graphs(model=model) if graphs is None else graphs
+    sc = resolve(scenario)
+    sc.check(graphs)
+    if config.plant_params is not None and len(config.plant_params) != graphs.params.shape[0]:
+        raise InputError(f"plant_params must be {graphs.params.shape[0]} finite positive numbers "
+                         f"in the layout {', '.join(graphs.param_layout)}")
+    return model, graphs, sc
+
+
 def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: int = 0, *, model=None,
              graphs=None, dt: float = 1e-3, law: str = DEFAULT_LAW, plant_params=None, pushes=(),
              late_limit: float = 0.15, hip_min: float = 0.35, friction_limit: Optional[float] = None,
              max_time: float = 120.0, controller_options: Optional[dict] = None,
-             model_error_legs: str = "alike", config: Optional[SimConfig] = None) -> SimResult:
-    """Simulate a scenario in closed loop on the project's rigid-contact plant.
+             model_error_legs: str = "alike", config: Optional[SimConfig] = None, plant: str = "rigid",
+             plant_options: Optional[dict] = None) -> SimResult:
+    """Simulate a scenario in closed loop, on the project's rigid-contact plant or on MuJoCo.
 
     Parameters
     ----------
@@ -656,6 +694,13 @@ def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: 
     model_error_legs : "alike" (default, the paper's symmetric robot) or "apart" (each leg on its own).
     config : SimConfig, optional
         All of the above at once (then the keywords other than scenario, model and graphs are unused).
+    plant : "rigid" or "mujoco"
+        "rigid" (default): the model the controller was derived from (pinned stance foot, massless
+        feet, instantaneous impacts). "mujoco": a soft-contact MuJoCo plant with massive feet, fed to
+        the controller as a robot's sensors would (runtime.sim.mujoco_plant; docs/mujoco.md; needs
+        the `mujoco` package).
+    plant_options : dict, optional
+        The MuJoCo plant's settings (foot_mass, contact_time, timestep, friction, tilt_limit).
 
     Returns
     -------
@@ -666,29 +711,25 @@ def simulate(scenario=None, noise: float = 0.0, model_error: float = 0.0, seed: 
     InputError
         Bad numbers, an unknown law, model_error_legs, option, graph or start waypoint.
     """
-    from contract import graphfile
-    from ..core.model import load_model
-
+    if plant not in PLANTS:
+        raise InputError(f"plant must be one of {', '.join(map(repr, PLANTS))}, got {plant!r}")
+    if plant == "mujoco":
+        if friction_limit is not None:
+            raise InputError("friction_limit does not apply to the MuJoCo plant (its friction is MuJoCo's: "
+                             "plant_options={'friction': ...})")
+        from .mujoco_plant import simulate_mujoco
+        return simulate_mujoco(scenario, noise, model_error, seed, model=model, graphs=graphs, dt=dt, law=law,
+                               plant_params=plant_params, pushes=pushes, late_limit=late_limit, hip_min=hip_min,
+                               max_time=max_time, controller_options=controller_options,
+                               model_error_legs=model_error_legs, config=config, **(plant_options or {}))
+    if plant_options:
+        raise InputError("plant_options apply to plant='mujoco' only")
     if config is None:
-        opts = dict(controller_options or {})
-        bad = sorted(set(opts) - {"omega", "guard", "clamp", "late", "seed", "replanner_options"})
-        if bad:
-            raise InputError(f"unknown controller option(s) {', '.join(bad)}; expected omega, guard, clamp, "
-                             "late, seed, replanner_options")
-        replanner = opts.pop("replanner_options", None)
-        from ..core.controller import ReplannerConfig
-        ctrl = ControllerConfig(law=law, hold=float(dt) if isinstance(dt, (int, float)) else 0.0,
-                                replanner=ReplannerConfig.of(replanner), **opts)
-        config = SimConfig(noise=noise, model_error=model_error, model_error_legs=model_error_legs, seed=seed,
-                           dt=dt, plant_params=plant_params, pushes=tuple(pushes), late_limit=late_limit,
-                           hip_min=hip_min, friction_limit=friction_limit, max_time=max_time, controller=ctrl)
-    model = load_model() if model is None else model
-    graphs = graphfile.load_graphs(model=model) if graphs is None else graphs
-    sc = resolve(scenario)
-    sc.check(graphs)
-    if config.plant_params is not None and len(config.plant_params) != graphs.params.shape[0]:
-        raise InputError(f"plant_params must be {graphs.params.shape[0]} finite positive numbers "
-                         f"in the layout {', '.join(graphs.param_layout)}")
+        config = sim_config(noise=noise, model_error=model_error, model_error_legs=model_error_legs, seed=seed,
+                            dt=dt, law=law, plant_params=plant_params, pushes=pushes, late_limit=late_limit,
+                            hip_min=hip_min, friction_limit=friction_limit, max_time=max_time,
+                            controller_options=controller_options)
+    model, graphs, sc = prepare(model, graphs, scenario, config)
     return Simulator(model, graphs, sc, config).run()
 
 
