@@ -32,6 +32,7 @@ _EXPORTS = {
     "ScenarioError": "runtime.sim.scenario",
     "simulate": "runtime.sim.simulator", "Push": "runtime.sim.simulator", "SimConfig": "runtime.sim.simulator",
     "sweep": "runtime.analysis.sweep",
+    "simulate_mujoco": "runtime.sim.mujoco_plant",
 }
 __all__ = sorted(_EXPORTS)
 
