@@ -36,15 +36,6 @@ def run_one(args):
         kw["model_error"] = level
         kw["model_error_legs"] = "apart" if axis == "model_error_apart" else "alike"
     opts = dict(options or {})
-    if opts.pop("_oracle", False) and axis != "noise":
-        # The controller told the plant's parameters (an upper bound for what estimation can give).
-        import numpy as np
-        from runtime.sim.simulator import perturbed_params
-        pp = perturbed_params(g.params, g.param_layout, level, np.random.default_rng([seed, 1]),
-                              kw.pop("model_error_legs"))
-        kw.pop("model_error")
-        kw["plant_params"] = pp
-        opts["params"] = pp
     kw["controller_options"] = opts or None
     r = runtime.simulate(**kw)
     tol = tolerance_for(level) if axis != "noise" else 0.05
