@@ -94,3 +94,13 @@ def test_bad_input(nominal, graphs):
     with pytest.raises(InputError):
         gait_of(graphs, "nope")
     assert tolerance_for(0.03) == 0.05 and tolerance_for(0.1) == 0.12
+
+
+def test_every_run_carries_its_verdict(model, graphs):
+    """simulate judges each run with the criterion at its model error's tolerance; summary() has it."""
+    for kw in ({}, {"model_error": 0.1, "seed": 3}):
+        r = runtime.simulate(model=model, graphs=graphs, **kw)
+        want = on_command(r, graphs, tolerance_for(kw.get("model_error", 0.0)))
+        assert r.command == want and r.on_command == want.ok
+        assert r.summary()["on_command"] == want.ok and r.summary()["command"]["tolerance"] == want.tol
+    assert tolerance_for(0.1) == 0.12 and tolerance_for(0.03) == 0.05

@@ -231,7 +231,8 @@ def test_absorbed_error_is_what_the_samples_show(model, default_build):
 def test_a_sweep_counts_a_planted_failure(default_build, model):
     _, path = default_build
     res = sweep("push", levels=[0.0, 60.0], laws=["level1"], graphs_path=path, workers=2)
-    assert res.successes == {"level1": [1, 0]}
+    assert res.successes == {"level1": [1, 0]} and res.on_command == {"level1": [1, 0]}
+    assert "1/1" in res.table() and "0/0" in res.table()
     fell = [r for r in res.runs if r["level"] == 60.0][0]
     assert fell["failure"] is not None and not fell["success"]
 
@@ -245,13 +246,13 @@ def test_model_error_axes_run_what_simulate_runs_with_those_legs(default_build, 
     for axis, legs in (("model_error", "alike"), ("model_error_apart", "apart")):
         res = sweep(axis, levels=[0.03], seeds=2, laws=["level1"], graphs_path=path, workers=1)
         assert res.settings["model_error_legs"] == legs
-        got = sorted((r["seed"], r["success"], r["failure"], r["impacts"]) for r in res.runs)
+        got = sorted((r["seed"], r["success"], r["failure"], r["impacts"], r["on_command"]) for r in res.runs)
         want = []
         for seed in range(2):
             d = runtime.simulate(model=model, graphs=graphs, law="level1", seed=seed, model_error=0.03,
                                  model_error_legs=legs, friction_limit=FRICTION_LIMIT)
             want.append((seed, bool(d.success), None if d.failure is None else [float(d.failure.t), d.failure.detail],
-                         len(d.events)))
+                         len(d.events), d.on_command))
         assert got == want
         outcome[legs] = got
     assert outcome["alike"] != outcome["apart"]

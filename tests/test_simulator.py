@@ -353,9 +353,10 @@ def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, ca
     rc = cli.main(["simulate", "--out", str(tmp_path), "--no-gif"])
     out = capsys.readouterr().out
     assert rc == 0, out
-    assert "completed; 10 impacts" in out
+    assert "completed, on command; 10 impacts" in out
     data = json.loads((tmp_path / "summary.json").read_text())
-    assert data["success"] and len(data["phases"]) == 5
+    assert data["success"] and data["on_command"] and len(data["phases"]) == 5
+    assert [p["graph"] for p in data["command"]["phases"]] == ["low", "high", "low"]
     for name in ("run_stick.png", "run_phase.png", "run_joints.png", "run_margins.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     assert not list(tmp_path.glob(".*"))  # no temporary files left

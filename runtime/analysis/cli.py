@@ -51,6 +51,8 @@ def table(result, label: str = "", output: Optional[TextIO] = None) -> None:
     s = result.settings
     legs = f" (legs {s['model_error_legs']})" if s.get("model_error") and s.get("model_error_legs") else ""
     state = "completed" if result.success else f"FELL at t = {result.failure.t:.3f} s: {result.failure.detail}"
+    if result.success and result.command is not None:
+        state += ", on command" if result.on_command else f", NOT on command ({result.command.reason})"
     print(f"{state}; {len(result.events)} impacts in {result.duration:.2f} s (noise {s.get('noise')}, "
           f"model error {s.get('model_error')}{legs}, seed {s.get('seed')}, law {s.get('law')})", file=output)
 
@@ -69,19 +71,24 @@ def figures(result, out: Path, stem: str, gif: bool = True) -> list:
 
 
 def success_counts(scenario, seeds: int, model, graphs, law: str, output: TextIO, legs: str = "alike") -> dict:
-    """Success over seeds 0..seeds-1 under the demo's noise and model error (legs: as in simulate's
-    model_error_legs)."""
+    """Runs completed and on command (completed at the commanded speeds) over seeds 0..seeds-1 under the
+    demo's noise and model error (legs: as in simulate's model_error_legs)."""
     counts = {}
     for name, kw in (("noise", {"noise": DEMO_NOISE}),
                      ("model_error", {"model_error": DEMO_MODEL_ERROR, "model_error_legs": legs})):
-        ok, falls = 0, []
+        ok, on, falls, off = 0, 0, [], []
         for seed in range(seeds):
             r = simulate(scenario, seed=seed, model=model, graphs=graphs, law=law, **kw)
             ok += r.success
+            on += r.on_command
             if not r.success:
                 falls.append({"seed": seed, "time": r.failure.t, "cause": r.failure.detail})
-        counts[name] = {"level": kw[name], "seeds": seeds, "successes": ok, "falls": falls}
-        print(f"  {name} +-{kw[name] * 100:g} %: {ok}/{seeds} seeds complete the scenario", file=output)
+            elif not r.on_command:
+                off.append({"seed": seed, "reason": r.command.reason})
+        counts[name] = {"level": kw[name], "seeds": seeds, "successes": ok, "on_command": on, "falls": falls,
+                        "off_command": off}
+        print(f"  {name} +-{kw[name] * 100:g} %: {ok}/{seeds} seeds complete the scenario, "
+              f"{on}/{seeds} on command", file=output)
     return counts
 
 

@@ -100,6 +100,7 @@ def run_task(task: Task) -> dict:
     return {"axis": task.axis, "level": task.level, "seed": task.seed, "law": task.law,
             "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure.t), r.failure.detail],
             "failure_kind": None if r.failure is None else r.failure.kind.value,
+            "on_command": r.on_command, "command_reason": None if r.command is None else r.command.reason,
             "impacts": len(r.events), "seconds": time.perf_counter() - t0}
 
 
@@ -128,26 +129,33 @@ class SweepResult:
     levels: list
     laws: list
     seeds: int
-    successes: dict                   # law -> [successes per level]
+    successes: dict                   # law -> [completed runs per level]
     runs: list = field(default_factory=list)
+    on_command: dict = field(default_factory=dict)   # law -> [runs on command per level]
     settings: dict = field(default_factory=dict)
 
-    def rate(self, law):
+    def rate(self, law, on_command: bool = False):
         n = 1 if self.axis == "push" else self.seeds
-        return [s / n for s in self.successes[law]]
+        return [s / n for s in (self.on_command if on_command else self.successes)[law]]
 
     def table(self) -> str:
+        """Per law and level: runs completed / on command (the user's task: completed at the commanded
+        speeds, runtime.core.command) out of the runs."""
         n = 1 if self.axis == "push" else self.seeds
         head = f"{_title(self.axis)} ({UNITS[self.axis]})"
         w = max(28, len(head))
-        lines = [f"{head:>{w}} " + " ".join(f"{lv:>7g}" for lv in self.levels)]
+        cell = max(11, 2 * len(str(n)) + 6)
+        lines = [f"{head:>{w}} " + " ".join(f"{lv:>{cell}g}" for lv in self.levels),
+                 f"{'completed / on command of ' + str(n):>{w}}"]
         for law in self.laws:
-            lines.append(f"{law:>{w}} " + " ".join(f"{s:>3d}/{n:<3d}" for s in self.successes[law]))
+            cells = [f"{s}/{c}".rjust(cell) for s, c in zip(self.successes[law], self.on_command[law])]
+            lines.append(f"{law:>{w}} " + " ".join(cells))
         return "\n".join(lines)
 
     def to_dict(self):
         return {"axis": self.axis, "units": UNITS[self.axis], "levels": self.levels, "laws": self.laws,
-                "seeds": self.seeds, "successes": self.successes, "settings": self.settings, "runs": self.runs}
+                "seeds": self.seeds, "successes": self.successes, "on_command": self.on_command,
+                "settings": self.settings, "runs": self.runs}
 
 
 def executor_for(scheduler: Optional[str] = None, workers: Optional[int] = None):
@@ -201,7 +209,8 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
     Returns
     -------
     SweepResult
-        Per-run records (`runs`), success counts per law and level (`successes`), `table()`.
+        Per-run records (`runs`), per law and level the runs completed (`successes`) and on command
+        (`on_command`: completed at the commanded speeds, runtime.core.command), `table()`.
 
     Raises
     ------
@@ -240,30 +249,32 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
     finally:
         if own:
             close()
-    succ = {law: [sum(r["success"] for r in runs if r["law"] == law and r["level"] == lv) for lv in levels]
-            for law in laws}
-    return SweepResult(axis, levels, list(laws), seeds, succ, runs,
+    count = lambda key: {law: [sum(r[key] for r in runs if r["law"] == law and r["level"] == lv) for lv in levels]
+                         for law in laws}
+    return SweepResult(axis, levels, list(laws), seeds, count("success"), runs,
                        {"friction_limit": friction_limit, "push_step": push_step, "push_phase": push_phase,
                         "push_sign": push_sign, "model_error_legs": MODEL_ERROR_LEGS.get(axis),
-                        "graphs": gp, "build_dir": bd})
+                        "graphs": gp, "build_dir": bd}, on_command=count("on_command"))
 
 
 def plot(result: SweepResult, path):
-    """Success rate versus level, one curve per law (PNG, written atomically)."""
+    """Completed (solid) and on-command (dashed) rates versus level, per law (PNG, written atomically)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from contract.atomic import target
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     for law in result.laws:
-        ax.plot(result.levels, np.array(result.rate(law)) * 100, marker="o", label=law)
+        line, = ax.plot(result.levels, np.array(result.rate(law)) * 100, marker="o", label=f"{law} completed")
+        ax.plot(result.levels, np.array(result.rate(law, on_command=True)) * 100, marker="s", ls="--",
+                color=line.get_color(), label=f"{law} on command")
     ax.set_xlabel(f"{_title(result.axis)} ({UNITS[result.axis]})")
-    ax.set_ylabel("scenario completed (%)")
+    ax.set_ylabel("runs (%)")
     n = "one run per level" if result.axis == "push" else f"{result.seeds} seeds per level"
     ax.set_title(f"success versus {_title(result.axis)} ({n})")
     ax.set_ylim(-3, 103)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     with target(path, ".png") as tmp:
         fig.savefig(tmp, format="png", dpi=120)

@@ -331,7 +331,7 @@ class MujocoSimulator(Simulator):
 
     def run(self) -> "MujocoResult":
         self.execute()
-        return self.result()
+        return self.judged(self.result())
 
     def execute(self):
         g, ctrl, pl, cfg = self.g, self.ctrl, self.plant, self.cfg

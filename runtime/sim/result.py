@@ -118,6 +118,8 @@ class SimResult:
     starts at the origin. events: Event records (t, event "LR"/"RL"); waypoints: WaypointVisit
     records (t, name, error) at every waypoint the controller reached; segments: SegmentRecord
     (t0, edge, source, target, h, graph) per edge begun. failure: None or a Failure (kind, t, detail).
+    command: the on-command verdict (OnCommand: ok, per walking phase the last step's speed against
+    its gait's, reason); `on_command` its bool.
     """
 
     t: np.ndarray
@@ -138,6 +140,13 @@ class SimResult:
     params_plant: np.ndarray
     params_controller: np.ndarray
     settings: dict = field(default_factory=dict)
+    command: Optional[object] = None   # runtime.core.command.OnCommand: the user's task, judged
+
+    @property
+    def on_command(self) -> bool:
+        """Completed, and every walking phase's last step at its gait's speed on its gait's waypoints
+        (runtime.core.command; docs/robustness.md)."""
+        return bool(self.command is not None and self.command.ok)
 
     @property
     def duration(self) -> float:
@@ -149,6 +158,10 @@ class SimResult:
         return _clean({
             "settings": self.settings,
             "success": bool(self.success),
+            "on_command": self.on_command,
+            "command": None if self.command is None else {
+                "ok": bool(self.command.ok), "reason": self.command.reason, "tolerance": self.command.tol,
+                "phases": [asdict(p) for p in self.command.phases]},
             "failure": fail,
             "duration": self.duration,
             "impacts": len(self.events),

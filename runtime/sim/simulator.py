@@ -23,6 +23,7 @@ import numpy as np
 
 from contract.layouts import GROUND_FORCE, IMPACT_MARGINS, STANCE_MARGINS, TORQUES
 
+from ..core.command import on_command, tolerance_for
 from ..core.controller import DEFAULT_LAW, Controller, ControllerConfig
 from ..core.errors import InputError
 from ..core.modes import Mode, stance_legs
@@ -303,7 +304,7 @@ class Simulator:
             if self._arrive(seg):
                 break
         self._final_row()
-        return self.result()
+        return self.judged(self.result())
 
     def _chunk(self, seg, tau, end) -> Outcome:
         """Run the ticks from segment time tau toward `end` in one C call (past the planned end of an
@@ -556,6 +557,12 @@ class Simulator:
                      self.sx)
 
     # ---- the result -------------------------------------------------------------------------
+    def judged(self, result: SimResult) -> SimResult:
+        """The result with its user's task judged: on command (runtime.core.command) or not, at the
+        speed tolerance of this run's model error."""
+        result.command = on_command(result, self.g, tolerance_for(self.cfg.model_error))
+        return result
+
     def result(self) -> SimResult:
         rows = self.log.arrays()
         t, x, mode, u, lam, mar, sx = rows
