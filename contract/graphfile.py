@@ -8,6 +8,7 @@ share one definition.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import struct
@@ -19,9 +20,11 @@ from typing import Mapping, Optional
 import h5py
 import numpy as np
 
+from . import filesum
+
 __all__ = [
     "GraphFileError", "GraphSet", "Edges", "Graph", "load_graphs", "default_path", "content_digest",
-    "FORMAT", "SCHEMA_VERSION", "REBUILD",
+    "FORMAT", "SCHEMA_VERSION", "REBUILD", "rebuild_command",
 ]
 
 FORMAT = "gbmpc-graphs"
@@ -40,17 +43,32 @@ ROOT_ATTRS = ("format", "schema_version", "created", "params", "param_layout", "
 class GraphFileError(ValueError):
     """The graph file is missing, unreadable, foreign, corrupt, inconsistent, or built for another model.
 
-    ``reason`` is the problem alone; the message adds the file and the rebuild command.
+    ``reason`` is the problem alone; the message adds the file and the command that fixes it
+    (``fix``; default: the rebuild command for that file, ``rebuild_command``).
     """
 
-    def __init__(self, reason: str, path=None):
+    def __init__(self, reason: str, path=None, fix: Optional[str] = None):
         self.reason = reason
         self.path = None if path is None else str(path)
+        self.fix = fix if fix is not None else rebuild_command(path)
         where = f"graph file {self.path}: " if path is not None else "graph file: "
-        super().__init__(f"{where}{reason}; {REBUILD}")
+        super().__init__(f"{where}{reason}; {self.fix}")
 
-    def __reduce__(self):  # crossing a process boundary (sweep workers) keeps reason and path apart
-        return (type(self), (self.reason, self.path))
+    def __reduce__(self):  # crossing a process boundary (sweep workers) keeps reason, path and fix apart
+        return (type(self), (self.reason, self.path, self.fix))
+
+
+def rebuild_command(path=None) -> str:
+    """How to rebuild the graph file at ``path``: `make graphs` builds build/graphs.h5 for the default
+    robot; any other file (another robot or configuration) is rebuilt by graphbuild with its own config."""
+    if path is None or Path(path).resolve() == _default_file():
+        return REBUILD + " (or `python -m graphbuild --config YOUR.toml` for another robot)"
+    return (f"rebuild it with `python -m graphbuild --config YOUR.toml --out {path}` "
+            "(`make graphs` builds only the default robot's build/graphs.h5)")
+
+
+def _default_file() -> Path:
+    return (Path(__file__).resolve().parent.parent / "build" / "graphs.h5").resolve()
 
 
 class _Invalid(Exception):
@@ -73,10 +91,15 @@ def _is_string_array(a) -> bool:
 
 
 def _to_str(x) -> str:
-    if isinstance(x, bytes):
-        return x.decode("utf-8")
-    if isinstance(x, str):
-        return x
+    """Text as str, refused (never raised as a UnicodeError) when it is not valid UTF-8."""
+    try:
+        if isinstance(x, bytes):
+            return x.decode("utf-8")
+        if isinstance(x, str):
+            x.encode("utf-8")   # a surrogate escape h5py let through would fail the digest later
+            return x
+    except UnicodeError:
+        raise _Invalid("text that is not valid UTF-8") from None
     raise _Invalid(f"expected text, found {type(x).__name__}")
 
 
@@ -422,32 +445,36 @@ def _assemble(path, datasets, attrs) -> GraphSet:
         checksum=stored, schema_version=int(version), extra=types.MappingProxyType(extra))
 
 
-def _check_model(gs: GraphSet, model) -> None:
+def _check_model(gs: GraphSet, model, params=None) -> None:
+    """The file must fit the model's compiled library (hash and parameter names). Its parameter values
+    are the robot it was built for, and the runtime uses them; only with ``params`` given must they
+    equal those."""
     problems = []
     want_hash = str(model.manifest_hash)
     if gs.library_hash != want_hash:
         problems.append(f"library_hash differs: the file was built with {gs.library_hash!r}, "
                         f"the model's library is {want_hash!r}")
     layout = tuple(str(x) for x in model.param_layout)
-    params = np.asarray(model.params, dtype=np.float64).ravel()
     if layout != gs.param_layout:
         only_file = [x for x in gs.param_layout if x not in layout]
         only_model = [x for x in layout if x not in gs.param_layout]
         detail = f" (only in the file: {only_file}; only in the model: {only_model})" if only_file or only_model \
             else " (same names, different order)"
         problems.append(f"param_layout differs{detail}")
-    elif params.shape != gs.params.shape:
-        problems.append(f"params differ in length: file {gs.params.shape[0]}, model {params.shape[0]}")
-    else:
-        diff = np.flatnonzero(params != gs.params)
-        if diff.size:
-            problems.append("params differ: " + ", ".join(
-                f"{layout[i]} file {gs.params[i]!r} model {params[i]!r}" for i in diff[:10]))
+    elif params is not None:
+        params = np.asarray(params, dtype=np.float64).ravel()
+        if params.shape != gs.params.shape:
+            problems.append(f"params differ in length: file {gs.params.shape[0]}, given {params.shape[0]}")
+        else:
+            diff = np.flatnonzero(params != gs.params)
+            if diff.size:
+                problems.append("params differ: " + ", ".join(
+                    f"{layout[i]} file {float(gs.params[i])!r} given {float(params[i])!r}" for i in diff[:10]))
     if problems:
         raise _Invalid("built for another model: " + "; ".join(problems))
 
 
-def load_graphs(path=None, model=None) -> GraphSet:
+def load_graphs(path=None, model=None, params=None) -> GraphSet:
     """Read and check the graph file (everything in memory, the file closed).
 
     Parameters
@@ -455,8 +482,11 @@ def load_graphs(path=None, model=None) -> GraphSet:
     path : path, optional
         The graph file (default ``default_path()``: $GBMPC_GRAPHS, else build/graphs.h5).
     model : Model, optional
-        With a model (attributes ``manifest_hash``, ``params``, ``param_layout``), the file must have
-        been built for that library and exactly those parameters.
+        With a model (attributes ``manifest_hash``, ``param_layout``), the file must have been built
+        against that compiled library. The robot's parameters are the file's (``GraphSet.params``, what
+        the controller uses), whatever the library's defaults.
+    params : array, optional
+        With a model: the file must also have been built for exactly these parameters.
 
     Returns
     -------
@@ -467,7 +497,8 @@ def load_graphs(path=None, model=None) -> GraphSet:
     ------
     GraphFileError
         A missing, unreadable, foreign, corrupt or inconsistent file, or one built for another model;
-        the message names the problem and ``make graphs``.
+        the message names the problem and the command that rebuilds the file. Every byte is checked
+        against the file's checksum (contract/filesum.py) before the HDF5 library reads any.
     """
     path = default_path() if path is None else Path(path)
     if not path.exists():
@@ -475,7 +506,15 @@ def load_graphs(path=None, model=None) -> GraphSet:
     if not path.is_file():
         raise GraphFileError("is not a regular file", path)
     try:
-        f = h5py.File(path, "r")
+        data = path.read_bytes()
+    except OSError as e:
+        raise GraphFileError(f"cannot be read: {e}", path) from None
+    # The bytes are verified before the HDF5 library sees any of them, and those same bytes are parsed.
+    problem = filesum.verify(data)
+    if problem is not None:
+        raise GraphFileError(problem, path)
+    try:
+        f = h5py.File(io.BytesIO(data), "r")
     except OSError as e:
         raise GraphFileError(f"not a readable HDF5 file (truncated or not HDF5?): {e}", path) from None
     try:
@@ -488,7 +527,9 @@ def load_graphs(path=None, model=None) -> GraphSet:
     try:
         gs = _assemble(path, datasets, attrs)
         if model is not None:
-            _check_model(gs, model)
+            _check_model(gs, model, params)
     except _Invalid as e:
         raise GraphFileError(str(e), path) from None
+    except (KeyError, IndexError, ValueError, TypeError) as e:   # a shape or type _assemble did not foresee
+        raise GraphFileError(f"inconsistent contents: {type(e).__name__}: {e}", path) from None
     return gs

@@ -16,6 +16,7 @@ from typing import Mapping, Optional, Sequence
 import h5py
 import numpy as np
 
+from contract import filesum
 from contract.graphfile import (CHECKSUM_ATTR, FORMAT, N_INPUT, N_STATE, ROOT_ATTRS, SCHEMA_VERSION,
                             GraphFileError, content_digest, load_graphs, read_tree)
 
@@ -23,7 +24,7 @@ from .errors import GraphBuildError
 
 import tomllib
 
-__all__ = ["write", "UNITS"]
+__all__ = ["write", "seal", "UNITS"]
 
 # Units and meaning of each item, stored as JSON text in the root attribute "units".
 UNITS = {
@@ -199,6 +200,19 @@ def _write_contents(f: h5py.File, c: dict, created: str) -> None:
         grp.create_dataset("value", data=g["value"])
 
 
+def seal(path) -> None:
+    """Fill in the byte checksum (contract/filesum.py) of a closed file made with its user block; any
+    later change to the file (an in-place h5py edit too) needs a new seal to load."""
+    with open(path, "r+b") as fh:
+        data = fh.read()
+        if len(data) <= filesum.HEADER_SIZE or data[filesum.HEADER_SIZE:][:8] != filesum.HDF5_SIGNATURE:
+            raise GraphBuildError(f"{path} has no {filesum.HEADER_SIZE}-byte user block to hold its checksum")
+        fh.seek(0)
+        fh.write(filesum.header(data[filesum.HEADER_SIZE:]))
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
 def write(path, *, waypoints, names: Sequence[str], gaits: Sequence[str], modes: Sequence[str], after_impact,
           durations, edges: Mapping, graphs: Mapping, params, param_layout: Sequence[str], R,
           library_hash: str, config: str, margin_names: Optional[Sequence[str]] = None,
@@ -220,11 +234,16 @@ def write(path, *, waypoints, names: Sequence[str], gaits: Sequence[str], modes:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", userblock_size=filesum.HEADER_SIZE) as f:
             _write_contents(f, contents, created)
             f.flush()
             datasets, attrs = read_tree(f)
             f.attrs[CHECKSUM_ATTR] = content_digest(datasets, attrs)
+        seal(tmp)
+        # mkstemp makes the file private (0600); give it the permissions a plain open() would.
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
         try:
             load_graphs(tmp)
         except GraphFileError as e:

@@ -79,10 +79,12 @@ class FakeModel:
 
 
 def rechecksum(path):
-    """Recompute the checksum after an in-place edit, so that a later check is the one that fires."""
+    """Recompute both checksums (contents, then file bytes) after an in-place edit, so that a later check
+    is the one that fires."""
     with h5py.File(path, "r+") as f:
         datasets, attrs = rg.read_tree(f)
         f.attrs["checksum"] = rg.content_digest(datasets, attrs)
+    graphfile.seal(path)
 
 
 def refused(path, match, model=None):
@@ -265,27 +267,34 @@ def test_foreign_hdf5_file_is_refused(tmp_path):
     with h5py.File(path, "w") as f:
         f.create_dataset("x", data=np.arange(3))
     refused(path, "not a gbmpc graph file")
-    with h5py.File(path, "a") as f:
+    # Another program's file with a valid gbmpc checksum: refused by its format attribute.
+    with h5py.File(path, "w", userblock_size=512) as f:
         f.attrs["format"] = "someone-elses-graphs"
+    graphfile.seal(path)
     refused(path, "someone-elses-graphs")
 
 
 def test_future_schema_version_is_refused(good_file):
     with h5py.File(good_file, "r+") as f:
         f.attrs["schema_version"] = np.int64(2)
+    rechecksum(good_file)
     refused(good_file, "schema version 2 is newer")
 
 
 def test_flipped_value_is_refused_by_the_checksum(good_file):
     with h5py.File(good_file, "r+") as f:
         f["edges/jstar"][3] = f["edges/jstar"][3] * (1 + 1e-15) + 1e-300
-    refused(good_file, "checksum mismatch")
+    refused(good_file, "file checksum mismatch")
+    graphfile.seal(good_file)   # the bytes' checksum renewed: the contents' checksum still catches it
+    refused(good_file, "checksum mismatch \\(stored")
 
 
 def test_flipped_text_is_refused_by_the_checksum(good_file):
     with h5py.File(good_file, "r+") as f:
         f.attrs["config"] = CONFIG.replace("6000", "6001")
-    refused(good_file, "checksum mismatch")
+    refused(good_file, "file checksum mismatch")
+    graphfile.seal(good_file)
+    refused(good_file, "checksum mismatch \\(stored")
 
 
 def test_flipped_byte_on_disk_is_refused(good_file):
@@ -339,8 +348,13 @@ def test_model_check(good_file, contents):
             model=FakeModel(c["library_hash"], c["params"], c["param_layout"][::-1]))
     params = c["params"].copy()
     params[2] *= 1.03
-    refused(good_file, "params differ: l_shank",
-            model=FakeModel(c["library_hash"], params, c["param_layout"]))
+    # Another robot's file: the library fits, its parameters are the file's (what the runtime uses) ...
+    gs = load_graphs(good_file, model=FakeModel(c["library_hash"], params, c["param_layout"]))
+    np.testing.assert_array_equal(gs.params, c["params"])
+    # ... unless the caller asks for particular ones.
+    with pytest.raises(GraphFileError, match="params differ: l_shank") as info:
+        load_graphs(good_file, model=FakeModel(c["library_hash"], params, c["param_layout"]), params=params)
+    assert f"python -m graphbuild --config YOUR.toml --out {good_file}" in str(info.value)
 
 
 # ------------------------------------------------------------------------------------------------------
