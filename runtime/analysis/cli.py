@@ -85,8 +85,9 @@ def success_counts(scenario, seeds: int, model, graphs, law: str, output: TextIO
 
 
 def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif: bool = True,
-         output: Optional[TextIO] = None, legs: str = "alike") -> dict:
-    """The main job: nominal, noise and model-error runs, figures, success counts. Returns the summary."""
+         output: Optional[TextIO] = None, legs: str = "alike", draw: bool = True, graphs_path=None) -> dict:
+    """The main job: nominal, noise and model-error runs, figures (unless draw is False), success counts.
+    Returns the summary."""
     output = output or sys.stdout  # looked up per call: a test or caller may swap it
     from . import figures as fig
     from contract.graphfile import load_graphs
@@ -94,7 +95,7 @@ def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif:
 
     t0 = time.perf_counter()
     model = load_model()
-    graphs = load_graphs(model=model)
+    graphs = load_graphs(graphs_path, model=model)
     runs = {
         "nominal": simulate(scenario, model=model, graphs=graphs, law=law),
         "noise": simulate(scenario, noise=DEMO_NOISE, seed=0, model=model, graphs=graphs, law=law),
@@ -109,18 +110,19 @@ def demo(out: Path, scenario=None, seeds: int = 20, law: str = DEFAULT_LAW, gif:
         counts[lw] = success_counts(scenario, seeds, model, graphs, lw, output, legs)
     t_sim = time.perf_counter() - t0
     paths = []
-    for name, r in runs.items():
-        paths += figures(r, out, name, gif=gif and name == "nominal")
-    paths.append(fig.phase_curve(list(runs.values()), out / "fig10_phase.png",
-                                 labels=[f"{k}" for k in runs],
-                                 title="Phase curves: nominal, noise +-1 %, model error +-3 % (seed 0)"))
+    if draw:
+        for name, r in runs.items():
+            paths += figures(r, out, name, gif=gif and name == "nominal")
+        paths.append(fig.phase_curve(list(runs.values()), out / "fig10_phase.png",
+                                     labels=[f"{k}" for k in runs],
+                                     title="Phase curves: nominal, noise +-1 %, model error +-3 % (seed 0)"))
     summary = {name: r.summary() for name, r in runs.items()}
     summary["success_counts"] = counts
     summary["seconds"] = {"simulation": t_sim, "total": time.perf_counter() - t0}
     from contract.atomic import write_text
     from ..sim.result import _clean
     write_text(out / "summary.json", json.dumps(_clean(summary), indent=1) + "\n")
-    print(f"\nfigures and summary in {out.resolve()}/:", file=output)
+    print(f"\n{'figures and summary' if draw else 'summary'} in {out.resolve()}/:", file=output)
     for p in paths + [out / "summary.json"]:
         print(f"  {Path(p).name}", file=output)
     return summary
@@ -139,7 +141,10 @@ def simulate_main(argv: Optional[list] = None, output: Optional[TextIO] = None) 
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--law", default=DEFAULT_LAW, choices=LAWS,
                     help=f"controller variant (default {DEFAULT_LAW}; level1 is the paper's)")
-    ap.add_argument("--out", type=Path, default=Path("out"), help="folder for the summary and figures")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="folder for the summary and figures (default: out/ for --demo, out/<run name>/ for one run)")
+    ap.add_argument("--graphs", type=Path, default=None,
+                    help="graph file (default $GBMPC_GRAPHS, else build/graphs.h5); the robot's parameters are the file's")
     ap.add_argument("--demo", action="store_true", help="nominal + noise + model error runs, figures, counts")
     ap.add_argument("--seeds", type=int, default=20, help="seeds for the demo's success counts")
     ap.add_argument("--no-figures", action="store_true")
@@ -147,17 +152,26 @@ def simulate_main(argv: Optional[list] = None, output: Optional[TextIO] = None) 
     a = ap.parse_args(argv)
     try:
         if a.demo:
-            demo(a.out, scenario=a.scenario, seeds=a.seeds, law=a.law, gif=not a.no_gif, output=output,
-                 legs=a.legs)
+            demo(a.out or Path("out"), scenario=a.scenario, seeds=a.seeds, law=a.law, gif=not a.no_gif,
+                 output=output, legs=a.legs, draw=not a.no_figures, graphs_path=a.graphs)
             return 0
-        r = simulate(a.scenario, noise=a.noise, model_error=a.model_error, seed=a.seed, law=a.law,
-                     model_error_legs=a.legs)
+        from contract.graphfile import load_graphs
+        from ..core.model import load_model
+        from ..sim.scenario import resolve
+        sc = resolve(a.scenario)
+        # Figures are named for the run: "run" for the paper's scenario, else the scenario's name; a
+        # single run's default folder is its own, so it never overwrites the demo's out/summary.json.
+        stem = "run" if a.scenario is None else sc.name
+        out = a.out if a.out is not None else Path("out") / stem
+        model = load_model()
+        r = simulate(sc, noise=a.noise, model_error=a.model_error, seed=a.seed, law=a.law,
+                     model_error_legs=a.legs, model=model, graphs=load_graphs(a.graphs, model=model))
         table(r, output=output)
-        r.to_json(a.out / "summary.json")
+        r.to_json(out / "summary.json")
         if not a.no_figures:
-            paths = figures(r, a.out, "run", gif=not a.no_gif)
-            print(f"figures in {a.out.resolve()}/: " + ", ".join(Path(p).name for p in paths), file=output)
-        print(f"summary: {(a.out / 'summary.json').resolve()}", file=output)
+            paths = figures(r, out, stem, gif=not a.no_gif)
+            print(f"figures in {out.resolve()}/: " + ", ".join(Path(p).name for p in paths), file=output)
+        print(f"summary: {(out / 'summary.json').resolve()}", file=output)
         return 0 if r.success else 1
     except (InputError, GraphFileError, LibraryMissing, LibraryMismatch) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -291,6 +291,8 @@ def main(argv=None) -> int:
     ap.add_argument("--scheduler", help="Dask scheduler address (default: local processes)")
     ap.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     ap.add_argument("--out", type=Path, default=Path("out") / "sweeps")
+    ap.add_argument("--graphs", type=Path, default=None,
+                    help="graph file (default $GBMPC_GRAPHS, else build/graphs.h5); the robot's parameters are the file's")
     a = ap.parse_args(argv)
     if not a.all and a.axis is None:
         ap.error("give --axis or --all")
@@ -303,7 +305,7 @@ def main(argv=None) -> int:
             laws = [s.strip() for s in a.laws.split(",") if s.strip()]
             res = sweep(axis, a.levels if not a.all else None, a.seeds, laws, scheduler=a.scheduler,
                         workers=a.workers, friction_limit=a.friction_limit, push_step=a.push_step,
-                        push_phase=a.push_phase)
+                        push_phase=a.push_phase, graphs_path=None if a.graphs is None else str(a.graphs.resolve()))
             print(f"\n[{axis}] {len(res.runs)} runs in {time.perf_counter() - t0:.1f} s")
             print(res.table())
             write_text(a.out / f"sweep_{axis}.json", json.dumps(res.to_dict(), indent=1))
