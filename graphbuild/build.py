@@ -92,8 +92,10 @@ def _design_one(model, cfg, params, g):
 _worker_model = None
 
 
-def _worker_init(build_dir):
+def _worker_init(build_dir, parent=None):
     global _worker_model
+    from .workers import die_with_parent
+    die_with_parent(parent)
     import runtime
     _worker_model = runtime.load_model(build_dir)
 
@@ -111,13 +113,20 @@ def design_gaits(model, cfg, params, progress=True, log=print, workers=None):
     try:
         if workers > 1:
             from concurrent.futures import ProcessPoolExecutor
-            with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(model.build_dir,)) as ex:
+            from .workers import terminate
+            ex = ProcessPoolExecutor(workers, initializer=_worker_init,
+                                     initargs=(model.build_dir, os.getpid()))
+            try:
                 futures = [ex.submit(_worker_design, cfg, params, g) for g in cfg.gaits]
                 results = []
                 for f in futures:
                     results.append(f.result())
                     if update:
                         update(1)
+            except BaseException:   # an error or Ctrl-C: stop the other designs now, not when they end
+                terminate(ex)
+                raise
+            ex.shutdown()
         else:
             results = []
             for g in cfg.gaits:
