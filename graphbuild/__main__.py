@@ -37,6 +37,7 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         print(f"graphbuild: configuration error: {exc}", file=sys.stderr)
         return 2
+    print(f"gaits: {', '.join(g.name for g in cfg.gaits)}: {cfg.gaits_note}")
     import runtime
     try:
         model = runtime.load_model(args.build_dir)
@@ -48,11 +49,18 @@ def main(argv=None) -> int:
     except GraphBuildError as exc:
         print(f"graphbuild: {exc}", file=sys.stderr)
         return 1
-    build.report(result)
+    lines = []
+    build.report(result, out=lambda text: (print(text), lines.append(text)))
+    from . import diagnose
+    stale = diagnose.report_path(args.out)
     if not result.ok:
-        print("graphbuild: a graph's cycle misses its gait; no file written (see the table above)",
-              file=sys.stderr)
+        found = diagnose.problems(result, cfg)
+        path = diagnose.write_report(args.out, result, cfg, lines, found)
+        print("graphbuild: no graph file written:\n" + "\n".join(f"  - {p}" for p in found)
+              + f"\ngraphbuild: diagnostic report in {path}", file=sys.stderr)
         return 1
+    if stale.exists():
+        stale.unlink()   # an earlier failure's report no longer applies
     build.write(args.out, model, cfg, result)
     print(f"wrote {args.out}")
     return 0

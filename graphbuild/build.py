@@ -337,9 +337,13 @@ def report(r: BuildResult, out=print):
         f"edges {r.edges['source'].size} feasible of {r.n_candidates} candidates")
     out("Graphs:")
     for s in r.summaries:
-        status = "on its gait" if s.on_gait else "MISSES ITS GAIT"
+        never = sum(v is None for v in s.entries.values())
+        status = ("on its gait" if s.on_gait else "MISSES ITS GAIT" if sorted(s.cycle) != sorted(
+            _effective_cycle(r.waypoints, s.name)) else f"cycle on its gait, but {never} waypoints never reach it")
         out(f"  {s.name:>6} gamma {s.gamma:>8.0f}: cycle {' -> '.join(s.cycle) or '(none)'}  [{status}]")
-        ent = ", ".join(f"{k}->{v if v is not None else 'ELSEWHERE'}" for k, v in s.entries.items())
+        ent = ", ".join(f"{k}->{v if v is not None else 'never'}" for k, v in s.entries.items())
         out(f"         entries: {ent}")
+    out("  (entries: the waypoint where each waypoint's path joins the graph's cycle; 'never': it settles on "
+        "another cycle)")
     if r.timings:
         out("Time: " + ", ".join(f"{k} {v:.2f} s" for k, v in r.timings.items()))

@@ -88,6 +88,8 @@ class BuildConfig:
     check_points: int = 40          # grid points per edge in the feasibility check
     tail_value: bool = True         # DP terminal value from relative values (dp.tail_value); false: zeros
     extra_durations: tuple = (0.6, 0.8, 0.9)  # s, slow transitions: a stop from walking needs 0.9 s
+    # Where the gait list came from, in words the build prints (not part of the configuration proper).
+    gaits_note: str = field(default="the default gaits", compare=False)
 
     @property
     def R(self):
@@ -156,8 +158,39 @@ def load(path=None, overrides: dict | None = None) -> BuildConfig:
     return from_mapping(data, where=str(path or "configuration"))
 
 
+# How [[gait]] tables combine with DEFAULT_GAITS: the top-level key `gaits` must say (docs/config.md).
+GAIT_MODES = ("extend", "replace")
+# Upper bounds that keep a typo from starting hours of work (the defaults are far below them).
+MAX_N_STEPS = 10_000
+MAX_CHECK_POINTS = 1_000
+MAX_EVALS = 1_000_000
+MAX_RESTARTS = 100
+
+
+def _combine_gaits(mode, given, where):
+    """The gait list and its note for gaits = mode and the given [[gait]] tables."""
+    names = ", ".join(g.name for g in given)
+    if mode == "replace":
+        return tuple(given), f"only the configuration's gaits {names} (gaits = \"replace\": the defaults dropped)"
+    out = list(DEFAULT_GAITS)
+    replaced, added = [], []
+    for g in given:
+        i = next((k for k, d in enumerate(out) if d.name == g.name), None)
+        if i is None:
+            if not g.label:   # its default label is its position in the combined list
+                g = dataclasses.replace(g, label=str(len(out) + 1))
+            out.append(g)
+            added.append(g.name)
+        else:
+            out[i] = g if g.label else dataclasses.replace(g, label=out[i].label)
+            replaced.append(g.name)
+    words = [f"added {', '.join(added)}"] if added else []
+    words += [f"replaced the default {', '.join(replaced)}"] if replaced else []
+    return tuple(out), f"the default gaits, {' and '.join(words)} (gaits = \"extend\")"
+
+
 def from_mapping(data: dict, where="configuration") -> BuildConfig:
-    top = {f.name for f in dataclasses.fields(BuildConfig)} - {"gaits"} | {"gait"}
+    top = {f.name for f in dataclasses.fields(BuildConfig)} - {"gaits_note"} | {"gait"}
     unknown = sorted(set(data) - top)
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {unknown}; known: {sorted(top)}")
@@ -168,27 +201,50 @@ def from_mapping(data: dict, where="configuration") -> BuildConfig:
             kw["robot"] = Params.from_mapping(data["robot"], where=f"{where} [robot]")
         except ParamError as exc:
             raise ConfigError(str(exc)) from None
+    mode = data.get("gaits")
+    if mode is not None and mode not in GAIT_MODES:
+        raise ConfigError(f"{where}: gaits must be \"extend\" (add the [[gait]] tables to the default gaits) "
+                          f"or \"replace\" (use only them), got {mode!r}")
     if "gait" in data:
         gaits = data["gait"]
         if not isinstance(gaits, list):
             raise ConfigError(f"{where}: [[gait]] must be an array of tables")
-        kw["gaits"] = tuple(_typed(Gait, g, f"{where} [[gait]] #{i + 1}") for i, g in enumerate(gaits))
+        given = tuple(_typed(Gait, g, f"{where} [[gait]] #{i + 1}") for i, g in enumerate(gaits))
+        validate(dataclasses.replace(base, gaits=given, stand=Stand(stop_from="none")))  # each table's values
+        if mode is None:
+            raise ConfigError(f"{where}: [[gait]] tables given without saying how they combine with the default "
+                              f"gaits ({', '.join(g.name for g in DEFAULT_GAITS)}): add gaits = \"extend\" "
+                              "(keep the defaults, add these; one with a default's name replaces it) or "
+                              "gaits = \"replace\" (only these) at the top of the file (docs/config.md)")
+        kw["gaits"], kw["gaits_note"] = _combine_gaits(mode, given, where)
+    elif mode == "replace":
+        raise ConfigError(f"{where}: gaits = \"replace\" but no [[gait]] table: the build would have no gait")
     for name, cls in (("stand", Stand), ("margins", Margins), ("optimizer", Optimizer)):
         if name in data:
             kw[name] = _typed(cls, data[name], f"{where} [{name}]")
     for name in ("n_steps", "R_scale", "check_points", "extra_durations", "tail_value"):
         if name in data:
             value = data[name]
-            kw[name] = tuple(float(x) for x in value) if name == "extra_durations" else value
+            if name == "extra_durations":
+                if not isinstance(value, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                          for x in value):
+                    raise ConfigError(f"{where}: extra_durations must be a list of durations in seconds, "
+                                      f"e.g. [0.6, 0.8], got {value!r}")
+                value = tuple(float(x) for x in value)
+            kw[name] = value
     return validate(dataclasses.replace(base, **kw))
 
 
-def _positive(value, where, name, integer=False):
+def _positive(value, where, name, integer=False, most=None):
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
     if integer:
-        ok = ok and float(value).is_integer()
+        ok = ok and isinstance(value, int)
+    if most is not None:
+        ok = ok and value <= most
     if not ok:
         kind = "a positive integer" if integer else "a positive finite number"
+        if most is not None:
+            kind += f" at most {most:,}".replace(",", "_")
         raise ConfigError(f"{where}: {name} must be {kind}, got {value!r}")
 
 
@@ -238,17 +294,17 @@ def validate(cfg: BuildConfig) -> BuildConfig:
         raise ConfigError(f"[margins]: clearance must be >= 0, got {m.clearance!r}")
     if not (isinstance(m.clearance_ramp, (int, float)) and math.isfinite(m.clearance_ramp) and m.clearance_ramp >= 0):
         raise ConfigError(f"[margins]: clearance_ramp must be a number of seconds >= 0, got {m.clearance_ramp!r}")
-    _positive(cfg.n_steps, "configuration", "n_steps", integer=True)
-    _positive(cfg.check_points, "configuration", "check_points", integer=True)
+    _positive(cfg.n_steps, "configuration", "n_steps", integer=True, most=MAX_N_STEPS)
+    _positive(cfg.check_points, "configuration", "check_points", integer=True, most=MAX_CHECK_POINTS)
     _positive(cfg.R_scale, "configuration", "R_scale")
     if not isinstance(cfg.tail_value, bool):
         raise ConfigError(f"configuration: tail_value must be true or false, got {cfg.tail_value!r}")
     for d in cfg.extra_durations:
         _positive(d, "configuration", "extra_durations entry")
     o = cfg.optimizer
-    _positive(o.max_evals, "[optimizer]", "max_evals", integer=True)
-    if not (isinstance(o.restarts, int) and o.restarts >= 0):
-        raise ConfigError(f"[optimizer]: restarts must be a non-negative integer, got {o.restarts!r}")
+    _positive(o.max_evals, "[optimizer]", "max_evals", integer=True, most=MAX_EVALS)
+    if not (isinstance(o.restarts, int) and not isinstance(o.restarts, bool) and 0 <= o.restarts <= MAX_RESTARTS):
+        raise ConfigError(f"[optimizer]: restarts must be an integer from 0 to {MAX_RESTARTS}, got {o.restarts!r}")
     labels = [g.label or str(i + 1) for i, g in enumerate(cfg.gaits)]
     if len(set(labels)) != len(labels) or "0" in labels:
         raise ConfigError(f"gait labels must be unique and not '0' (the stand-still waypoint), got {labels}")
@@ -266,7 +322,7 @@ def to_toml(cfg: BuildConfig) -> str:
             return "[" + ", ".join(val(x) for x in v) + "]"
         return repr(float(v)) if isinstance(v, float) else repr(v)
 
-    lines = [f"n_steps = {cfg.n_steps}", f"R_scale = {val(cfg.R_scale)}",
+    lines = ['gaits = "replace"', f"n_steps = {cfg.n_steps}", f"R_scale = {val(cfg.R_scale)}",
              f"check_points = {cfg.check_points}", f"extra_durations = {val(cfg.extra_durations)}",
              f"tail_value = {val(cfg.tail_value)}", ""]
     lines.append("[robot]")

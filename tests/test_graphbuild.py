@@ -133,7 +133,31 @@ def test_command_refuses_a_graph_that_misses_its_gait(tmp_path):
                            "--set", "R_scale=20.0"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "MISSES ITS GAIT" in proc.stdout and "high" in proc.stdout
-    assert not out.exists() and list(tmp_path.iterdir()) == []
+    # No graph file; only the diagnostic report, which names the problem in words.
+    report = tmp_path / "g.h5.failed.txt"
+    assert not out.exists() and list(tmp_path.iterdir()) == [report]
+    assert "graph 'high' (gamma 12000) settles on the 'low' gait's cycle" in proc.stderr
+    assert "raise gamma" in report.read_text()
+
+
+@pytest.mark.slow
+def test_a_robot_that_cannot_brake_is_named_as_such(tmp_path):
+    """Longer shanks (0.45 m): every graph's cycle is on its gait, but nothing leaves the high gait. The
+    command must say the robot could not stop or slow down from the high waypoints (not that all three
+    graphs miss their gaits) and write a report with the gait-to-gait edge counts."""
+    import subprocess
+    import sys
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[robot]\nl_shank = 0.45\n")
+    out = tmp_path / "g.h5"
+    proc = subprocess.run([sys.executable, "-m", "graphbuild", "--no-progress", "--config", str(cfg), "--out", str(out)],
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "MISSES ITS GAIT" not in proc.stdout and "ELSEWHERE" not in proc.stdout
+    assert "graph 'stand': its cycle is right, but from 4 waypoints (high: a2, b2, d2, e2)" in proc.stderr
+    assert "could not stop from there" in proc.stderr and "could not slow down to the 'low' gait" in proc.stderr
+    text = (tmp_path / "g.h5.failed.txt").read_text()
+    assert "feasible edges from the gait of a row's waypoints" in text and not out.exists()
 
 
 def test_command_reports_bad_configuration(tmp_path):
