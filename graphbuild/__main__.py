@@ -50,7 +50,7 @@ def main(argv=None) -> int:
         print(f"graphbuild: {exc}", file=sys.stderr)
         return 1
     lines = []
-    build.report(result, out=lambda text: (print(text), lines.append(text)))
+    build.report(result, out=lambda text: (print(text), lines.append(text)), cfg=cfg)
     from . import diagnose
     stale = diagnose.report_path(args.out)
     if not result.ok:

@@ -320,7 +320,7 @@ def stop_row(r: BuildResult):
                 evaluations=st.evaluations)
 
 
-def report(r: BuildResult, out=print):
+def report(r: BuildResult, out=print, cfg=None):
     out("Gaits (one step; J* and the torque-cost quadrature in (N m)^2 s with R):")
     out(f"{'gait':>6} {'T1 s':>7} {'speed':>6} {'J*':>8} {'J*/m':>8} {'quad':>8} {'clear m':>8} "
         f"{'lam_y N':>8} {'CoP':>5} {'fric':>5} {'spread':>8}")
@@ -328,6 +328,10 @@ def report(r: BuildResult, out=print):
         out(f"{row['gait']:>6} {row['T1']:7.4f} {row['speed']:6.3f} {row['jstar']:8.1f} {row['jstar_per_m']:8.0f} "
             f"{row['torque_cost']:8.1f} {row['clearance_min']:8.4f} {row['lambda_y_min']:8.1f} "
             f"{row['cop_use_max']:5.2f} {row['friction_max']:5.2f} {row['simplex_spread']:8.1e}")
+    if cfg is not None:
+        from .diagnose import gait_warnings
+        for w in gait_warnings(r, cfg):
+            out(w)
     st = stop_row(r)
     if st is not None:
         out(f"Stop from {st['gait']}: {st['waypoint']} ({st['h1']:.3f} s + {st['h2']:.3f} s), J* {st['jstar']:.1f}, "

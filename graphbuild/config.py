@@ -74,6 +74,10 @@ class Optimizer:
     xatol: float = 1e-6
     fatol: float = 1e-6
     seed: int = 0
+    # A design whose final simplex is wider than this (largest vertex difference, in the design
+    # variables' units: rad/s, s), or whose restarts never found its optimum again, has not converged:
+    # the build warns, naming the gait (docs/config.md).
+    spread_limit: float = 1e-2
 
 
 @dataclass(frozen=True)
@@ -303,6 +307,7 @@ def validate(cfg: BuildConfig) -> BuildConfig:
         _positive(d, "configuration", "extra_durations entry")
     o = cfg.optimizer
     _positive(o.max_evals, "[optimizer]", "max_evals", integer=True, most=MAX_EVALS)
+    _positive(o.spread_limit, "[optimizer]", "spread_limit")
     if not (isinstance(o.restarts, int) and not isinstance(o.restarts, bool) and 0 <= o.restarts <= MAX_RESTARTS):
         raise ConfigError(f"[optimizer]: restarts must be an integer from 0 to {MAX_RESTARTS}, got {o.restarts!r}")
     labels = [g.label or str(i + 1) for i, g in enumerate(cfg.gaits)]

@@ -126,3 +126,20 @@ def write_report(out, r, cfg, build_report_lines, found) -> Path:
     path = report_path(out)
     write_text(path, "\n".join(lines) + "\n")
     return path
+
+
+def gait_warnings(r, cfg) -> list:
+    """One warning per gait whose design did not converge (cfg.optimizer.spread_limit, docs/config.md)."""
+    out = []
+    lim = cfg.optimizer.spread_limit
+    for g in r.gaits:
+        why = []
+        if g.simplex_spread > lim:
+            why.append(f"its final simplex spread {g.simplex_spread:.1e} is above spread_limit {lim:g}")
+        if not g.info.get("found_again", True):
+            why.append(f"no restart found its optimum again ({g.restarts} restarts, {g.evaluations} evaluations)")
+        if why:
+            out.append(f"WARNING: gait {g.name!r}: the design did not converge ({'; '.join(why)}): its J* "
+                       f"{g.jstar:.1f} and waypoints may change with a small change of its numbers; raise "
+                       "[optimizer] max_evals or restarts, or move stride or period a little (docs/config.md)")
+    return out

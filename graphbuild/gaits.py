@@ -105,7 +105,8 @@ def design(model, params, R, limits, s_grid, *, name, stride, period, clearance,
           + torque_cost(model, "L", X["b"], X["c"], T - T1, R, params))
     return GaitResult(name=name, states=X, T=T, T1=T1, jstar=float(J), torque_cost=tc, margins=mg,
                       impact_margins=imp, simplex_spread=spread, evaluations=evals,
-                      restarts=n_restarts, speed=stride / period, stride=stride)
+                      restarts=n_restarts, speed=stride / period, stride=stride,
+                      info={"found_again": bool(best.found_again)})
 
 
 def minimize_restarts(fun, z0, steps, restarts, max_evals, xatol, fatol, seed):
@@ -128,8 +129,10 @@ def minimize_restarts(fun, z0, steps, restarts, max_evals, xatol, fatol, seed):
             spread = float(np.max(np.abs(res.final_simplex[0] - res.final_simplex[0][0])))
         n_restarts = k
         if k > 0 and abs(res.fun - best.fun) <= fatol * max(1.0, abs(best.fun)) and best.fun < PENALTY:
+            best.found_again = True
             break  # a restart from the optimum found it again: converged
         start = best.x
+    best.found_again = getattr(best, "found_again", False)
     return best, evals, n_restarts, spread
 
 

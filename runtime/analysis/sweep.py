@@ -150,9 +150,16 @@ class SweepResult:
                 "seeds": self.seeds, "successes": self.successes, "settings": self.settings, "runs": self.runs}
 
 
-def executor_for(scheduler: Optional[str] = None, workers: Optional[int] = None):
+CONNECT_TIMEOUT = 10.0   # s to reach a Dask scheduler before giving up
+DASK_FIX = ("start one with `dask scheduler` (it prints its address, tcp://HOST:8786) and, on each machine, "
+            "`dask worker tcp://HOST:8786` run in this checkout; or leave out --scheduler to use local processes")
+
+
+def executor_for(scheduler: Optional[str] = None, workers: Optional[int] = None,
+                 connect_timeout: float = CONNECT_TIMEOUT):
     """(executor, closer). scheduler: a Dask scheduler address ("tcp://host:8786"), or a
-    distributed.Client; None: local processes."""
+    distributed.Client; None: local processes. An unreachable scheduler is an InputError naming the
+    address and how to start one, after connect_timeout seconds."""
     if scheduler is None:
         ex = ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1)
         return ex, ex.shutdown
@@ -161,7 +168,15 @@ def executor_for(scheduler: Optional[str] = None, workers: Optional[int] = None)
     except ImportError:
         raise InputError("a Dask scheduler was given but dask.distributed is not installed: "
                          "pip install -e '.[dask]'") from None
-    client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+    if isinstance(scheduler, Client):
+        client = scheduler
+    else:
+        try:
+            client = Client(scheduler, timeout=connect_timeout)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            why = "is not a scheduler address" if isinstance(exc, (ValueError, TypeError)) \
+                else f"did not answer within {connect_timeout:g} s"
+            raise InputError(f"Dask scheduler {scheduler!r} {why}: {DASK_FIX}") from None
     ex = client.get_executor(pure=False)
     close = (lambda: None) if isinstance(scheduler, Client) else client.close
     return ex, close
@@ -171,7 +186,7 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
           laws: Sequence[str] = DEFAULT_LAWS, *, executor: Optional[Executor] = None,
           scheduler=None, workers: Optional[int] = None, build_dir=None, graphs_path=None,
           friction_limit: float = FRICTION_LIMIT, push_step: int = 2, push_phase: float = 0.5,
-          push_sign: float = 1.0, progress=None) -> SweepResult:
+          push_sign: float = 1.0, progress=None, connect_timeout: float = CONNECT_TIMEOUT) -> SweepResult:
     """Success counts of the paper's scenario per law and level (seeds 0..seeds-1; one run per
     level for a push, which draws nothing random).
 
@@ -221,16 +236,16 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
         raise InputError(f"seeds must be a positive integer, got {seeds!r}")
     bd = None if build_dir is None else str(build_dir)
     gp = None if graphs_path is None else str(graphs_path)
-    tasks = []
-    for law in laws:
-        pt = push_time(law, push_step, push_phase, build_dir=bd, graphs_path=gp) if axis == "push" else None
-        for lv in levels:
-            for seed in (range(1) if axis == "push" else range(seeds)):
-                tasks.append(Task(axis, lv, seed, law, bd, gp, friction_limit, pt, push_sign))
     own = executor is None
-    if own:
-        executor, close = executor_for(scheduler, workers)
+    if own:   # before any run: an unreachable scheduler is reported at once
+        executor, close = executor_for(scheduler, workers, connect_timeout)
     try:
+        tasks = []
+        for law in laws:
+            pt = push_time(law, push_step, push_phase, build_dir=bd, graphs_path=gp) if axis == "push" else None
+            for lv in levels:
+                for seed in (range(1) if axis == "push" else range(seeds)):
+                    tasks.append(Task(axis, lv, seed, law, bd, gp, friction_limit, pt, push_sign))
         futures = [executor.submit(run_task, t) for t in tasks]
         runs = []
         for f in futures:
@@ -288,7 +303,10 @@ def main(argv=None) -> int:
     ap.add_argument("--friction-limit", type=float, default=FRICTION_LIMIT)
     ap.add_argument("--push-step", type=int, default=2, help="push during this step of the high-speed phase")
     ap.add_argument("--push-phase", type=float, default=0.5, help="fraction of that step")
-    ap.add_argument("--scheduler", help="Dask scheduler address (default: local processes)")
+    ap.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786 (default: local processes; "
+                    "start a cluster with `dask scheduler` and `dask worker tcp://HOST:8786`)")
+    ap.add_argument("--connect-timeout", type=float, default=CONNECT_TIMEOUT,
+                    help=f"seconds to reach the scheduler (default {CONNECT_TIMEOUT:g})")
     ap.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
     ap.add_argument("--out", type=Path, default=Path("out") / "sweeps")
     ap.add_argument("--graphs", type=Path, default=None,
@@ -305,7 +323,7 @@ def main(argv=None) -> int:
             laws = [s.strip() for s in a.laws.split(",") if s.strip()]
             res = sweep(axis, a.levels if not a.all else None, a.seeds, laws, scheduler=a.scheduler,
                         workers=a.workers, friction_limit=a.friction_limit, push_step=a.push_step,
-                        push_phase=a.push_phase, graphs_path=None if a.graphs is None else str(a.graphs.resolve()))
+                        push_phase=a.push_phase, connect_timeout=a.connect_timeout, graphs_path=None if a.graphs is None else str(a.graphs.resolve()))
             print(f"\n[{axis}] {len(res.runs)} runs in {time.perf_counter() - t0:.1f} s")
             print(res.table())
             write_text(a.out / f"sweep_{axis}.json", json.dumps(res.to_dict(), indent=1))

@@ -51,8 +51,9 @@ class _Wrapper:
 WRAPPERS = (
     _Wrapper("F", "F_", "mode", "F_I(q) (5, 5): u_I -> vdot, so that vdot = F u_I + G."),
     _Wrapper("G", "G_", "mode", "G_I(q, v) (5,)."),
-    _Wrapper("H", "H_", "event", "Impact map H (5, 5): v+ = H v-; event 'LR' (left stance to right "
-                                 "stance: the right foot lands) or 'RL'."),
+    _Wrapper("H", "H_", "event", "Impact map H (5, 5): v+ = H v-. event 'LR': left stance to right stance "
+                                 "(in mode L the swing right foot strikes the ground, the left lifts off, the "
+                                 "mode becomes R); 'RL' the same with the legs swapped (docs/conventions.md)."),
     _Wrapper("impact", "impact_", "event", "(v_plus (5,), impulse (2,)) of the impact `event` at posture q "
                                            "with velocity v before it."),
     _Wrapper("forward", "forward_", "mode", "Forward dynamics under u_I: (vdot (5,), lam (2,))."),

@@ -84,8 +84,8 @@ class PhaseResult:
 
     mean_speed: hip travel over the phase's duration; stride: mean step length (distance between
     successive landing feet); period: mean time between the phase's impacts; steady_speed: hip travel
-    over the phase's last step divided by its time (None with fewer than one full step);
-    energy_per_m: absolute joint work per metre of hip travel (J/m); cop_use: the largest
+    over the phase's last step divided by its time (None with fewer than one full step, and for a rest
+    phase); energy_per_m: absolute joint work per metre of hip travel (J/m; None for a rest phase); cop_use: the largest
     |CoP| / (toe or heel length); friction: the largest |lambda_x| / lambda_y.
     """
 

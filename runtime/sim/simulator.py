@@ -602,7 +602,10 @@ class Simulator:
             travel = hx[1] - hx[0]
             ie = np.flatnonzero((ev_t > t0 + 1e-12) & (ev_t <= t1 + 1e-12)) if len(ev_t) else np.array([], int)
             stride = period = steady = s_stride = s_period = None
-            if len(ie) >= 1:
+            # A rest phase (the robot stops) has no steady gait: its steps are the stop itself, and its
+            # work per metre of a few stopping centimetres says nothing about a gait's cost.
+            walking = ph.strides is not None
+            if walking and len(ie) >= 1:
                 prev = np.concatenate([[ie[0] - 1] if ie[0] > 0 else [], ie]).astype(int)
                 if len(prev) >= 2:
                     strides = np.diff(land_x[prev])
@@ -617,7 +620,7 @@ class Simulator:
                 graph=ph.graph, start=float(t0), end=float(t1), strides=int(len(ie)),
                 mean_speed=float(travel / dur) if dur > 0 else 0.0, stride=stride, period=period,
                 steady_speed=steady, steady_stride=s_stride, steady_period=s_period,
-                energy_per_m=work / travel if travel > 1e-6 else None,
+                energy_per_m=work / travel if walking and travel > 1e-6 else None,
                 cop_use=float(np.nanmax(cop_use[rows])) if len(rows) else 0.0,
                 friction=float(np.nanmax(mar[rows, SM.friction_ratio])) if len(rows) else 0.0,
                 completed=bool(completed)))
