@@ -57,7 +57,8 @@ def table(result, label: str = "", output: Optional[TextIO] = None) -> None:
 def figures(result, out: Path, stem: str, gif: bool = True) -> list:
     """Every single-run figure of `result` into out/, names starting with stem."""
     from . import figures as fig
-    title = f"{stem}: " + ("completed" if result.success else f"fell at {result.failure.t:.2f} s ({result.failure.detail})")
+    # The cause is in each figure's own fall note; the title stays one line.
+    title = f"{stem}: " + ("completed" if result.success else f"fell at {result.failure.t:.2f} s ({result.failure.kind.value})")
     paths = [fig.stick_diagram(result, out / f"{stem}_stick.png", title=title),
              fig.phase_curve(result, out / f"{stem}_phase.png", title=title),
              fig.joints(result, out / f"{stem}_joints.png", title=title),

@@ -85,6 +85,12 @@ def _skeleton(result, idx):
     return top, hip, knees, np.asarray(result.ankles, float)[idx]
 
 
+def _wrap(text: str, width_in: float, fontsize: float) -> str:
+    """Text broken into lines that fit width_in inches at fontsize points (a character ~0.55 em wide)."""
+    import textwrap
+    return textwrap.fill(str(text), width=max(12, int(width_in * 72 / (0.55 * fontsize))))
+
+
 def _impact_rows(result) -> np.ndarray:
     """Index of the row just before each impact (the next row repeats its time)."""
     t = np.asarray(result.t, float)
@@ -108,8 +114,8 @@ def _shade_phases(ax, result, label: bool = True):
 def _fail_note(fig, result):
     """The failure's time and cause in red, bottom left of the figure (clear of data and title)."""
     if result.failure is not None:
-        fig.text(0.01, 0.005, f"failed at {result.failure.t:.2f} s: {result.failure.detail}",
-                 ha="left", va="bottom", fontsize=8, color=C_FAIL)
+        fig.text(0.01, 0.005, _wrap(f"failed at {result.failure.t:.2f} s: {result.failure.detail}",
+                                    fig.get_figwidth() - 0.3, 8), ha="left", va="bottom", fontsize=8, color=C_FAIL)
 
 
 def _label(result) -> str:
@@ -153,30 +159,45 @@ def stick_diagram(result, path, every: float = 0.1, title: Optional[str] = None)
         ax.plot([hip[j, 0], top[j, 0]], [hip[j, 1], top[j, 1]], color=C_BODY, lw=0.9)
     hx = np.asarray(result.hip, float)[:, 0]
     char = 0.08 * (x1 - x0) / (width - 1.0)                  # m of x per character at 8 pt
-    free = [-np.inf] * 3                                     # label rows: x where each is free again
+    # Phases that begin where the previous one began (a stand phase covers no ground) share one
+    # boundary and one label, "stand, low", instead of two labels on one line.
+    marks = []
     for ph in result.phases or []:
         k = min(int(np.searchsorted(t, ph.start)), len(t) - 1)
-        ax.axvline(hx[k], color="0.5", lw=0.6, ls="--")
-        row = next((i for i, f in enumerate(free) if hx[k] >= f), int(np.argmin(free)))
-        free[row] = hx[k] + char * (len(str(ph.graph)) + 2)
-        ax.text(hx[k], y1 - row * 0.1 * (y1 - y0), " " + str(ph.graph), fontsize=8, va="top",
+        if marks and abs(hx[k] - marks[-1][0]) < 2 * char:
+            marks[-1][1].append(str(ph.graph))
+        else:
+            marks.append((hx[k], [str(ph.graph)]))
+    free = [-np.inf] * 3                                     # label rows: x where each is free again
+    for xk, names in marks:
+        text = ", ".join(names)
+        ax.axvline(xk, color="0.5", lw=0.6, ls="--")
+        row = next((i for i, f in enumerate(free) if xk >= f), int(np.argmin(free)))
+        free[row] = xk + char * (len(text) + 2)
+        ax.text(xk, y1 - row * 0.1 * (y1 - y0), " " + text, fontsize=8, va="top",
                 ha="left", color="0.3", bbox=dict(fc="white", ec="none", alpha=0.8, pad=0.3))
     if result.failure is not None:
         k = min(int(np.searchsorted(t, result.failure.t)), len(t) - 1)
         h = np.asarray(result.hip, float)[k]
         ax.plot(h[0], h[1], "x", color=C_FAIL, ms=12, mew=2.5)
-        ax.text(h[0], h[1] + 0.08, f" {result.failure.detail}", color=C_FAIL, fontsize=8)
+        # The note stays inside the axes: it runs away from the nearer edge, wrapped to the room there.
+        left = h[0] < (x0 + x1) / 2
+        room = ((x1 - h[0]) if left else (h[0] - x0)) / (x1 - x0) * (width - 1.0)
+        ax.text(h[0], h[1] + 0.08, _wrap(f"fell: {result.failure.detail}", max(room - 0.2, 1.5), 8),
+                color=C_FAIL, fontsize=8, ha="left" if left else "right", va="bottom",
+                bbox=dict(fc="white", ec="none", alpha=0.8, pad=0.3), clip_on=True)
     ax.plot([], [], color=C_LEFT, label="left leg")
     ax.plot([], [], color=C_RIGHT, label="right leg")
-    ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize=7, frameon=False, ncol=2,
+    # Legend below the axes, so a long (wrapped) title above never runs under it.
+    ax.legend(loc="upper right", bbox_to_anchor=(1.0, -0.12), fontsize=7, frameon=False, ncol=2,
               borderaxespad=0.1)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or f"Gait, every {every:g} s ({result.duration:.1f} s, {len(result.events)} steps)",
-                 fontsize=10, loc="left")
+    ax.set_title(_wrap(title or f"Gait, every {every:g} s ({result.duration:.1f} s, {len(result.events)} steps)",
+                       width - 0.8, 10), fontsize=10, loc="left")
     fig.tight_layout()
     return _save(fig, path, dpi=150)
 
@@ -195,40 +216,64 @@ def phase_curve(results, path, labels: Optional[Sequence[str]] = None, title: Op
     labels = list(labels) if labels is not None else [_label(r) for r in results]
     if len(labels) != len(results):
         raise ValueError(f"phase_curve: {len(labels)} labels for {len(results)} results")
-    fig = _figure(7.0, 5.5)
-    ax = fig.add_subplot(projection="3d")
+    # Several runs side by side on the same axis limits (overlaid they hide each other: the runs
+    # differ by a few per cent), up to three per row.
+    runs = [(r, lab) for r, lab in zip(results, labels) if len(r.t)]
+    ncol = min(3, max(1, len(runs)))
+    nrow = -(-max(1, len(runs)) // ncol)
+    fig = _figure(7.0 if ncol == 1 else 4.6 * ncol, 5.5 if ncol == 1 else 4.6 * nrow + 0.6)
     colors = ["tab:blue", "tab:green", "tab:purple", "tab:brown", "tab:olive", "tab:cyan"]
-    for i, (r, lab) in enumerate(zip(results, labels)):
-        if len(r.t) == 0:
-            continue
-        c = colors[i % len(colors)]
+    curves = []
+    for i, (r, lab) in enumerate(runs):
         an, hip = np.asarray(r.ankles, float), np.asarray(r.hip, float)
         if frame == "swing":
             swing = np.where(np.asarray(r.mode) == "L", 1, 0)
             p = an[np.arange(len(an)), swing] - hip
         else:
             p = an[:, 1] - an[:, 0]
-        ke = np.asarray(r.kinetic, float)
-        pre = _impact_rows(r)
-        cuts = np.concatenate([[0], pre + 1, [len(ke)]])
-        for a, b in zip(cuts[:-1], cuts[1:]):
-            ax.plot(p[a:b, 0], p[a:b, 1], ke[a:b], color=c, lw=1.0, label=lab if a == 0 else None)
-        for k in pre if frame == "lr" else ():   # in "swing" the jump is a relabelling of feet
-            ax.plot(p[[k, k + 1], 0], p[[k, k + 1], 1], ke[[k, k + 1]], color=c, lw=0.6, ls=":")
-        if len(pre):
-            ax.scatter(p[pre, 0], p[pre, 1], ke[pre], color=c, s=10, depthshade=False)
-        if r.failure is not None:
-            ax.scatter([p[-1, 0]], [p[-1, 1]], [ke[-1]], color=C_FAIL, marker="x", s=80,
-                       linewidths=2.5, depthshade=False, label=f"{lab}: failed ({r.failure.detail})")
+        curves.append((r, lab, colors[i % len(colors)], p, np.asarray(r.kinetic, float)))
+    if curves:
+        allp = np.concatenate([c[3] for c in curves])
+        allk = np.concatenate([c[4] for c in curves])
+        lims = [(float(np.nanmin(v)), float(np.nanmax(v))) for v in (allp[:, 0], allp[:, 1], allk)]
     name = "swing foot - hip" if frame == "swing" else "right - left ankle"
-    ax.set_xlabel(f"foot_x (m)\n{name}", fontsize=8)
-    ax.set_ylabel("foot_y (m)", fontsize=8)
-    ax.set_zlabel("kinetic energy (J)", fontsize=8)
-    ax.tick_params(labelsize=7)
-    ax.view_init(elev=22, azim=-60)
-    ax.legend(fontsize=8, loc="upper left")
-    ax.set_title(title or "Phase curve", fontsize=10)
-    fig.subplots_adjust(left=0.0, right=0.95, bottom=0.05, top=0.93)
+    from matplotlib.lines import Line2D
+    for i, (r, lab, c, p, ke) in enumerate(curves or [(None, None, None, None, None)]):
+        ax = fig.add_subplot(nrow, ncol, i + 1, projection="3d")
+        if r is not None:
+            pre = _impact_rows(r)
+            cuts = np.concatenate([[0], pre + 1, [len(ke)]])
+            for a_, b_ in zip(cuts[:-1], cuts[1:]):
+                ax.plot(p[a_:b_, 0], p[a_:b_, 1], ke[a_:b_], color=c, lw=1.0)
+            for k in pre if frame == "lr" else ():   # in "swing" the jump is a relabelling of feet
+                ax.plot(p[[k, k + 1], 0], p[[k, k + 1], 1], ke[[k, k + 1]], color=c, lw=0.6, ls=":")
+            if len(pre):
+                ax.scatter(p[pre, 0], p[pre, 1], ke[pre], color=c, s=10, depthshade=False)
+            handles = [Line2D([], [], color=c, lw=1.0, label=lab),
+                       Line2D([], [], color=c, marker="o", ls="none", ms=4, label="just before an impact")]
+            if frame == "lr":
+                handles.append(Line2D([], [], color=c, lw=0.6, ls=":", label="the impact's energy jump"))
+            if r.failure is not None:
+                ax.scatter([p[-1, 0]], [p[-1, 1]], [ke[-1]], color=C_FAIL, marker="x", s=80,
+                           linewidths=2.5, depthshade=False)
+                handles.append(Line2D([], [], color=C_FAIL, marker="x", ls="none", ms=8, mew=2.5,
+                                      label=_wrap(f"failed: {r.failure.detail}", 3.5, 7)))
+            ax.legend(handles=handles, fontsize=7, loc="upper left")
+            for setlim, (lo, hi) in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), lims):
+                pad = 0.03 * (hi - lo) or 0.01
+                setlim(lo - pad, hi + pad)
+        ax.set_xlabel(f"foot_x (m)\n{name}", fontsize=8)
+        ax.set_ylabel("foot_y (m)", fontsize=8)
+        ax.set_zlabel("kinetic energy (J)", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.view_init(elev=22, azim=-60)
+        if ncol == 1:
+            ax.set_title(_wrap(title or "Phase curve", 6.5, 10), fontsize=10)
+    if ncol == 1:
+        fig.subplots_adjust(left=0.0, right=0.95, bottom=0.05, top=0.93)
+    else:
+        fig.suptitle(_wrap(title or "Phase curves", fig.get_figwidth() - 0.5, 10), fontsize=10)
+        fig.subplots_adjust(left=0.0, right=0.97, bottom=0.04, top=1 - 0.6 / fig.get_figheight(), wspace=0.12)
     return _save(fig, path, dpi=130)
 
 
@@ -256,7 +301,7 @@ def joints(result, path, title: Optional[str] = None) -> Path:
     if len(t) and t[-1] > t[0]:
         ax2.set_xlim(t[0], t[-1])
     _fail_note(fig, result)
-    fig.suptitle(title or "Joint angles and torques", fontsize=10)
+    fig.suptitle(_wrap(title or "Joint angles and torques", fig.get_figwidth() - 0.5, 10), fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -307,7 +352,8 @@ def margins(result, path, w_heel: Optional[float] = None, w_toe: Optional[float]
         axs[-1].set_xlim(t[0], t[-1])
     axs[-1].set_xlabel("t (s)")
     _fail_note(fig, result)
-    fig.suptitle(title or f"Contact margins (heel {w_heel:.3g} m, toe {w_toe:.3g} m)", fontsize=10)
+    fig.suptitle(_wrap(title or f"Contact margins (heel {w_heel:.3g} m, toe {w_toe:.3g} m)",
+                       fig.get_figwidth() - 0.5, 10), fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
