@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from graphbuild import config
@@ -117,3 +118,29 @@ def test_impact_event_names_are_explained_where_the_api_is(model):
     assert "left stance to right stance" in model.H.__doc__
     readme = (REPO / "README.md").read_text()
     assert 'm.H("LR", q)' in readme and "left stance to right stance" in readme
+
+
+def test_gait_design_warns_naming_the_gait_when_it_has_not_converged(model):
+    """Without a restart nothing confirms the optimum, and a spread limit below the final simplex's
+    width flags it too: both warn, naming the gait; the report prints the warning."""
+    import dataclasses
+    from graphbuild import build, diagnose
+    base = config.default()
+    cfg = dataclasses.replace(base, gaits=base.gaits[:1],
+                              optimizer=dataclasses.replace(base.optimizer, restarts=0))
+    _, results = build.design_gaits(model, cfg, model.params, progress=False, workers=1)
+    r = build.BuildResult(None, None, None, results, {}, 0, {}, [])
+    (w,) = diagnose.gait_warnings(r, cfg)
+    assert w.startswith("WARNING: gait 'low': the design did not converge") and "no restart found" in w
+    tight = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, spread_limit=1e-12))
+    (w,) = diagnose.gait_warnings(r, tight)
+    assert "above spread_limit 1e-12" in w
+    lines = []
+    build.report(dataclasses.replace(r, waypoints=type("W", (), {"names": []})(), durations=[],
+                                     edges={"source": np.zeros(0)}), out=lines.append, cfg=cfg)
+    assert any(x.startswith("WARNING: gait 'low'") for x in lines)
+
+
+def test_the_default_gaits_converge(default_build):
+    from graphbuild import diagnose
+    assert diagnose.gait_warnings(default_build[0], config.default()) == []
