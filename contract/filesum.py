@@ -22,8 +22,7 @@ _LINE = re.compile(rb"gbmpc-graphs file-sha256 ([0-9a-f]{64})\n")
 
 def header(body: bytes) -> bytes:
     """The user block for a file whose bytes after it are ``body``."""
-    line = MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n"
-    return line + b"\0" * (HEADER_SIZE - len(line))
+    return header_for_digest(hashlib.sha256(body).hexdigest().encode())
 
 
 def verify(data: bytes) -> str | None:
@@ -51,5 +50,6 @@ def verify(data: bytes) -> str | None:
 
 
 def header_for_digest(hexdigest: bytes) -> bytes:
+    """The user block holding ``hexdigest`` (64 lower-case hex digits as bytes)."""
     line = MAGIC + hexdigest + b"\n"
     return line + b"\0" * (HEADER_SIZE - len(line))

@@ -137,8 +137,8 @@ def test_command_refuses_a_graph_that_misses_its_gait(tmp_path):
     # No graph file; only the diagnostic report, which names the problem in words.
     report = tmp_path / "g.h5.failed.txt"
     assert not out.exists() and list(tmp_path.iterdir()) == [report]
-    assert "graph 'high' (gamma 12000) settles on the 'low' gait's cycle" in proc.stderr
-    assert "raise gamma" in report.read_text()
+    assert "graph 'low' (gamma 6000) settles on the 'stand' gait's cycle" in proc.stderr
+    assert "raise gamma of [[gait]] 'low'" in report.read_text()
 
 
 @pytest.mark.slow
