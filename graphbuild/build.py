@@ -83,10 +83,14 @@ def _design_one(model, cfg, params, g):
     lim = design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack)
     o = cfg.optimizer
     hip_height = float(np.sqrt((g.extension * leg) ** 2 - (g.stride / 2) ** 2))
-    return gaits.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), name=g.name, stride=g.stride,
-                        period=g.period, clearance=g.clearance, hip_height=hip_height,
-                        hip_height_swing=g.extension_swing * leg, restarts=o.restarts, max_evals=o.max_evals,
-                        xatol=o.xatol, fatol=o.fatol, seed=o.seed)
+    result = gaits.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), name=g.name, stride=g.stride,
+                          period=g.period, clearance=g.clearance, hip_height=hip_height,
+                          hip_height_swing=g.extension_swing * leg, restarts=o.restarts, max_evals=o.max_evals,
+                          xatol=o.xatol, fatol=o.fatol, seed=o.seed)
+    if o.polish:   # SLSQP from the Nelder-Mead optimum (graphbuild/polish.py)
+        from .polish import polish
+        result = polish(model, params, cfg.R, lim, fz.grid(cfg.check_points), result)
+    return result
 
 
 _worker_model = None

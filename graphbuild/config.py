@@ -78,6 +78,10 @@ class Optimizer:
     # variables' units: rad/s, s), or whose restarts never found its optimum again, has not converged:
     # the build warns, naming the gait (docs/config.md).
     spread_limit: float = 1e-2
+    # SLSQP from the Nelder-Mead optimum with the limits as smooth constraints (graphbuild/polish.py):
+    # stable to small changes of a gait's numbers. Off by default: the default gaits polished sit on
+    # their limits and lose the transition edges between them (docs/config.md).
+    polish: bool = False
 
 
 @dataclass(frozen=True)
@@ -308,6 +312,8 @@ def validate(cfg: BuildConfig) -> BuildConfig:
     o = cfg.optimizer
     _positive(o.max_evals, "[optimizer]", "max_evals", integer=True, most=MAX_EVALS)
     _positive(o.spread_limit, "[optimizer]", "spread_limit")
+    if not isinstance(o.polish, bool):
+        raise ConfigError(f"[optimizer]: polish must be true or false, got {o.polish!r}")
     if not (isinstance(o.restarts, int) and not isinstance(o.restarts, bool) and 0 <= o.restarts <= MAX_RESTARTS):
         raise ConfigError(f"[optimizer]: restarts must be an integer from 0 to {MAX_RESTARTS}, got {o.restarts!r}")
     labels = [g.label or str(i + 1) for i, g in enumerate(cfg.gaits)]

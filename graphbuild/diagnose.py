@@ -64,11 +64,12 @@ def problems(r, cfg) -> list:
                            "(a dead end): loosen [margins] or add durations (extra_durations)")
                 continue
             faster = speed.get(other, 0.0) > speed.get(gait, 0.0)
+            where = "[stand] gamma" if gait == "stand" else f"gamma of [[gait]] {gait!r}"
             out.append(f"graph {s.name!r} (gamma {s.gamma:g}) settles on the {other!r} gait's cycle "
                        f"({' -> '.join(s.cycle)}) instead of its own ({' -> '.join(intended)}): its gamma makes "
-                       f"the {'faster' if faster else 'slower'} gait cheaper per metre; "
-                       f"{'lower' if faster else 'raise'} gamma of [[gait]] {gait!r}, or change R_scale "
-                       "(docs/config.md)")
+                       f"the {'faster' if faster else 'slower'} gait cheaper per metre, or no chain of edges "
+                       f"leads to its own; {'lower' if faster else 'raise'} {where}, or change R_scale; "
+                       "the edge counts between gaits show whether the edges exist (docs/config.md)")
             continue
         never = [nm for nm, e in s.entries.items() if e is None]
         if not never:
@@ -134,6 +135,8 @@ def gait_warnings(r, cfg) -> list:
     lim = cfg.optimizer.spread_limit
     for g in r.gaits:
         why = []
+        if g.info.get("polished"):
+            continue   # the constrained optimum: the simplex no longer describes it
         if g.simplex_spread > lim:
             why.append(f"its final simplex spread {g.simplex_spread:.1e} is above spread_limit {lim:g}")
         if not g.info.get("found_again", True):

@@ -144,3 +144,18 @@ def test_gait_design_warns_naming_the_gait_when_it_has_not_converged(model):
 def test_the_default_gaits_converge(default_build):
     from graphbuild import diagnose
     assert diagnose.gait_warnings(default_build[0], config.default()) == []
+
+
+@pytest.mark.slow
+def test_a_polished_gait_design_is_stable_to_small_changes_of_stride(model):
+    """At 0.65 m/s, strides 0.300 and 0.305 m gave J* 5513 and 6496 (Nelder-Mead alone, stalled on the
+    penalty's cliff); with [optimizer] polish the constrained optimum is found from either."""
+    from graphbuild import build
+    cfg = config.from_mapping({"optimizer": {"polish": True}})
+    out = {}
+    for stride in (0.300, 0.305):
+        g = config.Gait("brisk", stride=stride, period=stride / 0.65, clearance=0.04, gamma=9000.0)
+        r = build._design_one(model, cfg, model.params, g)
+        assert r.info["polished"] and r.jstar < r.info["nelder_mead_jstar"]
+        out[stride] = r.jstar
+    assert abs(out[0.305] / out[0.300] - 1) < 0.01, out
