@@ -208,6 +208,8 @@ def test_a_file_built_before_the_refused_group_still_loads(built, tmp_path):
         del f.attrs["gamma_bands"]
         datasets, attrs = read_tree(f)
         f.attrs[CHECKSUM_ATTR] = content_digest(datasets, attrs)
+    from graphbuild.graphfile import seal
+    seal(old)   # the file checksum too, after the in-place edit (docs/graph-file.md)
     gs = load_graphs(old)
     assert gs.refused is None
     code, text = run("edges", "--from", "a1", "--file", old)
