@@ -290,7 +290,7 @@ def test_band_bisection_and_dominance_on_planted_lines():
 
 def test_auto_gamma_is_accepted_and_refused_values_name_the_choice(tmp_path):
     p = tmp_path / "c.toml"
-    p.write_text('[[gait]]\nname = "w"\nstride = 0.2\nperiod = 0.4\nclearance = 0.03\ngamma = "auto"\n')
+    p.write_text('gaits = "replace"\n[[gait]]\nname = "w"\nstride = 0.2\nperiod = 0.4\nclearance = 0.03\ngamma = "auto"\n')
     assert config.load(p).gaits[0].gamma == "auto"
     p.write_text('[[gait]]\nname = "w"\nstride = 0.2\nperiod = 0.4\nclearance = 0.03\ngamma = "fast"\n')
     with pytest.raises(config.ConfigError, match='gamma must be a non-negative number or "auto"'):
