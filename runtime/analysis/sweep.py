@@ -131,8 +131,8 @@ class SweepResult:
     seeds: int
     successes: dict                   # law -> [completed runs per level]
     runs: list = field(default_factory=list)
-    on_command: dict = field(default_factory=dict)   # law -> [runs on command per level]
     settings: dict = field(default_factory=dict)
+    on_command: dict = field(default_factory=dict)   # law -> [runs on command per level]
 
     def rate(self, law, on_command: bool = False):
         n = 1 if self.axis == "push" else self.seeds

@@ -46,6 +46,9 @@ def estimated_names(layout) -> tuple:
     return tuple(n for n in layout if n.startswith("m_") or n.startswith("l_"))
 
 
+BOUND = 2.0   # an estimate stays within [nominal / BOUND, nominal * BOUND]
+
+
 class Estimator:
     """Sliding-window Gauss-Newton estimate of the masses and lengths (module doc).
 
@@ -108,10 +111,16 @@ class Estimator:
         return self.H0 + self._H, self._b.copy()
 
     def estimate(self) -> np.ndarray:
-        """Process what is pending and solve: the parameter vector (nominal sole and gravity)."""
+        """Process what is pending and solve: the parameter vector (nominal sole and gravity). Each
+        estimated entry stays within a factor BOUND of nominal: measurements a rigid model cannot
+        explain (a soft impact ringing for milliseconds) must not turn a mass negative; a solve that
+        is not finite keeps the previous estimate."""
         self.flush()
         H, b = self.information()
-        self.theta = np.linalg.solve(H, b)
+        with np.errstate(all="ignore"):
+            theta = np.linalg.solve(H, b)
+        if np.isfinite(theta).all():
+            self.theta = np.clip(theta, 1 / BOUND - 1, BOUND - 1)
         return self.params()
 
     def std(self) -> np.ndarray:

@@ -578,9 +578,12 @@ def simulate_mujoco(scenario=None, noise: float = 0.0, model_error: float = 0.0,
         Bad numbers (a foot mass <= 0, a contact faster than two steps, ...), an unknown option.
     """
     if config is None:
+        # The online estimator fits the rigid model; here it would absorb the feet's mass and the
+        # contact's compliance into the link parameters (docs/mujoco.md): off unless asked for.
+        opts = {"estimate": False, **(controller_options or {})}
         config = sim_config(noise=noise, model_error=model_error, model_error_legs=model_error_legs, seed=seed,
                             dt=dt, law=law, plant_params=plant_params, pushes=pushes, late_limit=late_limit,
-                            hip_min=hip_min, max_time=max_time, controller_options=controller_options)
+                            hip_min=hip_min, max_time=max_time, controller_options=opts)
     foot_mass = _positive(foot_mass, "foot_mass", 10.0)
     timestep = _positive(timestep, "timestep", 0.01)
     contact_time = _positive(contact_time, "contact_time", 1.0)
