@@ -32,9 +32,11 @@ def test_the_files_parameters_are_the_robots(model, heavy_file):
     gs = runtime.load_graphs(heavy_file, model=model)
     i = gs.param_layout.index("m_body")
     assert gs.params[i] == 25.0 and model.params[i] == 20.0
-    r = runtime.simulate(model=model, graphs=gs, max_time=2.0)
+    # The controller's model is the file's (its online estimator off, so the run ends on that model).
+    fixed = {"estimate": False}
+    r = runtime.simulate(model=model, graphs=gs, max_time=2.0, controller_options=fixed)
     assert r.params_controller[i] == 25.0 and r.params_plant[i] == 25.0
-    r = runtime.simulate(model=model, graphs=gs, model_error=0.03, seed=1, max_time=2.0)
+    r = runtime.simulate(model=model, graphs=gs, model_error=0.03, seed=1, max_time=2.0, controller_options=fixed)
     assert r.params_controller[i] == 25.0
     rel = r.params_plant / r.params_controller - 1
     assert np.all(np.abs(rel) <= 0.03 + 1e-12) and r.params_plant[i] != 25.0

@@ -138,7 +138,7 @@ class SimResult:
     success: bool
     failure: Optional[tuple]
     params_plant: np.ndarray
-    params_controller: np.ndarray
+    params_controller: np.ndarray   # the controller's model at the run's end (its online estimate, if on)
     settings: dict = field(default_factory=dict)
     command: Optional[object] = None   # runtime.core.command.OnCommand: the user's task, judged
 
