@@ -138,6 +138,25 @@ class Feedback:
 FEEDBACK = Layout("feedback", tuple(f.name for f in dataclasses.fields(Feedback)))
 
 
+# Specialized copies of the law and tick (model/closed_loop.py): each fixes which branches of the law
+# run, so the generated C computes only those; the feedback's values (gains, fractions) stay inputs.
+# "" (tick_L, law_L) serves every Feedback.
+LAW_VARIANTS = {
+    "plain_": dict(replan=False, guard=False, clamp=False, late=LateRule.ACCELERATION),    # level1's
+    "guarded_": dict(replan=False, guard=True, clamp=True, late=LateRule.TORQUE),          # level2's
+}
+
+
+def law_variant(fb: Feedback) -> str:
+    """The name prefix of the specialized law/tick that computes what `fb` selects ("" for the general
+    one): tick_<variant><mode>, law_<variant><mode>."""
+    flags = dict(replan=fb.replan > 0, guard=fb.guard > 0, clamp=fb.clamp > 0, late=LateRule(int(fb.late)))
+    for name, want in LAW_VARIANTS.items():
+        if flags == want:
+            return name
+    return ""
+
+
 # ---- contact limits -------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ContactLimits:
@@ -168,6 +187,7 @@ EVENTS = ("LR", "RL")
 TICK_INPUTS = ("x", "xs", "xf", "h", "t", "dt", "hold", "w", "fb", "pc", "pp")
 TICK_OUTPUTS = ("x_next", "u", "lam", "margins", "clearance_next", "hip_height_next")
 REGION_GRID = 12   # interior points of the online region check (plus both ends)
+JSTAR_DURATIONS = 16   # durations per jstar_grid_<mode> call (the level-2 ranking: one target, all of T)
 
 
 def signatures(n_p: int) -> dict:
@@ -204,9 +224,14 @@ def signatures(n_p: int) -> dict:
                          (("u", col(NU)),)),
             "tick_" + m: (tuple((n, tick_in[n]) for n in TICK_INPUTS),
                           tuple((n, tick_out[n]) for n in TICK_OUTPUTS)),
+            "jstar_grid_" + m: ((xs, xf, ("h", col(JSTAR_DURATIONS)), ("R", (NU, NU)), p),
+                                (("J", col(JSTAR_DURATIONS)),)),
             "push_" + m: ((q, v, ("impulse", col(2)), p), (("v_plus", col(NQ)), ("ground_impulse", col(2)))),
             "region_" + m: ((xs, xf, h, ("clearance", col(2)), p), (("margins", col(len(EDGE_MARGINS))),)),
         })
+        for var in LAW_VARIANTS:
+            sig["law_" + var + m] = sig["law_" + m]
+            sig["tick_" + var + m] = sig["tick_" + m]
     for e in EVENTS:
         sig.update({
             "H_" + e: ((q, p), (("H", (NQ, NQ)),)),
@@ -227,4 +252,7 @@ def manifest() -> dict:
         "late_rules": {r.label: int(r) for r in LateRule},
         "guard": dataclasses.asdict(GUARD),
         "region_grid": REGION_GRID,
+        "jstar_durations": JSTAR_DURATIONS,
+        "law_variants": {k: {f: (int(v) if isinstance(v, LateRule) else v) for f, v in d.items()}
+                         for k, d in LAW_VARIANTS.items()},
     }

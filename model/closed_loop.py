@@ -34,8 +34,8 @@ from __future__ import annotations
 
 import casadi as ca
 
-from contract.layouts import (EDGE_MARGINS, FEEDBACK, GUARD, REGION_GRID, STANCE_MARGINS, TICK_INPUTS,
-                              TICK_OUTPUTS, LateRule)
+from contract.layouts import (EDGE_MARGINS, FEEDBACK, GUARD, JSTAR_DURATIONS, LAW_VARIANTS, REGION_GRID,
+                              STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS, LateRule)
 
 from . import floating as fb
 from . import stance, waypoint
@@ -51,8 +51,20 @@ def _is_rule(late, rule: LateRule):
     return ca.logic_and(late > rule - 0.5, late < rule + 0.5)
 
 
-def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
+def _pick(fixed, cond, a, b):
+    """if_else(cond, a, b), or a / b alone when the variant fixes the choice (fixed True / False): SX
+    evaluates both branches of an if_else, a specialized law only the one it takes."""
+    if fixed is None:
+        return ca.if_else(cond, a, b)
+    return a if fixed else b
+
+
+def control_law(x, xs, xf, h, t, hold, feedback, p, mode, variant=None):
     """u_I of the selected law (module doc) on the measured state x at segment time t.
+
+    variant: None (every branch, selected by feedback), or a dict of contract.layouts.LAW_VARIANTS
+    fixing which branches run (replan, guard, clamp: on or off; late: the rule); the feedback's values
+    stay inputs, and the result is the general law's for any feedback that variant serves.
 
     hold: how long the torque is held (the tick, s; 0 for a continuous law). Held, a torque computed at
     the tick's start lags the plan by hold/2 and the arrival misses the waypoint by O(hold) (about
@@ -62,23 +74,33 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     """
     F = FEEDBACK.unpack(feedback)
     replan, kp, kd, cop, late, clamp = (F[n] for n in ("replan", "kp", "kd", "guard", "late", "clamp"))
+    V = variant or {}
+    fix_re = False if V.get("replan") is False else None
     half = hold / 2
     re = ca.logic_and(replan > 0, h - t > replan)
-    horizon = ca.if_else(re, h - t, 1.0)   # 1.0: any positive value where the branch is unused
     # The plan the law follows: from xs over [0, h] (level 1), or from x now over [t, h] (re-planned).
     _, _, uh_now = waypoint.trajectory(xs, xf, h, ca.fmin(t, h))
-    _, _, uh_re0 = waypoint.trajectory(x, xf, horizon, 0)
-    a0 = ca.if_else(re, uh_re0, uh_now)
+    if fix_re is None:
+        horizon = ca.if_else(re, h - t, 1.0)   # 1.0: any positive value where the branch is unused
+        _, _, uh_re0 = waypoint.trajectory(x, xf, horizon, 0)
+        a0 = ca.if_else(re, uh_re0, uh_now)
+    else:
+        a0 = uh_now
     q_mid = x[:5] + half * x[5:] + half**2 / 2 * a0
     v_mid = x[5:] + half * a0
     tm = t + half
     q_l1, v_l1, uh_l1 = waypoint.trajectory(xs, xf, h, ca.fmin(tm, h))
     q_l1 = q_l1 + ca.fmax(tm - h, 0) * xf[5:]   # past h the reference moves on with xf's velocity
     uh_track = uh_l1 + kp * (q_l1 - q_mid) + kd * (v_l1 - v_mid)
-    _, _, uh_re = waypoint.trajectory(x, xf, horizon, ca.fmin(half, horizon))
-    uh = ca.if_else(re, uh_re, uh_track)
+    if fix_re is None:
+        _, _, uh_re = waypoint.trajectory(x, xf, horizon, ca.fmin(half, horizon))
+        uh = ca.if_else(re, uh_re, uh_track)
+    else:
+        uh = uh_track
     ident = _inverse_dynamics(mode)
     u1, lam1 = ident(q_mid, v_mid, uh, p)
+    if V.get("guard") is False:
+        return _law_tail(u1, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V)
     # Contact guard: u_I and lambda are affine in u_hat, so along u_hat(a) = uh_l1 + a (uh - uh_l1)
     # every contact condition is a + b a >= 0; take the largest a in [0, 1] that keeps them all.
     u0, lam0 = ident(q_mid, v_mid, uh_l1, p)
@@ -93,15 +115,27 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     alpha = 1
     for a, b in conds:
         alpha = ca.fmin(alpha, ca.if_else(b < -1e-12, ca.fmax(-a / ca.fmin(b, -1e-12), 0), 1))
-    u = ca.if_else(cop > 0, u0 + alpha * du, u1)
-    ankle = ca.if_else(ca.logic_and(_is_rule(late, LateRule.FREE_ANKLE), t >= h), 0, u[4])
-    u = ca.vertcat(u[:4], ankle)
-    # Torque hold: past h, the plan's own torque at its end (at xf with u_hat(h)): the contact it made
-    # there changes little over the few ms a late foot needs.
-    _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
-    u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
-    u = ca.if_else(ca.logic_and(_is_rule(late, LateRule.TORQUE), t >= h), u_end, u)
-    return ca.if_else(clamp > 0, _ankle_clamp(u, q_mid, v_mid, p, clamp, mode), u)
+    u = _pick(V.get("guard"), cop > 0, u0 + alpha * du, u1)
+    return _law_tail(u, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V)
+
+
+def _law_tail(u, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V):
+    """The late rule and the ankle clamp, last (V: the variant's fixed choices, control_law)."""
+    rule = V.get("late")
+    if rule is None or rule == LateRule.FREE_ANKLE:
+        free = ca.logic_and(_is_rule(late, LateRule.FREE_ANKLE), t >= h) if rule is None else t >= h
+        u = ca.vertcat(u[:4], ca.if_else(free, 0, u[4]))
+    if rule is None or rule == LateRule.TORQUE:
+        # Torque hold: past h, the plan's own torque at its end (at xf with u_hat(h)): the contact it
+        # made there changes little over the few ms a late foot needs.
+        _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
+        u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
+        hold_end = ca.logic_and(_is_rule(late, LateRule.TORQUE), t >= h) if rule is None else t >= h
+        u = ca.if_else(hold_end, u_end, u)
+    if V.get("clamp") is False:
+        return u
+    clamped = _ankle_clamp(u, q_mid, v_mid, p, clamp, mode)
+    return clamped if V.get("clamp") else ca.if_else(clamp > 0, clamped, u)
 
 
 def _ankle_clamp(u, q, v, p, frac, mode):
@@ -144,7 +178,7 @@ def _rhs(mode, solver):
     return ca.Function("rhs_" + mode, [q, v, u, p], [acc, lam])
 
 
-def tick(mode: str, solver: str = "ldl") -> ca.Function:
+def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
     """tick_<mode>(x, xs, xf, h, t, dt, hold, w, fb, pc, pp) -> x_next, u, lam, margins,
     clearance_next, hip_height_next.
 
@@ -159,7 +193,7 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
     h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", len(FEEDBACK))
     hold, w = ca.SX.sym("hold"), ca.SX.sym("w", 5)
     pc, pp = ca.SX.sym("pc", NP), ca.SX.sym("pp", NP)
-    u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode)
+    u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode, LAW_VARIANTS.get(variant))
     u = u_ctrl + ca.norm_2(u_ctrl) * w
     rhs = _rhs(mode, solver)
 
@@ -184,18 +218,28 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
     outs = dict(x_next=x_next, u=u, lam=lam, margins=margins, clearance_next=ft1[1 - k, 1] - ft1[k, 1],
                 hip_height_next=-ft1[k, 1])
     ins = dict(x=x, xs=xs, xf=xf, h=h, t=t, dt=dt, hold=hold, w=w, fb=fbk, pc=pc, pp=pp)
-    return ca.Function("tick_" + mode, [ins[n] for n in TICK_INPUTS], ca.cse([outs[n] for n in TICK_OUTPUTS]),
-                       list(TICK_INPUTS), list(TICK_OUTPUTS))
+    return ca.Function("tick_" + variant + mode, [ins[n] for n in TICK_INPUTS],
+                       ca.cse([outs[n] for n in TICK_OUTPUTS]), list(TICK_INPUTS), list(TICK_OUTPUTS))
 
 
-def law(mode: str) -> ca.Function:
-    """law_<mode>(x, xs, xf, h, t, hold, fb, p) -> u: the control law alone (Controller.step)."""
+def law(mode: str, variant: str = "") -> ca.Function:
+    """law_<variant><mode>(x, xs, xf, h, t, hold, fb, p) -> u: the control law alone (Controller.step)."""
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
     h, t, hold, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("fb", len(FEEDBACK))
     p = ca.SX.sym("p", NP)
-    u = control_law(x, xs, xf, h, t, hold, fbk, p, mode)
-    return ca.Function("law_" + mode, [x, xs, xf, h, t, hold, fbk, p], ca.cse([u]),
+    u = control_law(x, xs, xf, h, t, hold, fbk, p, mode, LAW_VARIANTS.get(variant))
+    return ca.Function("law_" + variant + mode, [x, xs, xf, h, t, hold, fbk, p], ca.cse([u]),
                        ["x", "xs", "xf", "h", "t", "hold", "fb", "p"], ["u"])
+
+
+def jstar_grid(mode: str) -> ca.Function:
+    """jstar_grid_<mode>(xs, xf, h, R, p) -> J: J* of xs -> xf for JSTAR_DURATIONS durations h at once
+    (the level-2 ranking). The midpoint's inverse dynamics, which does not depend on h, is computed
+    once; each J is the same expression as jstar_<mode>'s, so the same number."""
+    xs, xf, R, p = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("R", 5, 5), ca.SX.sym("p", NP)
+    h = ca.SX.sym("h", JSTAR_DURATIONS)
+    J = ca.vertcat(*(waypoint.jstar(xs, xf, h[i], R, p, mode) for i in range(JSTAR_DURATIONS)))
+    return ca.Function("jstar_grid_" + mode, [xs, xf, h, R, p], ca.cse([J]), ["xs", "xf", "h", "R", "p"], ["J"])
 
 
 def push(mode: str, solver: str = "ldl") -> ca.Function:
@@ -255,5 +299,7 @@ def build(solver: str = "ldl") -> list[ca.Function]:
     out = []
     for mode in fb.MODES:
         tk = tick(mode, solver)
-        out += [law(mode), tk, push(mode, solver), region(mode)]
+        out += [law(mode), tk, push(mode, solver), region(mode), jstar_grid(mode)]
+        for var in LAW_VARIANTS:
+            out += [law(mode, var), tick(mode, solver, var)]
     return out

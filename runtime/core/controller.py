@@ -46,6 +46,8 @@ CHECK_TAIL = 0.03       # s: and not in a segment's last instants (a short horiz
 GUARD = layouts.GUARD.cop    # the contact guard's usable fraction of the sole (model/closed_loop.py)
 CLAMP = layouts.CLAMP_COP    # the ankle clamp's (docs/robustness.md: measured over 0.8..1.0)
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
+_MODES = frozenset(Mode._value2member_map_)
+_F64, _SHAPE_X = np.dtype(np.float64), (layouts.NX,)
 
 
 def _sole_fraction(value, name, default) -> float:
@@ -232,7 +234,14 @@ class Controller:
         self._impact = np.asarray(graphs.after_impact) >= 0
         self._modes = np.asarray(graphs.modes)
         self._wp = np.asarray(wp, dtype=np.float64)
-        self._law = {m: model.function("law_" + m) for m in Mode}
+        # The law with its own buffers: a segment's inputs are written when it begins (see _bound_law),
+        # a step writes only x and t.
+        # It is the law specialized to this feedback (contract.layouts.law_variant): the same numbers,
+        # only the branches this feedback takes.
+        var = layouts.law_variant(self.feedback)
+        self._law = {m: model.function("law_" + var + m).bind("x", "t") for m in Mode}
+        self._bound = None      # (segment, fb, params) the law's held inputs were written for
+        self._due = None        # (segment, next check, anchor time, check time) of the fast path
         self.level = config.level
         self.replanner = None
         self._next_check = np.inf
@@ -332,7 +341,7 @@ class Controller:
         entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment)."""
         rp = self.replanner
         x = np.asarray(x, dtype=np.float64)
-        if rp.feasible(rp.margins(mode, x, xf, h))[0]:
+        if rp.check(mode, x, xf, h):
             return None
         choice = rp.level2(self.active, mode, x)
         if choice is None and self.level >= 3:
@@ -408,13 +417,49 @@ class Controller:
         The first call starts at the nearest waypoint. A change of mode is taken as a landing; an
         ordinary target is reached when t passes the segment's end.
         """
-        if mode not in Mode._value2member_map_:
+        if mode not in _MODES:
             raise InputError(f"mode must be 'L' or 'R', got {mode!r}")
-        if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
-            raise InputError(f"t must be a finite number of seconds, got {t!r}")
+        # The common case first (a float t, a float64 vector x), each check as cheap as it can be.
+        if not (type(t) is float or type(t) is np.float64) or not -math.inf < t < math.inf:
+            if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
+                raise InputError(f"t must be a finite number of seconds, got {t!r}")
         if t < self._last_t:
             raise InputError(f"t = {t!r} s is earlier than the previous step's {self._last_t!r} s; "
                              "time must not go backwards (start a new Controller for a new run)")
+        if not (type(x) is np.ndarray and x.dtype is _F64 and x.shape == _SHAPE_X and x.dot(x) < math.inf):
+            x = self._checked_state(x)
+        self._last_t = float(t)
+        seg = self.segment
+        if seg is None:
+            seg = self.start(t, x, mode)
+        elif mode != seg.mode:
+            seg = self.land(t, x, mode)
+        else:
+            while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
+                seg = self.arrive(seg.t0 + seg.h, x)
+        due = self._due
+        if due is None or due[0] is not seg or due[1] != self._next_check:
+            due = self._due = (seg, self._next_check, self.anchor_time(), self.check_time())
+        # anchor_due(t) and check_due(t), from the times cached for this segment
+        if due[2] is not None and t >= due[2] - 1e-12:
+            seg = self.reanchor(t, x)
+            due = self._due = (seg, self._next_check, self.anchor_time(), self.check_time())
+        if due[3] is not None and t >= due[3] - 1e-12:
+            seg = self.recheck(t, x)
+        if self._bound is None or self._bound[0] is not seg or self._bound[1] is not self.fb \
+                or self._bound[2] is not self.params:
+            self._bind_law(seg)
+        return self._law[mode].call(x, t - seg.t0)
+
+    def _bind_law(self, seg) -> None:
+        """Write the segment's inputs into both modes' laws (read again whenever the segment, fb or
+        params is replaced by another object)."""
+        for law in self._law.values():
+            law.set(xs=seg.xs, xf=seg.xf, h=seg.h, hold=self.hold, fb=self.fb, p=self.params)
+        self._bound = (seg, self.fb, self.params)
+
+    @staticmethod
+    def _checked_state(x) -> np.ndarray:
         try:
             x = np.asarray(x, dtype=np.float64)
         except (TypeError, ValueError):
@@ -425,20 +470,7 @@ class Controller:
             bad = np.flatnonzero(~np.isfinite(x)).tolist()
             raise InputError(f"x must be finite; entries {bad} are {x[bad].tolist()} (x = [q; v], "
                              "q = theta_body, hip_l, hip_r, knee_l, knee_r)")
-        self._last_t = float(t)
-        seg = self.segment
-        if seg is None:
-            seg = self.start(t, x, mode)
-        elif mode != seg.mode:
-            seg = self.land(t, x, mode)
-        else:
-            while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
-                seg = self.arrive(seg.t0 + seg.h, x)
-        if self.anchor_due(t):
-            seg = self.reanchor(t, x)
-        if self.check_due(t):
-            seg = self.recheck(t, x)
-        return self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
+        return x
 
     def anchor_time(self) -> Optional[float]:
         """When the re-planning law stops re-planning in the current segment (None: it does not)."""

@@ -140,30 +140,43 @@ class CFunction:
         sz_arg, sz_res, sz_iw, sz_w = (s.value for s in sz)
         self.sz_arg, self.sz_res = sz_arg, sz_res
 
-        # One contiguous block for all inputs, one for all outputs; views into them per argument.
-        self._in = np.zeros(sum(self._in_sizes))
-        self._out = np.zeros(sum(self._out_sizes))
-        self._in_views = self._views(self._in, self._in_sizes, entry["inputs"])
-        self._out_views = self._views(self._out, self._out_sizes, entry["outputs"])
-        self._iw = np.zeros(max(sz_iw, 1), dtype=np.dtype(int_t))
-        self._w = np.zeros(max(sz_w, 1))
-        base_in, base_out = self._in.ctypes.data, self._out.ctypes.data
-        offs_in = np.cumsum([0] + self._in_sizes[:-1]) * 8
-        offs_out = np.cumsum([0] + self._out_sizes[:-1]) * 8
-        self._arg = (ctypes.c_void_p * max(sz_arg, 1))(*[base_in + int(o) for o in offs_in])
-        self._res = (ctypes.c_void_p * max(sz_res, 1))(*[base_out + int(o) for o in offs_out])
+        self._entry, self._int_np = entry, np.dtype(int_t)
+        self._sz_iw, self._sz_w = sz_iw, sz_w
         cfn.restype = ctypes.c_int
         cfn.argtypes = None  # the fastest ctypes call: arguments are already ctypes objects
         self.address = ctypes.cast(cfn, ctypes.c_void_p).value
         self._cfn = cfn
+        self._trampoline = trampoline
+        self._alloc_buffers()
+        self._call = self._compile_call(checked=False)
+        self.checked = self._compile_call(checked=True)
+
+    def _alloc_buffers(self):
+        """One contiguous block for all inputs, one for all outputs, views into them per argument,
+        the work arrays and the prebound call (the object's own: `bind` gives a copy new ones)."""
+        entry = self._entry
+        self._in = np.zeros(sum(self._in_sizes))
+        self._out = np.zeros(sum(self._out_sizes))
+        self._in_views = self._views(self._in, self._in_sizes, entry["inputs"])
+        self._out_views = self._views(self._out, self._out_sizes, entry["outputs"])
+        self._iw = np.zeros(max(self._sz_iw, 1), dtype=self._int_np)
+        self._w = np.zeros(max(self._sz_w, 1))
+        base_in, base_out = self._in.ctypes.data, self._out.ctypes.data
+        offs_in = np.cumsum([0] + self._in_sizes[:-1]) * 8
+        offs_out = np.cumsum([0] + self._out_sizes[:-1]) * 8
+        self._arg = (ctypes.c_void_p * max(self.sz_arg, 1))(*[base_in + int(o) for o in offs_in])
+        self._res = (ctypes.c_void_p * max(self.sz_res, 1))(*[base_out + int(o) for o in offs_out])
         self._iw_p = ctypes.c_void_p(self._iw.ctypes.data)
         self._w_p = ctypes.c_void_p(self._w.ctypes.data)
         self._closure = _Call(self.address, ctypes.addressof(self._arg), ctypes.addressof(self._res),
                               self._iw.ctypes.data, self._w.ctypes.data, 0)
         self._closure_ref = ctypes.byref(self._closure)
-        self._trampoline = trampoline
-        self._call = self._compile_call(checked=False)
-        self.checked = self._compile_call(checked=True)
+
+    def bind(self, *free: str) -> "BoundCall":
+        """A copy of this function with its own buffers whose inputs other than `free` hold their
+        values between calls (set them with BoundCall.set); a call takes the `free` inputs only, in
+        that order. For a caller whose inputs mostly change once per segment (the controller's law)."""
+        return BoundCall(self, free)
 
     @staticmethod
     def _views(block, sizes, specs):
@@ -175,19 +188,19 @@ class CFunction:
             o += n
         return views
 
-    def _compile_call(self, checked: bool):
+    def _compile_call(self, checked: bool, free=None):
         """A closure specialized to this function's arity: the per-call work is only the copies,
         the C call and the output copies (no loops, no attribute lookups). The checked variant also
         refuses non-finite inputs with one dot product of the whole input block with itself: NaN
         stays NaN and inf stays inf without a floating-point warning (inf*inf and inf+inf are exact);
         a finite block gives a finite sum unless some |x| > 1e154, which the slow check then clears."""
-        n_in = len(self.in_names)
+        which = range(len(self.in_names)) if free is None else [self.in_names.index(n) for n in free]
         env = {"call_c": self._trampoline, "closure": self._closure_ref,
                "EvaluationError": EvaluationError, "name": self.name, "block": self._in,
                "INF": math.inf, "nonfinite": self._raise_nonfinite}
-        args = ", ".join(f"a{i}" for i in range(n_in))
+        args = ", ".join(f"a{i}" for i in which)
         lines = [f"def call({args}):"]
-        for i in range(n_in):
+        for i in which:
             env[f"v{i}"] = self._in_views[i]
             lines.append(f"    v{i}[...] = a{i}")
         if checked:
@@ -211,6 +224,72 @@ class CFunction:
 
     def __call__(self, *args):
         return self._call(*args)
+
+
+class BoundCall:
+    """CFunction.bind: one compiled function with its own buffers, some inputs held between calls.
+    Unchecked, like CFunction's call."""
+
+    def __init__(self, f: CFunction, free):
+        unknown = [n for n in free if n not in f.in_names]
+        if unknown:
+            raise InputError(f"{f.name} has no input {', '.join(unknown)}; inputs {', '.join(f.in_names)}")
+        import copy
+        self._f = copy.copy(f)
+        self._f._alloc_buffers()
+        self.name, self.free = f.name, tuple(free)
+        self._views = dict(zip(f.in_names, self._f._in_views))
+        self.call = self._f._compile_call(checked=False, free=self.free)   # the fastest way in
+
+    def set(self, **fixed) -> None:
+        """Inputs that hold for the calls that follow, by name."""
+        for k, v in fixed.items():
+            self._views[k][...] = v
+
+    def __call__(self, *args):
+        return self.call(*args)
+
+
+class BatchCall:
+    """Model.batch_call: n evaluations of one function in one C call (gbmpc_map) with its own buffers and
+    pointer arrays built once, so that a repeated batch costs the C calls and no Python set-up.
+    The inputs named in `stacked` hold n rows each, the others one value; `set` writes inputs by name,
+    `run` evaluates and returns the outputs (views into buffers the next run overwrites), each with a
+    leading axis n."""
+
+    def __init__(self, model: "Model", f: CFunction, n: int, stacked):
+        unknown = [s for s in stacked if s not in f.in_names]
+        if unknown:
+            raise InputError(f"{f.name} has no input {', '.join(unknown)}; inputs {', '.join(f.in_names)}")
+        self.name, self.n = f.name, int(n)
+        self._map, it = model.map_driver
+        # Matrices stored column-major per row: (n, cols, rows); set() and the outputs transpose.
+        store = lambda shape: shape[::-1] if len(shape) == 2 else shape
+        self._in = {nm: np.zeros(((self.n,) if nm in stacked else ()) + store(sh))
+                    for nm, sh in zip(f.in_names, f.in_shapes)}
+        self._in_shapes = dict(zip(f.in_names, f.in_shapes))
+        self._out = [np.zeros((self.n,) + store(sh)) for sh in f.out_shapes]
+        self._views = tuple(o.swapaxes(-1, -2) if len(sh) == 2 else o for o, sh in zip(self._out, f.out_shapes))
+        size = lambda sh: int(np.prod(sh)) if sh else 1
+        self._arg = (ctypes.c_void_p * len(f.in_names))(*[self._in[nm].ctypes.data for nm in f.in_names])
+        self._arg_s = (it * len(f.in_names))(*[size(sh) if nm in stacked else 0
+                                               for nm, sh in zip(f.in_names, f.in_shapes)])
+        self._res = (ctypes.c_void_p * len(self._out))(*[o.ctypes.data for o in self._out])
+        self._res_s = (it * len(self._out))(*[size(sh) for sh in f.out_shapes])
+        self._args = (ctypes.c_void_p(f.address), it(self.n), it(len(f.in_names)), self._arg, self._arg_s,
+                      it(len(self._out)), self._res, self._res_s, f._iw_p, f._w_p)
+
+    def set(self, **values) -> None:
+        for k, v in values.items():
+            buf = self._in[k]
+            buf[...] = np.swapaxes(v, -1, -2) if len(self._in_shapes[k]) == 2 else v
+
+    def run(self) -> tuple:
+        rc = self._map(*self._args)
+        if rc != 0:
+            raise EvaluationError(f"{self.name}: batch evaluation {rc - 1} failed" if rc > 0
+                                  else f"{self.name}: the batch driver refused the call ({rc})")
+        return self._views
 
 
 class Model:
@@ -371,6 +450,14 @@ class Model:
         return p
 
     # ---- batch ------------------------------------------------------------------------------
+    def batch_call(self, name: str, n: int, stacked) -> BatchCall:
+        """A prebuilt batch of n evaluations of `name`, the inputs in `stacked` with n rows (BatchCall).
+        It shares the function's work arrays: not for use from several threads."""
+        f = self.function(name)
+        if f.sz_arg > self._map_max or f.sz_res > self._map_max:
+            raise InputError(f"{name} has too many arguments for the batch driver")
+        return BatchCall(self, f, n, tuple(stacked))
+
     def batch(self, name: str, check: bool = True, **inputs):
         """Many evaluations of function `name` in one C call (gbmpc_map).
 

@@ -10,11 +10,17 @@ graph's values:
 Level 3, when no stored pair is feasible, samples targets near the best-ranked stored ones (velocities,
 and positions for ordinary targets; a heel-strike target keeps its posture, the foot on the ground, and
 must pass the impact conditions) and durations near the stored ones, until a feasible one turns up or
-the sample budget is spent. The sampling is seeded: runs are reproducible. The budgets (16 candidates,
-16 samples, in batches of 8 segments per compiled call) keep a search within a 1 kHz tick.
+the sample budget is spent. The sampling is seeded: runs are reproducible.
+
+Cost (a search must fit a 1 kHz tick, docs/performance.md): the ranking is one compiled call over all
+of the mode's stored pairs (J* of each, buffers built once); the candidates are then checked one compiled
+region check at a time in rank order and the search stops at the first feasible one, the answer of
+checking them all and taking the best feasible. Level 3 draws its samples in batches of `batch` (the
+random stream, so the runs, do not depend on how many are checked) and checks them in order the same way.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -24,6 +30,7 @@ import numpy as np
 from contract import layouts
 
 from . import feasibility as fz
+from .errors import InputError
 from .modes import Mode
 
 
@@ -74,6 +81,35 @@ class Replanner:
         self.durations = np.asarray(graphs.durations, dtype=np.float64)
         self.R = np.asarray(graphs.R, dtype=np.float64)
         self.stats = {"checks": 0, "level2": 0, "level3": 0, "failed": 0}
+        # Per mode, everything of the ranking that does not depend on the measured state: the stored
+        # (target, duration) pairs, their swing-foot positions, a prebuilt J* batch over them.
+        # J* of one target for all durations is one jstar_grid call (the midpoint dynamics once) when
+        # the file has at most JSTAR_DURATIONS of them, else one jstar call per pair.
+        self._pairs = {}
+        nh, T = layouts.JSTAR_DURATIONS, self.durations
+        grid = T.size <= nh
+        for m in Mode:
+            tj = self.targets[m]
+            tt, dd = np.repeat(tj, T.size), np.tile(np.arange(T.size), tj.size)
+            xf = self.wp[tt]
+            if grid:
+                jb = model.batch_call("jstar_grid_" + m, tj.size, ("xf",))
+                jb.set(xf=self.wp[tj], h=np.concatenate([T, np.ones(nh - T.size)]), R=self.R, p=self.params)
+            else:
+                jb = model.batch_call("jstar_" + m, tt.size, ("xf", "h"))
+                jb.set(xf=xf, h=T[dd], R=self.R, p=self.params)
+            ft = model.batch("feet", q=xf[:, :5], p=self.params)[0][:, m.leg, 0] if tt.size else np.zeros(0)
+            self._pairs[m] = (tt, dd, ft, jb, grid)
+        self._values = {}      # (graph, mode): the graph's value of each pair's target
+        self._rank_memo = None
+        self._feet = model.function("feet")
+        # One region check at a time, the measured state and parameters bound once per search.
+        self._check = {m: model.function("region_" + m).bind("xf", "h") for m in Mode}
+        for rb in self._check.values():
+            rb.set(clearance=self._clr, p=self.params)
+        L, M_ = self.limits, fz.M
+        self._lim = (M_.clearance_min, M_.lambda_y_min, L.lambda_y_min, M_.cop_use_max, L.cop_fraction,
+                     M_.friction_max, L.friction_max)
 
     # ---- checks -----------------------------------------------------------------------------
     def margins(self, mode, x, xf, h) -> np.ndarray:
@@ -90,6 +126,22 @@ class Replanner:
     def feasible(self, margins) -> np.ndarray:
         return fz.satisfied(margins, self.limits)
 
+    def _ok(self, mg) -> bool:
+        """feasible() of one margins row, without numpy's per-call overhead (the same comparisons)."""
+        c, ly, ly_min, cu, cu_max, fr, fr_max = self._lim
+        return bool(mg[c] > 0 and mg[ly] >= ly_min and mg[cu] <= cu_max and mg[fr] <= fr_max)
+
+    def _bind(self, mode, x):
+        """The region check of `mode` from state x: a function (xf, h) -> margins, one compiled call."""
+        rb = self._check[mode]
+        rb.set(xs=x, p=self.params)
+        return rb.call
+
+    def check(self, mode, x, xf, h) -> bool:
+        """Whether the segment from x to xf in h stays in the region (feasible(margins(...)) of one)."""
+        self.stats["checks"] += 1
+        return self._ok(self._bind(mode, x)(xf, h))
+
     def _impact_ok(self, mode, xf) -> bool:
         ok, _ = fz.impact_ok(self.m, Mode.of(mode).event, xf[:5], xf[5:], self.params)
         return ok
@@ -97,40 +149,47 @@ class Replanner:
     # ---- level 2 ----------------------------------------------------------------------------
     def ranked(self, graph_name, mode, x):
         """Stored (target, duration) pairs of the mode, cheapest first by the graph's values."""
+        x = np.asarray(x, dtype=np.float64)
+        key = (graph_name, mode, x.tobytes(), self.params.tobytes())
+        if self._rank_memo is not None and self._rank_memo[0] == key:
+            return self._rank_memo[1]   # level 3 after level 2 from the same state
+        if not np.isfinite(x).all():
+            raise InputError(f"jstar_{mode}: input 'xs' must be finite")
         G = self.g.graphs[graph_name]
-        tj = self.targets[mode]
+        mode = Mode.of(mode)
+        tt, dd, ft, jb, grid = self._pairs[mode]
         T = self.durations
-        tt, dd = np.repeat(tj, T.size), np.tile(np.arange(T.size), tj.size)
-        xf = self.wp[tt]
-        J = self.m.batch("jstar_" + mode, xs=np.broadcast_to(x, xf.shape), xf=xf, h=T[dd], R=self.R,
-                         p=self.params)[0].ravel()
-        k = Mode.of(mode).leg
-        f0 = self.m.feet(np.asarray(x[:5], float), self.params)[k, 0]
-        ft = self.m.batch("feet", q=xf[:, :5], p=self.params)[0][:, k, 0]
-        cost = J - G.gamma * (f0 - ft) + G.value[tt]
+        value = self._values.get((graph_name, mode))
+        if value is None:
+            value = self._values[(graph_name, mode)] = G.value[tt]
+        jb.set(xs=x, p=self.params)
+        J = jb.run()[0][:, :T.size].ravel() if grid else jb.run()[0]
+        f0 = self._feet(x[:5], self.params)[mode.leg, 0]
+        cost = J - G.gamma * (f0 - ft) + value
         cost = np.where(np.isfinite(cost), cost, np.inf)
         order = np.argsort(cost, kind="stable")
-        return tt[order], T[dd[order]], cost[order]
+        out = tt[order], T[dd[order]], cost[order]
+        self._rank_memo = (key, out)
+        return out
 
     def level2(self, graph_name, mode, x, skip=None) -> Optional[Choice]:
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
-        tt, hh, cc = tt[:self.candidates], hh[:self.candidates], cc[:self.candidates]
-        checked = 0
-        for lo in range(0, tt.size, self.batch):
-            sl = slice(lo, lo + self.batch)
-            if not np.isfinite(cc[sl][0]):
+        n = min(tt.size, self.candidates)
+        region = self._bind(mode, np.asarray(x, dtype=np.float64))
+        wp = self.wp
+        for i in range(n):
+            if not cc[i] < math.inf:   # sorted: the rest are unreachable too
                 break
-            mg = self.margins(mode, x, self.wp[tt[sl]], hh[sl])
-            checked += mg.shape[0]
-            ok = self.feasible(mg) & np.isfinite(cc[sl])
-            if skip is not None:
-                ok &= ~((tt[sl] == skip[0]) & np.isclose(hh[sl], skip[1]))
-            if ok.any():
-                i = int(np.argmax(ok))
+            h = hh[i]
+            if skip is not None and tt[i] == skip[0] and abs(h - skip[1]) <= 1e-08 + 1e-05 * abs(skip[1]):
+                continue   # (np.isclose's test)
+            mg = region(wp[tt[i]], h)
+            self.stats["checks"] += 1
+            if self._ok(mg):
                 self.stats["level2"] += 1
-                return Choice(int(tt[sl][i]), self.wp[tt[sl][i]].copy(), float(hh[sl][i]), 2, mg[i],
-                              float(cc[sl][i]), checked, time.perf_counter() - t0)
+                return Choice(int(tt[i]), wp[tt[i]].copy(), float(h), 2, mg, float(cc[i]), i + 1,
+                              time.perf_counter() - t0)
         return None
 
     # ---- level 3 ----------------------------------------------------------------------------
@@ -141,9 +200,10 @@ class Replanner:
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
         tt, hh = tt[:n_best], hh[:n_best]
-        checked = 0
-        while checked < self.samples:
-            n = min(self.batch, self.samples - checked)
+        region = self._bind(mode, np.asarray(x, dtype=np.float64))
+        drawn = checked = 0
+        while drawn < self.samples:
+            n = min(self.batch, self.samples - drawn)
             pick = self.rng.integers(0, tt.size, n)
             tgt = tt[pick]
             xf = self.wp[tgt].copy()
@@ -151,13 +211,14 @@ class Replanner:
             xf[:, :5] += ordinary[:, None] * self.rng.normal(0, sigma_q, (n, 5))
             xf[:, 5:] += self.rng.normal(0, sigma_v, (n, 5))
             h = np.clip(hh[pick] * np.exp(self.rng.normal(0, sigma_h, n)), 0.05, 1.5)
-            mg = self.margins(mode, x, xf, h)
-            checked += n
-            ok = self.feasible(mg)
-            for i in np.flatnonzero(ok):
-                if ordinary[i] or self._impact_ok(mode, xf[i]):
+            drawn += n
+            for i in range(n):
+                mg = region(xf[i], h[i])
+                checked += 1
+                self.stats["checks"] += 1
+                if self._ok(mg) and (ordinary[i] or self._impact_ok(mode, xf[i])):
                     self.stats["level3"] += 1
-                    return Choice(int(tgt[i]), xf[i], float(h[i]), 3, mg[i], float("nan"), checked,
+                    return Choice(int(tgt[i]), xf[i], float(h[i]), 3, mg, float("nan"), checked,
                                   time.perf_counter() - t0)
         self.stats["failed"] += 1
         return None

@@ -22,8 +22,9 @@ STATE, STATE_NEXT = "x", "x_next"     # the state input and the output chained i
 class TickLoop:
     """Chained ticks of one mode. Not thread-safe (it owns its buffers)."""
 
-    def __init__(self, model, mode: str, capacity: int = 1024):
-        self.f = model.function("tick_" + mode)
+    def __init__(self, model, mode: str, capacity: int = 1024, variant: str = ""):
+        # variant: a specialized tick (contract.layouts.law_variant of the controller's feedback).
+        self.f = model.function("tick_" + variant + mode)
         if self.f.in_names != TICK_INPUTS or self.f.out_names != TICK_OUTPUTS:
             raise EvaluationError(f"tick_{mode} has inputs {self.f.in_names}, outputs {self.f.out_names}; "
                                   "this runtime expects contract.layouts' TICK_INPUTS/TICK_OUTPUTS")

@@ -21,7 +21,7 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
-from contract.layouts import GROUND_FORCE, IMPACT_MARGINS, STANCE_MARGINS, TORQUES
+from contract.layouts import GROUND_FORCE, IMPACT_MARGINS, STANCE_MARGINS, TORQUES, law_variant
 
 from ..core.controller import DEFAULT_LAW, Controller, ControllerConfig
 from ..core.errors import InputError
@@ -226,8 +226,10 @@ class Simulator:
         else:
             self.pp = self.pc.copy()
         self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, config=config.controller)
-        self.loops = {m: TickLoop(model, m) for m in Mode}
-        self.tick = {m: model.function("tick_" + m) for m in Mode}
+        # The tick specialized to the controller's law (the same numbers as the general tick_<mode>).
+        var = law_variant(self.ctrl.feedback)
+        self.loops = {m: TickLoop(model, m, variant=var) for m in Mode}
+        self.tick = {m: model.function("tick_" + var + m) for m in Mode}
         self._loaded = {m: None for m in Mode}   # the segment whose fixed inputs each loop holds
         self.log = _Log()
         self.events: list[Event] = []
