@@ -11,4 +11,5 @@ BENCHMARKS = {
     "dp": "bench.dp",  # DP time on synthetic graphs from 1e3 to 1e7 edges
     "closed_loop": "bench.closed_loop",  # real-time factor, per-tick cost (vs MuJoCo), controller per call
     "mujoco": "bench.mujoco_biped",  # mj_step for the same biped beside our tick (optional dependency)
+    "sweep": "bench.sweep",  # a 100-seed sweep's wall time: local processes vs a Dask LocalCluster
 }

@@ -2,16 +2,22 @@
 controller's per-tick cost from Python for every variant.
 
 Rows, each beside a named alternative measured in the same run:
-- real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz with level1 and the
-  default law, and at 500 Hz;
-- per tick: the chained C loop (runtime.sim.loop, one C call per segment) against one Python call per tick
-  of the same compiled tick_L, and against MuJoCo's mj_step (bench.mujoco_biped) when installed;
+- real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz for every law, and the
+  default law at 500 Hz;
+- per tick: the chained C loop (runtime.sim.loop, one C call per segment) for the specialized ticks of
+  level 1 and level 2 (contract.layouts.law_variant) and the general tick_L, against one Python call
+  per tick of the same compiled tick, and against MuJoCo's mj_step (bench.mujoco_biped) when installed;
 - Controller.step per variant over its own nominal run (median, 99th percentile, max) beside the raw
-  compiled law, the same law evaluated by CasADi, and the level-2/3 pieces (one region check, one
-  search), against the 1 ms budget of a 1 kHz loop.
+  compiled law, the same law evaluated by CasADi, and the level-2/3 pieces (one region check, the
+  ranking, one search), against the 1 ms budget of a 1 kHz loop;
+- the worst Controller.step over a 100-seed +-3 % model-error sweep per searching law (wall time and
+  the thread's CPU time, which leaves out the time the OS gave other processes), against 500 us.
+The machine's load (os.getloadavg) is printed with the rows: on a shared machine the wall-time maxima
+are the scheduler's.
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 from typing import TextIO
@@ -45,19 +51,33 @@ def _rtf(m, g, dt, output, law=None):
     return r.duration / wall
 
 
+def _load():
+    return "load %.2f %.2f %.2f" % os.getloadavg()
+
+
 def _tick_costs(m, g, output):
+    from contract.layouts import law_variant
     x0 = np.array(g.waypoints[g.index("b1")])
     xf = np.array(g.waypoints[g.index("c1")])
     p = m.params
     n = 190
-    loop = TickLoop(m, "L")
+    print(f"  one tick (RK4, 1 ms, law inside), median over {n}-tick edges ({_load()}):", file=output)
+    c_us = None
+    for law in ("level1", "level2"):
+        ctrl = runtime.Controller(m, g, law=law)
+        for var in dict.fromkeys((law_variant(ctrl.feedback), "")):
+            loop = TickLoop(m, "L", variant=var)
+            loop.set_segment(xs=x0, xf=xf, h=0.19, fb=ctrl.fb, pc=p, pp=p)
+            loop.reserve(n)
+            loop.per["t"][:n] = np.arange(n) * 1e-3
+            loop.per["dt"][:n] = 1e-3
+            loop.per["hold"][:n] = 1e-3
+            chained, _ = _median(lambda: loop.run(x0, n), trials=51)
+            us = chained / n * 1e6
+            c_us = c_us or us
+            print(f"    chained in C, {law:<7} tick_{var}L{' ' * (10 - len(var))}{us:7.2f} us   {us / c_us:4.1f}x",
+                  file=output)
     fb = runtime.Controller(m, g).fb   # the default variant's feedback selector
-    loop.set_segment(xs=x0, xf=xf, h=0.19, fb=fb, pc=p, pp=p)
-    loop.reserve(n)
-    loop.per["t"][:n] = np.arange(n) * 1e-3
-    loop.per["dt"][:n] = 1e-3
-    loop.per["hold"][:n] = 1e-3
-    chained, _ = _median(lambda: loop.run(x0, n), trials=51)
     tick = m.function("tick_L")
     w = np.zeros(5)
 
@@ -66,10 +86,8 @@ def _tick_costs(m, g, output):
         for k in range(n):
             x = tick(x, x0, xf, 0.19, k * 1e-3, 1e-3, 1e-3, w, fb, p, p)[0]
     pyloop, _ = _median(python_loop, trials=51)
-    c_us, py_us = chained / n * 1e6, pyloop / n * 1e6
-    print(f"  one tick (RK4, 1 ms, law inside), median over {n}-tick edges:", file=output)
-    print(f"    chained in C (runtime.sim.loop)      {c_us:7.2f} us   1.0x", file=output)
-    print(f"    one Python call per tick         {py_us:7.2f} us   {py_us / c_us:4.1f}x", file=output)
+    py_us = pyloop / n * 1e6
+    print(f"    one Python call per tick (tick_L)    {py_us:7.2f} us   {py_us / c_us:4.1f}x", file=output)
     try:
         from bench import mujoco_biped
     except ImportError:
@@ -79,7 +97,7 @@ def _tick_costs(m, g, output):
         rows = mujoco_biped.run(io.StringIO(), repeats=7)
         for r in rows:
             if r["name"].startswith("mujoco"):
-                print(f"    {r['name']:<32} {r['us_per_step']:7.2f} us   {r['us_per_step'] / c_us:4.1f}x", file=output)
+                print(f"    {r['name']:<36} {r['us_per_step']:7.2f} us   {r['us_per_step'] / c_us:4.1f}x", file=output)
     else:
         print("    MuJoCo mj_step: not installed (pip install -e '.[bench]')", file=output)
     return c_us
@@ -89,27 +107,18 @@ def _controller_costs(m, g, output):
     """Per tick of the paper's scenario, each variant: Controller.step fed the states of that variant's
     own nominal run, so its waypoints, landings and level-2/3 checks come where they do in a run."""
     from runtime.core.controller import LAWS
-    print("  controller per tick from Python (us), the paper's scenario: median / 99th percentile / max",
-          file=output)
+    print(f"  controller per tick from Python (us), the paper's scenario: median / 99th percentile / max "
+          f"({_load()})", file=output)
     x = np.array(g.waypoints[g.index("a1")])
     for law in LAWS:
         r = runtime.simulate(model=m, graphs=g, law=law)
-        c = runtime.Controller(m, g, law=law, hold=1e-3)
-        c.start(0.0, r.x[0], "L", r.segments[0].source)
-        switches = {p.start: p.graph for p in r.phases[1:]}
-        ts = np.empty(len(r.t))
-        for k in range(len(r.t)):
-            for s0 in [s0 for s0 in switches if s0 <= r.t[k]]:
-                c.set_graph(switches.pop(s0))
-            t0 = time.perf_counter()
-            c.step(r.t[k], r.x[k], r.mode[k])
-            ts[k] = time.perf_counter() - t0
+        ts, cpu, c = _replay(m, g, r, law)
         us = ts * 1e6
         extra = ""
         if c.replanner is not None:
             extra = f"  (level-2/3 searches {c.replanner.stats['level2'] + c.replanner.stats['level3']})"
         print(f"    Controller.step {law:<9}        {np.median(us):7.2f} / {np.percentile(us, 99):7.2f} / "
-              f"{us.max():8.1f}{extra}", file=output)
+              f"{us.max():8.1f}  (max CPU {cpu.max() * 1e6:6.1f}){extra}", file=output)
     c = runtime.Controller(m, g, graph="low", hold=1e-3)
     c.start(0.0, x, "L", "a1")
     seg = c.segment
@@ -137,19 +146,59 @@ def _controller_costs(m, g, output):
     rp = Replanner(m, g, g.params)
     xb = np.array(g.waypoints[g.index("b1")])
     xb[5] += 1.2
-    for name, fn in (("one region check", lambda: rp.margins("L", xb, g.waypoints[g.index("c1")], 0.19)),
-                     ("level-2 search", lambda: rp.level2("low", "L", xb)),
-                     ("level-3 search (16 samples)", lambda: rp.level3("low", "L", xb))):
-        ts = np.array([_median(fn, trials=1)[0] for _ in range(200)]) * 1e6
-        print(f"    {name:<32} {np.median(ts):7.1f} / {np.percentile(ts, 99):7.1f}", file=output)
+    xc = g.waypoints[g.index("c1")]
+    states = [xb + np.r_[np.zeros(6), 1e-9 * k, np.zeros(3)] for k in range(200)]   # no memoized ranking
+    for name, fn in (("one region check", lambda x: rp.check("L", x, xc, 0.19)),
+                     ("level-2 ranking (J* of all pairs)", lambda x: rp.ranked("low", "L", x)),
+                     ("level-2 search", lambda x: rp.level2("low", "L", x)),
+                     ("level-3 search (16 samples)", lambda x: rp.level3("low", "L", x)),
+                     ("level 2 then level 3", lambda x: (rp.level2("low", "L", x), rp.level3("low", "L", x)))):
+        ts = np.array([_median(lambda: fn(x), trials=1)[0] for x in states]) * 1e6
+        print(f"    {name:<34} {np.median(ts):7.1f} / {np.percentile(ts, 99):7.1f}", file=output)
     print("    (budget of a 1 kHz loop: 1000 us)", file=output)
 
 
+def _replay(m, g, r, law):
+    """Controller.step over the states of run r: wall and thread-CPU seconds per call."""
+    c = runtime.Controller(m, g, law=law, hold=r.settings["dt"])
+    c.start(0.0, r.x[0], "L", r.segments[0].source)
+    switches = {p.start: p.graph for p in r.phases[1:]}
+    wall, cpu = np.empty(len(r.t)), np.empty(len(r.t))
+    clock, thread = time.perf_counter_ns, time.thread_time_ns
+    for k in range(len(r.t)):
+        for s0 in [s0 for s0 in switches if s0 <= r.t[k]]:
+            c.set_graph(switches.pop(s0))
+        t0, c0 = clock(), thread()
+        c.step(r.t[k], r.x[k], r.mode[k])
+        cpu[k], wall[k] = thread() - c0, clock() - t0
+    return wall * 1e-9, cpu * 1e-9, c
+
+
+def _worst_case_sweep(m, g, output, seeds=100, level=0.03):
+    """The worst Controller.step of the searching laws over a model-error sweep (each seed's run replayed)."""
+    print(f"  worst Controller.step over {seeds} seeds at +-{level:.0%} model error (us; {_load()}):", file=output)
+    for law in ("level2", "level3"):
+        walls, cpus, searches = [], [], 0
+        for seed in range(seeds):
+            r = runtime.simulate(model=m, graphs=g, law=law, model_error=level, seed=seed)
+            w, c, ctrl = _replay(m, g, r, law)
+            walls.append(w)
+            cpus.append(c)
+            searches += sum(1 for h in ctrl.history if h[2].startswith(("level", "no-alt")))
+        w, c = np.concatenate(walls) * 1e6, np.concatenate(cpus) * 1e6
+        print(f"    {law}: median {np.median(w):5.2f}, p99 {np.percentile(w, 99):6.2f}, p99.99 "
+              f"{np.percentile(w, 99.99):7.1f}, max wall {w.max():7.1f}, max CPU {c.max():6.1f} "
+              f"over {w.size} steps ({searches} searches)  budget 500", file=output)
+
+
 def run(output: TextIO = sys.stdout) -> None:
+    from runtime.core.controller import LAWS
     m = runtime.load_model()
     g = runtime.load_graphs(model=m)
-    _rtf(m, g, 1e-3, output, law="level1")
-    _rtf(m, g, 1e-3, output)
+    print(f"  ({_load()}; {os.cpu_count()} cores)", file=output)
+    for law in LAWS:
+        _rtf(m, g, 1e-3, output, law=law)
     _rtf(m, g, 2e-3, output)
     _tick_costs(m, g, output)
     _controller_costs(m, g, output)
+    _worst_case_sweep(m, g, output)

@@ -1,0 +1,175 @@
+"""The fast paths give the general paths' numbers: the specialized ticks and laws (contract.layouts
+LAW_VARIANTS), jstar_grid, the bound law of Controller.step, BatchCall, and the level-2/3 search that
+checks its candidates one at a time in rank order with an early exit (docs/performance.md)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import runtime
+from contract import layouts
+from contract.layouts import LAW_VARIANTS, Feedback, LateRule, law_variant
+from runtime.core import feasibility as fz
+from runtime.core.controller import LAWS, ControllerConfig
+from runtime.core.replanning import Replanner
+
+
+def _states(graphs, rng, n=12):
+    base = np.array(graphs.waypoints[graphs.index("b1")])
+    return [base + np.r_[rng.normal(0, 0.02, 5), rng.normal(0, 0.5, 5)] for _ in range(n)]
+
+
+@pytest.mark.parametrize("law", ["level1", "level2"])
+def test_specialized_tick_and_law_equal_the_general_ones(model, graphs, law, make_rng):
+    cfg = ControllerConfig(law=law, hold=1e-3)
+    fb = np.array(cfg.feedback().vector())
+    var = law_variant(cfg.feedback())
+    assert var in LAW_VARIANTS
+    rng = make_rng(4)
+    xs, xf = graphs.waypoints[graphs.index("b1")], graphs.waypoints[graphs.index("c1")]
+    pc = model.params
+    pp = model.make_params(m_body=pc[list(model.param_layout).index("m_body")] * 1.03)
+    for mode in ("L", "R"):
+        gen, spec = model.function("tick_" + mode), model.function("tick_" + var + mode)
+        lgen, lspec = model.function("law_" + mode), model.function("law_" + var + mode)
+        for k, x in enumerate(_states(graphs, rng)):
+            t = 0.19 * k / 8          # past h = 0.19 too: the late rule's branch
+            w = rng.uniform(-0.05, 0.05, 5)
+            a = gen(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp)
+            b = spec(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp)
+            for name, u, v in zip(gen.out_names, a, b):
+                np.testing.assert_allclose(v, u, rtol=0, atol=1e-12, err_msg=f"{var}{mode} {name} t={t}")
+            np.testing.assert_allclose(lspec(x, xs, xf, 0.19, t, 1e-3, fb, pc), lgen(x, xs, xf, 0.19, t, 1e-3, fb, pc),
+                                       rtol=0, atol=1e-12)
+
+
+def test_law_variant_picks_a_specialized_law_only_for_the_feedback_it_serves():
+    assert {law: law_variant(ControllerConfig(law=law).feedback()) for law in LAWS} == {
+        "level1": "plain_", "tracking": "guarded_", "replan": "", "level2": "guarded_", "level3": "guarded_"}
+    assert law_variant(ControllerConfig(law="level2", guard=0.0).feedback()) == ""
+    assert law_variant(ControllerConfig(law="level2", late="free-ankle").feedback()) == ""
+    assert law_variant(Feedback(late=LateRule.TORQUE)) == ""
+
+
+def test_jstar_grid_is_jstar_for_each_duration(model, graphs):
+    n = layouts.JSTAR_DURATIONS
+    x = np.array(graphs.waypoints[graphs.index("b1")])
+    x[5] += 0.7
+    hs = np.linspace(0.08, 1.2, n)
+    R = np.asarray(graphs.R)
+    for mode in ("L", "R"):
+        xf = np.array(graphs.waypoints[graphs.index("c1")])
+        (grid,) = model.batch("jstar_grid_" + mode, xs=x, xf=xf[None], h=hs[None], R=R)
+        (one,) = model.batch("jstar_" + mode, xs=x, xf=xf, h=hs, R=R)
+        np.testing.assert_array_equal(grid[0], one)
+
+
+def test_batch_call_equals_model_batch(model, graphs):
+    xf = np.asarray(graphs.waypoints)[:6]
+    x = np.array(graphs.waypoints[graphs.index("b1")])
+    bc = model.batch_call("region_L", xf.shape[0], ("xf", "h"))
+    h = np.linspace(0.1, 0.6, xf.shape[0])
+    bc.set(xs=x, xf=xf, h=h, clearance=np.array([0.0, 0.1]), p=model.params)
+    (ref,) = model.batch("region_L", xs=x, xf=xf, h=h, clearance=np.array([0.0, 0.1]))
+    np.testing.assert_array_equal(bc.run()[0], ref)
+
+
+def _hard_state(graphs):
+    x = np.array(graphs.waypoints[graphs.index("b1")])
+    x[5] += 1.2   # the graph's own edge leaves the region from here (bench.closed_loop's case)
+    return x
+
+
+def test_level2_early_exit_takes_the_best_feasible_of_all_candidates(model, graphs):
+    rp = Replanner(model, graphs, graphs.params)
+    for dv in (0.6, 1.2, -0.8):
+        x = np.array(graphs.waypoints[graphs.index("b1")])
+        x[5] += dv
+        tt, hh, cc = rp.ranked("low", "L", x)
+        k = rp.candidates
+        # The reference: every candidate's margins in one batch, the first feasible in rank order.
+        mg = rp.margins("L", x, rp.wp[tt[:k]], hh[:k])
+        ok = np.flatnonzero(rp.feasible(mg) & np.isfinite(cc[:k]))
+        choice = rp.level2("low", "L", x)
+        if ok.size == 0:
+            assert choice is None
+            continue
+        i = ok[0]
+        assert (choice.target, choice.h, choice.checked) == (tt[i], hh[i], i + 1)
+        np.testing.assert_array_equal(choice.margins, mg[i])
+        again = rp.level2("low", "L", x, skip=(choice.target, choice.h))   # the next feasible one
+        assert (again is None and ok.size == 1) or (again.target, again.h) == (tt[ok[1]], hh[ok[1]])
+
+
+def test_level3_draws_and_chooses_as_the_whole_batch_check(model, graphs):
+    """Level 3 checks its samples one at a time; the random stream and the choice are those of
+    checking each batch at once (the earlier implementation, restated here)."""
+    x = _hard_state(graphs)
+    for seed in range(3):
+        rp, ref = Replanner(model, graphs, graphs.params, seed=seed), Replanner(model, graphs, graphs.params, seed=seed)
+        got = rp.level3("low", "L", x)
+        tt, hh, _ = ref.ranked("low", "L", x)
+        tt, hh = tt[:4], hh[:4]
+        want, drawn = None, 0
+        while drawn < ref.samples and want is None:
+            n = min(ref.batch, ref.samples - drawn)
+            pick = ref.rng.integers(0, tt.size, n)
+            tgt = tt[pick]
+            xf = ref.wp[tgt].copy()
+            ordinary = ~ref.impact[tgt]
+            xf[:, :5] += ordinary[:, None] * ref.rng.normal(0, 0.05, (n, 5))
+            xf[:, 5:] += ref.rng.normal(0, 0.3, (n, 5))
+            h = np.clip(hh[pick] * np.exp(ref.rng.normal(0, 0.2, n)), 0.05, 1.5)
+            drawn += n
+            ok = ref.feasible(ref.margins("L", x, xf, h))
+            for i in np.flatnonzero(ok):
+                if ordinary[i] or fz.impact_ok(model, "LR", xf[i, :5], xf[i, 5:], ref.params)[0]:
+                    want = (int(tgt[i]), h[i], xf[i])
+                    break
+        if want is None:
+            assert got is None
+        else:
+            assert (got.target, got.h) == want[:2]
+            np.testing.assert_array_equal(got.xf, want[2])
+        assert rp.rng.bit_generator.state == ref.rng.bit_generator.state or want is not None
+
+
+@pytest.mark.parametrize("law", ["level1", "replan", "level2"])
+def test_controller_step_is_the_law_on_the_segments_inputs(model, graphs, law, make_rng):
+    c = runtime.Controller(model, graphs, graph="low", law=law, hold=1e-3)
+    other = runtime.Controller(model, graphs, graph="low", law=law, hold=1e-3)   # shares the model
+    rng = make_rng(1)
+    x0 = np.array(graphs.waypoints[graphs.index("a1")])
+    c.start(0.0, x0, "L", "a1")
+    other.start(0.0, x0 + 0.01, "L", "a1")
+    law_fn = model.function("law_L")
+    for k in range(40):
+        t = 0.004 * k
+        x = x0 + rng.normal(0, 1e-3, 10)
+        u = c.step(t, x, "L")
+        other.step(t, x + 0.02, "L")   # interleaved: its own buffers
+        if k == 20:
+            c.params = c.params * 1.0 + 0.0   # a new parameter vector (same values) is read again
+        seg = c.segment
+        if seg.mode != "L":
+            break
+        ref = law_fn(x, seg.xs, seg.xf, seg.h, t - seg.t0, c.hold, c.fb, c.params)
+        np.testing.assert_allclose(u, ref, rtol=0, atol=1e-12)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered")
+def test_controller_step_refuses_bad_input_on_the_fast_path(model, graphs):
+    c = runtime.Controller(model, graphs, graph="low", hold=1e-3)
+    x = np.array(graphs.waypoints[graphs.index("a1")])
+    c.step(0.0, x, "L")
+    bad = x.copy()
+    bad[3] = np.nan
+    with pytest.raises(runtime.InputError, match="entries \\[3\\]"):
+        c.step(0.001, bad, "L")
+    with pytest.raises(runtime.InputError, match="finite number"):
+        c.step(float("nan"), x, "L")
+    with pytest.raises(runtime.InputError, match="shape"):
+        c.step(0.001, x[:5], "L")
+    big = x.copy()
+    big[0] = 1e200    # finite, though x.x overflows: the slow check lets it through
+    c.step(0.001, big, "L")
