@@ -234,12 +234,22 @@ def law(mode: str, variant: str = "") -> ca.Function:
 
 def jstar_grid(mode: str) -> ca.Function:
     """jstar_grid_<mode>(xs, xf, h, R, p) -> J: J* of xs -> xf for JSTAR_DURATIONS durations h at once
-    (the level-2 ranking). The midpoint's inverse dynamics, which does not depend on h, is computed
-    once; each J is the same expression as jstar_<mode>'s, so the same number."""
+    (the level-2 ranking). The midpoint's inverse dynamics (A, c), which does not depend on h, is
+    computed once; then one small function per duration (a CasADi map: a loop in C, little code to
+    bring into the cache) does what jstar_<mode> does with them, so each J is the same number."""
     xs, xf, R, p = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("R", 5, 5), ca.SX.sym("p", NP)
-    h = ca.SX.sym("h", JSTAR_DURATIONS)
-    J = ca.vertcat(*(waypoint.jstar(xs, xf, h[i], R, p, mode) for i in range(JSTAR_DURATIONS)))
-    return ca.Function("jstar_grid_" + mode, [xs, xf, h, R, p], ca.cse([J]), ["xs", "xf", "h", "R", "p"], ["J"])
+    h = ca.SX.sym("h")
+    A, c = ca.SX.sym("A", 5, 5), ca.SX.sym("c", 5)
+    one = ca.Function("jstar_given_" + mode, [xs, xf, h, R, A, c],
+                      ca.cse([waypoint.jstar_affine(xs, xf, h, R, A, c)]))
+    qm, vm = (xs[:5] + xf[:5]) / 2, (xs[5:] + xf[5:]) / 2
+    A_, c_ = waypoint._affine_inverse_dynamics(mode)(qm, vm, p)
+    mid = ca.Function("jstar_mid_" + mode, [xs, xf, p], ca.cse([ca.densify(A_), ca.densify(c_)]))
+    Xs, Xf, H = ca.MX.sym("xs", 10), ca.MX.sym("xf", 10), ca.MX.sym("h", JSTAR_DURATIONS)
+    Rm, Pm = ca.MX.sym("R", 5, 5), ca.MX.sym("p", NP)
+    Am, cm = mid(Xs, Xf, Pm)
+    J = one.map(JSTAR_DURATIONS, "serial")(Xs, Xf, H.T, Rm, Am, cm)
+    return ca.Function("jstar_grid_" + mode, [Xs, Xf, H, Rm, Pm], [J.T], ["xs", "xf", "h", "R", "p"], ["J"])
 
 
 def push(mode: str, solver: str = "ldl") -> ca.Function:
@@ -259,39 +269,51 @@ def push(mode: str, solver: str = "ldl") -> ca.Function:
 def region(mode: str) -> ca.Function:
     """region_<mode>(xs, xf, h, clearance, p) -> margins: the online region check of levels 2 and 3 in
     one call, the same margins as runtime.core.feasibility.edge_margins on its grid of REGION_GRID interior
-    points and both ends (clearance = [profile height, ramp]: the swing ankle's required height)."""
-    xs, xf, h = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h")
+    points and both ends (clearance = [profile height, ramp]: the swing ankle's required height).
+
+    The points are one compiled function called in a loop (a CasADi map), not REGION_GRID + 2 inlined
+    copies: the same operations per point, a tenth of the code, so a check after a landing (the other
+    mode's code not in the cache) costs less."""
+    xs, xf, h, s = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h"), ca.SX.sym("s")
     clr, p = ca.SX.sym("clearance", 2), ca.SX.sym("p", NP)
     q, v, w = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("w", 5)
     u_id, lam_id = stance.inverse_dynamics(q, v, w, p, mode)
     probe = ca.Function("probe", [q, v, w, p], [u_id, lam_id, fb.feet(q, p)])
     P = fb.param_dict(p)
     k = fb.LEG[mode]
+    # One point at normalized time s: (lambda_y, CoP use, friction ratio, clearance).
+    qq, vv, uu = waypoint.trajectory(xs, xf, h, s * h)
+    u, lam, ft = probe(qq, vv, uu, p)
+    lam_y = lam[1]
+    pos = lam_y > 0
+    cop = u[4] / ca.if_else(pos, lam_y, 1)
+    use = ca.if_else(pos, ca.if_else(cop >= 0, cop / P["w_toe"], -cop / P["w_heel"]), ca.inf)
+    fric = ca.if_else(pos, ca.fabs(lam[0]) / ca.if_else(pos, lam_y, 1), ca.inf)
+    point = ca.Function("region_point_" + mode, [xs, xf, h, s, p],
+                        ca.cse([ca.vertcat(lam_y, use, fric, ft[1 - k, 1] - ft[k, 1])]))
     grid = [(i + 0.5) / REGION_GRID for i in range(REGION_GRID)]
-    pts = []
-    for s in grid + [0.0, 1.0]:
-        qq, vv, uu = waypoint.trajectory(xs, xf, h, s * h)
-        u, lam, ft = probe(qq, vv, uu, p)
-        pts.append((s, u, lam, ft[1 - k, 1] - ft[k, 1]))
-    c0, c1 = pts[-2][3], pts[-1][3]
+    S = grid + [0.0, 1.0]
+    # The reduction over the points, in the order the points come.
+    pts, hh, cc = ca.SX.sym("pts", 4, len(S)), ca.SX.sym("h"), ca.SX.sym("clearance", 2)
+    c0, c1 = pts[3, len(S) - 2], pts[3, len(S) - 1]
     big = 1e300
     clearance, lam_min, cop_max, fric_max = big, big, -big, -big
-    for s, u, lam, c in pts:
-        lam_y = lam[1]
-        pos = lam_y > 0
-        cop = u[4] / ca.if_else(pos, lam_y, 1)
-        use = ca.if_else(pos, ca.if_else(cop >= 0, cop / P["w_toe"], -cop / P["w_heel"]), ca.inf)
-        fric = ca.if_else(pos, ca.fabs(lam[0]) / ca.if_else(pos, lam_y, 1), ca.inf)
-        lam_min, cop_max, fric_max = ca.fmin(lam_min, lam_y), ca.fmax(cop_max, use), ca.fmax(fric_max, fric)
-        if 0 < s < 1:
-            t0 = ca.if_else(ca.fabs(c0) < 1e-6, s * h, ca.inf)
-            t1 = ca.if_else(ca.fabs(c1) < 1e-6, (1 - s) * h, ca.inf)
+    for j, sj in enumerate(S):
+        lam_min, cop_max, fric_max = (ca.fmin(lam_min, pts[0, j]), ca.fmax(cop_max, pts[1, j]),
+                                      ca.fmax(fric_max, pts[2, j]))
+        if 0 < sj < 1:
+            t0 = ca.if_else(ca.fabs(c0) < 1e-6, sj * hh, ca.inf)
+            t1 = ca.if_else(ca.fabs(c1) < 1e-6, (1 - sj) * hh, ca.inf)
             tg = ca.fmin(t0, t1)
-            ramp = ca.if_else(clr[1] > 0, ca.fmin(1, (tg / ca.if_else(clr[1] > 0, clr[1], 1)) ** 2), 1)
-            clearance = ca.fmin(clearance, c - clr[0] * ramp)
+            ramp = ca.if_else(cc[1] > 0, ca.fmin(1, (tg / ca.if_else(cc[1] > 0, cc[1], 1)) ** 2), 1)
+            clearance = ca.fmin(clearance, pts[3, j] - cc[0] * ramp)
     out = ca.vertcat(*(dict(clearance_min=clearance, lambda_y_min=lam_min, cop_use_max=cop_max,
                             friction_max=fric_max)[n] for n in EDGE_MARGINS))
-    return ca.Function("region_" + mode, [xs, xf, h, clr, p], ca.cse([out]),
+    reduce = ca.Function("region_reduce_" + mode, [pts, hh, cc], ca.cse([out]))
+    Xs, Xf, H = ca.MX.sym("xs", 10), ca.MX.sym("xf", 10), ca.MX.sym("h")
+    C, Pm = ca.MX.sym("clearance", 2), ca.MX.sym("p", NP)
+    allpts = point.map(len(S), "serial")(Xs, Xf, H, ca.DM(S).T, Pm)
+    return ca.Function("region_" + mode, [Xs, Xf, H, C, Pm], [reduce(allpts, H, C)],
                        ["xs", "xf", "h", "clearance", "p"], ["margins"])
 
 

@@ -39,6 +39,17 @@ def jstar(xs, xf, h, R, p, mode):
     vm = (xs[5:] + xf[5:]) / 2
     a, b = coefficients(xs, xf, h)
     A, c = _affine_inverse_dynamics(mode)(qm, vm, p)
+    return _jstar_of(a, b, h, R, A, c)
+
+
+def jstar_affine(xs, xf, h, R, A, c):
+    """jstar with the midpoint's u_I = A u_hat + c given (model.closed_loop.jstar_grid: A, c once for
+    many durations); the same expression."""
+    a, b = coefficients(xs, xf, h)
+    return _jstar_of(a, b, h, R, A, c)
+
+
+def _jstar_of(a, b, h, R, A, c):
     R = (R + R.T) / 2  # the closed form's cross term assumes a symmetric weight
     e = A @ a + c
     bt = A @ b

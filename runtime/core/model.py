@@ -263,6 +263,8 @@ class BatchCall:
             raise InputError(f"{f.name} has no input {', '.join(unknown)}; inputs {', '.join(f.in_names)}")
         self.name, self.n = f.name, int(n)
         self._map, it = model.map_driver
+        self._map_until_fn, self._it = model._map_until, it
+        self._out_names = f.out_names
         # Matrices stored column-major per row: (n, cols, rows); set() and the outputs transpose.
         store = lambda shape: shape[::-1] if len(shape) == 2 else shape
         self._in = {nm: np.zeros(((self.n,) if nm in stacked else ()) + store(sh))
@@ -283,6 +285,48 @@ class BatchCall:
         for k, v in values.items():
             buf = self._in[k]
             buf[...] = np.swapaxes(v, -1, -2) if len(self._in_shapes[k]) == 2 else v
+
+    def until(self, output: str, lo, strict, hi) -> None:
+        """Bounds for `first`: row k of output `output` (a vector) is within them when lo < y (strict)
+        or lo <= y, and y <= hi, entry by entry."""
+        if output not in self._out_names:
+            raise InputError(f"{self.name} has no output {output!r}; outputs {', '.join(self._out_names)}")
+        j = self._out_names.index(output)
+        m = self._out[j].shape[1] if self._out[j].ndim == 2 else 1
+        self._lo = np.ascontiguousarray(lo, dtype=np.float64)
+        self._hi = np.ascontiguousarray(hi, dtype=np.float64)
+        self._strict = np.ascontiguousarray(strict, dtype=np.intc)
+        if not (self._lo.shape == self._hi.shape == self._strict.shape == (m,)):
+            raise InputError(f"{self.name}: bounds on {output!r} need {m} entries each")
+        it = self._it
+        f, _, n_in, arg, arg_s, n_out, res, res_s, iw, w = self._args
+        self._until = (f, n_in, arg, arg_s, n_out, res, res_s, iw, w, it(j), it(m),
+                       ctypes.c_void_p(self._lo.ctypes.data), ctypes.c_void_p(self._strict.ctypes.data),
+                       ctypes.c_void_p(self._hi.ctypes.data))
+
+    def first(self, start: int = 0, n: Optional[int] = None) -> int:
+        """Evaluate rows start, start + 1, ... (up to n, default all) in one C call and stop at the first
+        whose output is within the bounds of `until`: its index, or n when there is none. The outputs
+        of the rows evaluated are in the views `run` returns."""
+        it = self._it
+        f, n_in, arg, arg_s, n_out, res, res_s, iw, w, j, m, lo, strict, hi = self._until
+        n = self.n if n is None else min(int(n), self.n)
+        k = self._map_until_fn(f, it(start), it(n), n_in, arg, arg_s, n_out, res, res_s, iw, w, j, m, lo, strict, hi)
+        if k < 0:
+            raise EvaluationError(f"{self.name}: batch evaluation {-2 - k} failed" if k < -1
+                                  else f"{self.name}: the batch driver refused the call")
+        return int(k)
+
+    @property
+    def inputs(self) -> dict:
+        """The input buffers by name (a stacked input: (n, ...) rows to fill in place; matrices
+        column-major, as `set` writes them)."""
+        return self._in
+
+    @property
+    def outputs(self) -> tuple:
+        """The output buffers, each (n, ...): what the last run or first wrote."""
+        return self._views
 
     def run(self) -> tuple:
         rc = self._map(*self._args)
@@ -331,6 +375,11 @@ class Model:
             raise _mismatch(path, f"the library has no batch driver ({exc})") from None
         max_arg.restype, max_arg.argtypes = ctypes.c_int, []
         self._map_max = max_arg()
+        try:
+            self._map_until = lib.gbmpc_map_until
+        except AttributeError as exc:
+            raise _mismatch(path, f"the library has no batch driver with an early exit ({exc})") from None
+        self._map_until.restype, self._map_until.argtypes = int_t, None
         self._map.restype = ctypes.c_int
         self._map.argtypes = None
         for w in WRAPPERS:

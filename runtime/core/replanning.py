@@ -103,13 +103,25 @@ class Replanner:
         self._values = {}      # (graph, mode): the graph's value of each pair's target
         self._rank_memo = None
         self._feet = model.function("feet")
-        # One region check at a time, the measured state and parameters bound once per search.
+        # The region check: one at a time (the graph's own edge), and in rank order with an early exit
+        # in one C call (BatchCall.first) within the bounds of feasible(), the measured state bound once
+        # per search.
         self._check = {m: model.function("region_" + m).bind("xf", "h") for m in Mode}
         for rb in self._check.values():
             rb.set(clearance=self._clr, p=self.params)
         L, M_ = self.limits, fz.M
         self._lim = (M_.clearance_min, M_.lambda_y_min, L.lambda_y_min, M_.cop_use_max, L.cop_fraction,
                      M_.friction_max, L.friction_max)
+        inf = np.inf
+        bounds = {"clearance_min": (0.0, 1, inf), "lambda_y_min": (L.lambda_y_min, 0, inf),
+                  "cop_use_max": (-inf, 0, L.cop_fraction), "friction_max": (-inf, 0, L.friction_max)}
+        lo, strict, hi = zip(*(bounds[n] for n in M_.names))
+        self._rows = {}
+        for m in Mode:
+            rb = model.batch_call("region_" + m, max(self.candidates, self.batch, 1), ("xf", "h"))
+            rb.set(clearance=self._clr, p=self.params)
+            rb.until("margins", lo, strict, hi)
+            self._rows[m] = rb
 
     # ---- checks -----------------------------------------------------------------------------
     def margins(self, mode, x, xf, h) -> np.ndarray:
@@ -172,25 +184,41 @@ class Replanner:
         self._rank_memo = (key, out)
         return out
 
+    def _first(self, mode, x, xf, h, accept=None):
+        """Rows of xf (k, 10), h (k,) from x checked in order in one C call up to the first feasible one
+        that `accept(i)` (default: any) takes: (i, its margins), or None. The answer of checking all of
+        them and taking the first feasible accepted one."""
+        rb = self._rows[mode]
+        rb.set(xs=x, p=self.params)
+        n = len(h)
+        rb.inputs["xf"][:n] = xf
+        rb.inputs["h"][:n] = h
+        start = 0
+        while start < n:
+            i = rb.first(start, n)
+            self.stats["checks"] += min(i + 1, n) - start
+            if i >= n:
+                return None
+            if accept is None or accept(i):
+                return i, rb.outputs[0][i].copy()
+            start = i + 1
+        return None
+
     def level2(self, graph_name, mode, x, skip=None) -> Optional[Choice]:
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
         n = min(tt.size, self.candidates)
-        region = self._bind(mode, np.asarray(x, dtype=np.float64))
-        wp = self.wp
-        for i in range(n):
-            if not cc[i] < math.inf:   # sorted: the rest are unreachable too
-                break
-            h = hh[i]
-            if skip is not None and tt[i] == skip[0] and abs(h - skip[1]) <= 1e-08 + 1e-05 * abs(skip[1]):
-                continue   # (np.isclose's test)
-            mg = region(wp[tt[i]], h)
-            self.stats["checks"] += 1
-            if self._ok(mg):
-                self.stats["level2"] += 1
-                return Choice(int(tt[i]), wp[tt[i]].copy(), float(h), 2, mg, float(cc[i]), i + 1,
-                              time.perf_counter() - t0)
-        return None
+        n = int(np.count_nonzero(cc[:n] < math.inf))   # sorted: past the first infinite, all are
+        accept = None
+        if skip is not None:   # (np.isclose's test)
+            accept = lambda i: not (tt[i] == skip[0] and abs(hh[i] - skip[1]) <= 1e-08 + 1e-05 * abs(skip[1]))
+        found = self._first(Mode.of(mode), np.asarray(x, dtype=np.float64), self.wp[tt[:n]], hh[:n], accept)
+        if found is None:
+            return None
+        i, mg = found
+        self.stats["level2"] += 1
+        return Choice(int(tt[i]), self.wp[tt[i]].copy(), float(hh[i]), 2, mg, float(cc[i]), i + 1,
+                      time.perf_counter() - t0)
 
     # ---- level 3 ----------------------------------------------------------------------------
     def level3(self, graph_name, mode, x, n_best: int = 4, sigma_q: float = 0.05,
@@ -200,8 +228,9 @@ class Replanner:
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
         tt, hh = tt[:n_best], hh[:n_best]
-        region = self._bind(mode, np.asarray(x, dtype=np.float64))
-        drawn = checked = 0
+        x = np.asarray(x, dtype=np.float64)
+        mode = Mode.of(mode)
+        drawn = 0
         while drawn < self.samples:
             n = min(self.batch, self.samples - drawn)
             pick = self.rng.integers(0, tt.size, n)
@@ -211,14 +240,12 @@ class Replanner:
             xf[:, :5] += ordinary[:, None] * self.rng.normal(0, sigma_q, (n, 5))
             xf[:, 5:] += self.rng.normal(0, sigma_v, (n, 5))
             h = np.clip(hh[pick] * np.exp(self.rng.normal(0, sigma_h, n)), 0.05, 1.5)
+            found = self._first(mode, x, xf, h, lambda i: ordinary[i] or self._impact_ok(mode, xf[i]))
+            if found is not None:
+                i, mg = found
+                self.stats["level3"] += 1
+                return Choice(int(tgt[i]), xf[i], float(h[i]), 3, mg, float("nan"), drawn + i + 1,
+                              time.perf_counter() - t0)
             drawn += n
-            for i in range(n):
-                mg = region(xf[i], h[i])
-                checked += 1
-                self.stats["checks"] += 1
-                if self._ok(mg) and (ordinary[i] or self._impact_ok(mode, xf[i])):
-                    self.stats["level3"] += 1
-                    return Choice(int(tgt[i]), xf[i], float(h[i]), 3, mg, float("nan"), checked,
-                                  time.perf_counter() - t0)
         self.stats["failed"] += 1
         return None
