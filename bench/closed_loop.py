@@ -168,9 +168,12 @@ def _replay(m, g, r, law):
     for k in range(len(r.t)):
         for s0 in [s0 for s0 in switches if s0 <= r.t[k]]:
             c.set_graph(switches.pop(s0))
-        t0, c0 = clock(), thread()
-        c.step(r.t[k], r.x[k], r.mode[k])
-        cpu[k], wall[k] = thread() - c0, clock() - t0
+        tk, xk, mk = r.t[k], r.x[k], r.mode[k]
+        c0 = thread()      # a system call: outside the wall-time window
+        t0 = clock()
+        c.step(tk, xk, mk)
+        t1 = clock()
+        cpu[k], wall[k] = thread() - c0, t1 - t0
     return wall * 1e-9, cpu * 1e-9, c
 
 

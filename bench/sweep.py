@@ -12,8 +12,8 @@ from typing import TextIO
 def run(output: TextIO = sys.stdout, seeds: int = 100, law: str = "level2", level: float = 0.03) -> None:
     from runtime.analysis.sweep import sweep
     cores = os.cpu_count() or 1
-    print(f"  {seeds}-seed sweep, {law}, +-{level:.0%} model error, {cores} workers "
-          f"(load %.2f %.2f %.2f):" % os.getloadavg(), file=output)
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"  {seeds}-seed sweep, {law}, +-{level:.0%} model error, {cores} workers (load {load}):", file=output)
     t0 = time.perf_counter()
     local = sweep("model_error", levels=[level], seeds=seeds, laws=[law], workers=cores)
     t_local = time.perf_counter() - t0

@@ -368,6 +368,7 @@ class Model:
                 self._pairs[name[:-2]] = (name, name[:-2] + "_r")
         self._index = {n: i for i, n in enumerate(self.param_layout)}
         self._eye5 = np.eye(5)
+        self._plans = {}   # batch(): per function, what does not change between calls
         try:
             self._map = lib.gbmpc_map
             max_arg = lib.gbmpc_map_max_arg
@@ -515,25 +516,26 @@ class Model:
         arrays with leading axis n, one per output: (n,) for scalars, (n, rows) for vectors,
         (n, rows, cols) for matrices. check=False skips the finiteness check (shapes are always
         needed to find n and the strides)."""
-        f = self.function(name)
-        if f.sz_arg > self._map_max or f.sz_res > self._map_max:
-            raise InputError(f"{name} has too many arguments for the batch driver")
+        plan = self._plans.get(name)
+        if plan is None:
+            plan = self._plans[name] = self._plan(name)
+        f, in_specs, out_specs, arg_t, res_t = plan
         if _P in f.in_names and _P not in inputs:
             inputs[_P] = self._defaults
-        unknown = set(inputs) - set(f.in_names)
-        missing = [n for n in f.in_names if n not in inputs]
-        if unknown or missing:
+        if len(inputs) != len(in_specs) or any(nm not in inputs for nm, *_ in in_specs):
+            unknown = set(inputs) - set(f.in_names)
+            missing = [n for n in f.in_names if n not in inputs]
             raise InputError(f"{name} takes inputs {', '.join(f.in_names)}; "
                              + (f"unknown: {', '.join(sorted(unknown))}" if unknown else "")
                              + ("; " if unknown and missing else "")
                              + (f"missing: {', '.join(missing)}" if missing else ""))
         n = None
         bufs, strides = [], []
-        for nm, shape in zip(f.in_names, f.in_shapes):
+        for nm, shape, size, nd in in_specs:
             a = np.asarray(inputs[nm], dtype=np.float64)
-            if a.shape == shape or (shape == () and a.shape == (1,)):
+            if a.shape == shape or (nd == 0 and a.shape == (1,)):
                 stacked = False
-            elif a.shape[1:] == shape and a.ndim == len(shape) + 1:
+            elif a.ndim == nd + 1 and a.shape[1:] == shape:
                 stacked = True
                 if n is None:
                     n = a.shape[0]
@@ -544,32 +546,38 @@ class Model:
                                  f"(n, {', '.join(map(str, shape))}) (a stack), got {a.shape}")
             if check and not np.isfinite(a).all():
                 raise InputError(f"{name}: input {nm!r} must be finite")
-            if len(shape) == 2:  # matrices to CasADi's column-major layout
+            if nd == 2:  # matrices to CasADi's column-major layout
                 a = a.swapaxes(-1, -2)
             a = np.ascontiguousarray(a)
-            size = int(np.prod(shape)) if shape else 1
             bufs.append(a)
             strides.append(size if stacked else 0)
         if n is None:
             n = 1
-        outs, out_strides = [], []
-        for shape in f.out_shapes:
-            # Matrices are written column-major: (n, cols, rows), transposed back below.
-            alloc = (n,) + (shape[::-1] if len(shape) == 2 else shape)
-            outs.append(np.empty(alloc))
-            out_strides.append(int(np.prod(shape)) if shape else 1)
+        # Matrices are written column-major: (n, cols, rows), transposed back below.
+        outs = [np.empty((n,) + alloc) for alloc, _, _ in out_specs]
         int_t = self._int_t
-        arg = (ctypes.c_void_p * len(bufs))(*[b.ctypes.data for b in bufs])
-        res = (ctypes.c_void_p * len(outs))(*[o.ctypes.data for o in outs])
+        arg = arg_t(*[b.ctypes.data for b in bufs])
+        res = res_t(*[o.ctypes.data for o in outs])
         arg_s = (int_t * len(bufs))(*strides)
-        res_s = (int_t * len(outs))(*out_strides)
+        res_s = (int_t * len(outs))(*[size for _, size, _ in out_specs])
         rc = self._map(ctypes.c_void_p(f.address), int_t(n), int_t(len(bufs)), arg, arg_s,
                        int_t(len(outs)), res, res_s, f._iw_p, f._w_p)
         if rc != 0:
             raise EvaluationError(f"{name}: batch evaluation {rc - 1} failed" if rc > 0
                                   else f"{name}: the batch driver refused the call ({rc})")
-        return tuple(np.ascontiguousarray(o.swapaxes(-1, -2)) if len(s) == 2 else o
-                     for o, s in zip(outs, f.out_shapes))
+        return tuple(np.ascontiguousarray(o.swapaxes(-1, -2)) if mat else o
+                     for o, (_, _, mat) in zip(outs, out_specs))
+
+    def _plan(self, name):
+        """What batch() needs of function `name` that does not change between calls."""
+        f = self.function(name)
+        if f.sz_arg > self._map_max or f.sz_res > self._map_max:
+            raise InputError(f"{name} has too many arguments for the batch driver")
+        size = lambda shape: int(np.prod(shape)) if shape else 1
+        in_specs = tuple((nm, shape, size(shape), len(shape)) for nm, shape in zip(f.in_names, f.in_shapes))
+        out_specs = tuple((shape[::-1] if len(shape) == 2 else shape, size(shape), len(shape) == 2)
+                          for shape in f.out_shapes)
+        return f, in_specs, out_specs, ctypes.c_void_p * len(in_specs), ctypes.c_void_p * len(out_specs)
 
 
 def _check_manifest(path: Path, data: dict) -> None:

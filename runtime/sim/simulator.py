@@ -187,27 +187,56 @@ class _PhaseMark(NamedTuple):
 
 
 class _Log:
-    """Rows appended in blocks; concatenated once at the end."""
+    """Rows written into preallocated columns (doubled when full): a chunk's rows are one slice
+    assignment per column, no per-chunk arrays; `arrays` copies them out once at the end."""
 
-    def __init__(self):
-        self.blocks: list[_Rows] = []
+    _MODES = np.array([m.value for m in Mode])
+
+    def __init__(self, capacity: int = 8192):
+        self.n = 0
+        self._cols = None
+        self._capacity = capacity
+
+    def _alloc(self, widths):
+        c = self._capacity
+        self._cols = _Rows(np.zeros(c), np.zeros((c, widths[0])), np.zeros(c, np.int8), np.zeros((c, widths[1])),
+                           np.zeros((c, widths[2])), np.zeros((c, widths[3])), np.zeros(c))
 
     def add(self, t, x, mode, u, lam, mar, sx):
-        n = len(t)
-        self.blocks.append(_Rows(np.array(t, float), np.array(x, float).reshape(n, -1), np.full(n, str(mode)),
-                                 np.array(u, float).reshape(n, -1), np.array(lam, float).reshape(n, -1),
-                                 np.array(mar, float).reshape(n, -1), np.full(n, sx)))
+        k = len(t)
+        if self._cols is None:
+            self._alloc([np.shape(a)[-1] for a in (x, u, lam, mar)])
+        elif self.n + k > self._capacity:
+            while self.n + k > self._capacity:
+                self._capacity *= 2
+            old = self._cols
+            self._alloc([a.shape[1] for a in (old.x, old.u, old.lam, old.margins)])
+            for a, b in zip(self._cols, old):
+                a[:self.n] = b[:self.n]
+        c, i, j = self._cols, self.n, self.n + k
+        c.t[i:j] = t
+        c.x[i:j] = x
+        c.mode[i:j] = Mode(mode).leg
+        c.u[i:j] = u
+        c.lam[i:j] = lam
+        c.margins[i:j] = mar
+        c.sx[i:j] = sx
+        self.n = j
 
     @property
     def last(self) -> Optional[_Rows]:
-        return self.blocks[-1] if self.blocks else None
+        """The last row, as a block of one (views)."""
+        if not self.n:
+            return None
+        i = self.n - 1
+        return _Rows(*(a[i:i + 1] for a in self._cols))
 
     def arrays(self) -> _Rows:
-        if not self.blocks:
+        if not self.n:
             return _Rows(np.zeros(0), np.zeros((0, 10)), np.zeros(0, "<U1"), np.zeros((0, len(TORQUES))),
                          np.zeros((0, 2)), np.zeros((0, len(SM))), np.zeros(0))
-        rows = _Rows(*(np.concatenate(a) for a in zip(*self.blocks)))
-        return rows._replace(mode=rows.mode.astype("<U1"))
+        rows = _Rows(*(a[:self.n].copy() for a in self._cols))
+        return rows._replace(mode=self._MODES[rows.mode].astype("<U1"))
 
 
 class Simulator:
@@ -336,6 +365,17 @@ class Simulator:
         starts, X = S[:k], S[1:k + 1]
         U, LAM, mar = out["u"][:k], out["lam"][:k], out["margins"][:k]
         clr, hip = out["clearance_next"][:k, 0], out["hip_height_next"][:k, 0]
+        ts = seg.t0 + taus
+        # The common case in a few reductions: every row finite (a NaN or inf makes a sum non-finite; an
+        # overflow too, which the full pass below then clears), no contact problem, no impact, hip high.
+        fl = self.cfg.friction_limit
+        if (math.isfinite(X.sum() + U.sum() + mar.sum()) and mar[:, SM.lambda_y].min() > 0
+                and mar[:, SM.toe_margin].min() >= 0 and mar[:, SM.heel_margin].min() >= 0 and clr.min() > 0
+                and hip.min() >= self.cfg.hip_min and (fl is None or mar[:, SM.friction_ratio].max() <= fl)):
+            self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx)
+            self.x = X[k - 1].copy()
+            self.t = seg.t0 + taus[k - 1] + dts[k - 1]
+            return Outcome.END if k == k_need else Outcome.CONTINUE
         # One pass: any row with a problem at its start, an impact or a stuck foot at its end.
         finite = np.isfinite(X).all(1) & np.isfinite(U).all(1) & np.isfinite(mar).all(1)
         problem = ~finite | (mar[:, SM.lambda_y] <= 0) | (mar[:, SM.toe_margin] < 0) | (mar[:, SM.heel_margin] < 0)
@@ -345,7 +385,6 @@ class Simulator:
         ended = clr <= 0
         low = hip < self.cfg.hip_min
         flags = problem | ended | low
-        ts = seg.t0 + taus
         if not flags.any():
             self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx)
             self.x = X[k - 1].copy()
