@@ -86,7 +86,7 @@ def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
     clr = (feet[:, 1 - k, 1] - feet[:, k, 1]).reshape(E, S)
     lam = lam.reshape(E, S, 2)
     lam_y = lam[..., 1]
-    lay = list(model.param_layout)
+    lay = model.param_layout
     w_heel, w_toe = params[lay.index("w_heel")], params[lay.index("w_toe")]
     with np.errstate(divide="ignore", invalid="ignore"):
         cop = u[:, TORQUES.ankle].reshape(E, S) / lam_y
