@@ -29,6 +29,7 @@ from .errors import FIX, EvaluationError, InputError, LibraryMismatch, LibraryMi
 MODES, EVENTS = layouts.MODES, layouts.EVENTS
 _P = "p"  # the parameter input's name in every function (its last input)
 _F64 = np.dtype(np.float64)
+_KEEP_BATCH = 256   # Model.batch keeps the buffers of batches up to this many evaluations
 
 _CTYPES_INT = {"long long int": ctypes.c_longlong, "long long": ctypes.c_longlong,
                "long int": ctypes.c_long, "long": ctypes.c_long, "int": ctypes.c_int}
@@ -369,6 +370,7 @@ class Model:
         self._index = {n: i for i, n in enumerate(self.param_layout)}
         self._eye5 = np.eye(5)
         self._plans = {}   # batch(): per function, what does not change between calls
+        self._batches = {}  # batch(): prebuilt BatchCalls by (function, n, which inputs are stacked)
         try:
             self._map = lib.gbmpc_map
             max_arg = lib.gbmpc_map_max_arg
@@ -530,13 +532,14 @@ class Model:
                              + ("; " if unknown and missing else "")
                              + (f"missing: {', '.join(missing)}" if missing else ""))
         n = None
-        bufs, strides = [], []
+        arrays, stacked = [], []
         for nm, shape, size, nd in in_specs:
             a = np.asarray(inputs[nm], dtype=np.float64)
             if a.shape == shape or (nd == 0 and a.shape == (1,)):
-                stacked = False
+                st = False
+                a = a.reshape(shape)
             elif a.ndim == nd + 1 and a.shape[1:] == shape:
-                stacked = True
+                st = True
                 if n is None:
                     n = a.shape[0]
                 elif a.shape[0] != n:
@@ -546,27 +549,25 @@ class Model:
                                  f"(n, {', '.join(map(str, shape))}) (a stack), got {a.shape}")
             if check and not np.isfinite(a).all():
                 raise InputError(f"{name}: input {nm!r} must be finite")
-            if nd == 2:  # matrices to CasADi's column-major layout
-                a = a.swapaxes(-1, -2)
-            a = np.ascontiguousarray(a)
-            bufs.append(a)
-            strides.append(size if stacked else 0)
+            arrays.append(a)
+            stacked.append(st)
         if n is None:
             n = 1
-        # Matrices are written column-major: (n, cols, rows), transposed back below.
-        outs = [np.empty((n,) + alloc) for alloc, _, _ in out_specs]
-        int_t = self._int_t
-        arg = arg_t(*[b.ctypes.data for b in bufs])
-        res = res_t(*[o.ctypes.data for o in outs])
-        arg_s = (int_t * len(bufs))(*strides)
-        res_s = (int_t * len(outs))(*[size for _, size, _ in out_specs])
-        rc = self._map(ctypes.c_void_p(f.address), int_t(n), int_t(len(bufs)), arg, arg_s,
-                       int_t(len(outs)), res, res_s, f._iw_p, f._w_p)
-        if rc != 0:
-            raise EvaluationError(f"{name}: batch evaluation {rc - 1} failed" if rc > 0
-                                  else f"{name}: the batch driver refused the call ({rc})")
-        return tuple(np.ascontiguousarray(o.swapaxes(-1, -2)) if mat else o
-                     for o, (_, _, mat) in zip(outs, out_specs))
+        # The buffers and pointer arrays of a small batch of this size and stacking are built once (a
+        # BatchCall, the last few kept): a repeated batch costs the copies in and out and the C call.
+        key = (name, n, tuple(stacked))
+        bc = self._batches.pop(key, None)
+        if bc is None:
+            bc = BatchCall(self, f, n, tuple(nm for (nm, *_), st in zip(in_specs, stacked) if st))
+        if n <= _KEEP_BATCH:
+            if len(self._batches) >= 32:
+                self._batches.pop(next(iter(self._batches)))
+            self._batches[key] = bc   # most recently used last
+        bufs = bc.inputs
+        for (nm, _, _, nd), a in zip(in_specs, arrays):
+            bufs[nm][...] = a.swapaxes(-1, -2) if nd == 2 else a   # matrices column-major
+        outs = bc.run()
+        return tuple(np.ascontiguousarray(o) if mat else o.copy() for o, (_, _, mat) in zip(outs, out_specs))
 
     def _plan(self, name):
         """What batch() needs of function `name` that does not change between calls."""
