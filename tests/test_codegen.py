@@ -71,7 +71,7 @@ def random_inputs(f, rng, p):
         elif name in ("x", "xs", "xf"):
             x = rng.uniform(-0.6, 0.6, 10)
         elif name == "h":
-            x = h
+            x = h if n == 1 else rng.uniform(0.2, 0.8, n)   # jstar_grid: several durations
         elif name == "t":
             x = rng.uniform(0, 1.2 * h, n)  # past h too: the late-landing branch
         elif name in ("dt", "hold"):

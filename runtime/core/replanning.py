@@ -83,24 +83,9 @@ class Replanner:
         self.stats = {"checks": 0, "level2": 0, "level3": 0, "failed": 0}
         # Per mode, everything of the ranking that does not depend on the measured state: the stored
         # (target, duration) pairs, their swing-foot positions, a prebuilt J* batch over them.
-        # J* of one target for all durations is one jstar_grid call (the midpoint dynamics once) when
-        # the file has at most JSTAR_DURATIONS of them, else one jstar call per pair.
+        # Per mode, what the ranking needs of the stored pairs, built on first use and again whenever
+        # the stored targets, durations or weight change (_pairs_of).
         self._pairs = {}
-        nh, T = layouts.JSTAR_DURATIONS, self.durations
-        grid = T.size <= nh
-        for m in Mode:
-            tj = self.targets[m]
-            tt, dd = np.repeat(tj, T.size), np.tile(np.arange(T.size), tj.size)
-            xf = self.wp[tt]
-            if grid:
-                jb = model.batch_call("jstar_grid_" + m, tj.size, ("xf",))
-                jb.set(xf=self.wp[tj], h=np.concatenate([T, np.ones(nh - T.size)]), R=self.R, p=self.params)
-            else:
-                jb = model.batch_call("jstar_" + m, tt.size, ("xf", "h"))
-                jb.set(xf=xf, h=T[dd], R=self.R, p=self.params)
-            ft = model.batch("feet", q=xf[:, :5], p=self.params)[0][:, m.leg, 0] if tt.size else np.zeros(0)
-            self._pairs[m] = (tt, dd, ft, jb, grid)
-        self._values = {}      # (graph, mode): the graph's value of each pair's target
         self._rank_memo = None
         self._feet = model.function("feet")
         # The region check: one at a time (the graph's own edge), and in rank order with an early exit
@@ -159,21 +144,50 @@ class Replanner:
         return ok
 
     # ---- level 2 ----------------------------------------------------------------------------
+    def _pairs_of(self, mode):
+        """(tt, dd, ft, jb, grid) of `mode`: the stored pairs (target, duration index), their swing-foot
+        positions and a prebuilt J* batch over them. J* of one target for all durations is one
+        jstar_grid call (the midpoint dynamics once) when there are at most JSTAR_DURATIONS of them,
+        else one jstar call per pair."""
+        tj, T, R = self.targets[mode], self.durations, self.R
+        xt = self.wp[tj]
+        have = self._pairs.get(mode)
+        if have is not None and np.array_equal(have[0], xt) and np.array_equal(have[1], T) \
+                and np.array_equal(have[2], R):
+            return have[3]
+        nh = layouts.JSTAR_DURATIONS
+        grid = T.size <= nh
+        tt, dd = np.repeat(tj, T.size), np.tile(np.arange(T.size), tj.size)
+        xf = self.wp[tt]
+        if grid:
+            jb = self.m.batch_call("jstar_grid_" + mode, tj.size, ("xf",))
+            jb.set(xf=xt, h=np.concatenate([T, np.ones(nh - T.size)]), R=R)
+        else:
+            jb = self.m.batch_call("jstar_" + mode, tt.size, ("xf", "h"))
+            jb.set(xf=xf, h=T[dd], R=R)
+        ft = self.m.batch("feet", q=xf[:, :5], p=self.params)[0][:, mode.leg, 0] if tt.size else np.zeros(0)
+        out = (tt, dd, ft, jb, grid, self.params.copy())
+        self._pairs[mode] = (xt.copy(), T.copy(), R.copy(), out)
+        return out
+
     def ranked(self, graph_name, mode, x):
         """Stored (target, duration) pairs of the mode, cheapest first by the graph's values."""
         x = np.asarray(x, dtype=np.float64)
-        key = (graph_name, mode, x.tobytes(), self.params.tobytes())
-        if self._rank_memo is not None and self._rank_memo[0] == key:
-            return self._rank_memo[1]   # level 3 after level 2 from the same state
+        mode = Mode.of(mode)
+        pairs = self._pairs_of(mode)
+        if not np.array_equal(pairs[5], self.params):   # the swing-foot positions are of those parameters
+            self._pairs.pop(mode)
+            pairs = self._pairs_of(mode)
+        key = (graph_name, mode, x.tobytes())
+        memo = self._rank_memo
+        if memo is not None and memo[0] == key and memo[1] is pairs:
+            return memo[2]   # level 3 after level 2 from the same state
         if not np.isfinite(x).all():
             raise InputError(f"jstar_{mode}: input 'xs' must be finite")
         G = self.g.graphs[graph_name]
-        mode = Mode.of(mode)
-        tt, dd, ft, jb, grid = self._pairs[mode]
+        tt, dd, ft, jb, grid, _ = pairs
         T = self.durations
-        value = self._values.get((graph_name, mode))
-        if value is None:
-            value = self._values[(graph_name, mode)] = G.value[tt]
+        value = G.value[tt]
         jb.set(xs=x, p=self.params)
         J = jb.run()[0][:, :T.size].ravel() if grid else jb.run()[0]
         f0 = self._feet(x[:5], self.params)[mode.leg, 0]
@@ -181,7 +195,7 @@ class Replanner:
         cost = np.where(np.isfinite(cost), cost, np.inf)
         order = np.argsort(cost, kind="stable")
         out = tt[order], T[dd[order]], cost[order]
-        self._rank_memo = (key, out)
+        self._rank_memo = (key, pairs, out)
         return out
 
     def _first(self, mode, x, xf, h, accept=None):
