@@ -173,3 +173,31 @@ def test_controller_step_refuses_bad_input_on_the_fast_path(model, graphs):
     big = x.copy()
     big[0] = 1e200    # finite, though x.x overflows: the slow check lets it through
     c.step(0.001, big, "L")
+
+
+def test_batch_first_stops_at_the_first_row_within_the_bounds(model, graphs):
+    """gbmpc_map_until: strict and non-strict lower bounds, upper bounds, NaN never within, a start."""
+    W = np.asarray(graphs.waypoints)
+    x = np.array(graphs.waypoints[graphs.index("b1")])
+    n = 8
+    bc = model.batch_call("region_L", n, ("xf", "h"))
+    h = np.linspace(0.1, 0.8, n)
+    bc.set(xs=x, xf=W[:n], h=h, clearance=np.array([0.0, 0.1]), p=model.params)
+    mg = bc.run()[0].copy()
+    col = layouts.EDGE_MARGINS.lambda_y_min
+    inf = np.inf
+    for thresh in np.sort(mg[:, col])[[0, 3, -1]]:
+        for strict in (0, 1):
+            lo = np.full(4, -inf)
+            lo[col] = thresh
+            st = np.zeros(4, int)
+            st[col] = strict
+            bc.until("margins", lo, st, np.full(4, inf))
+            ok = (mg[:, col] > thresh) if strict else (mg[:, col] >= thresh)
+            ok &= ~np.isnan(mg).any(1)   # NaN is never within
+            want = int(np.argmax(ok)) if ok.any() else n
+            assert bc.first() == want
+            later = np.flatnonzero(ok[3:])
+            assert bc.first(start=3) == (3 + later[0] if later.size else n)
+    bc.until("margins", np.full(4, -inf), np.zeros(4, int), np.full(4, -inf))   # nothing is within
+    assert bc.first() == n

@@ -150,10 +150,10 @@ class Replanner:
         jstar_grid call (the midpoint dynamics once) when there are at most JSTAR_DURATIONS of them,
         else one jstar call per pair."""
         tj, T, R = self.targets[mode], self.durations, self.R
-        xt = self.wp[tj]
+        xt = self.wp.take(tj, axis=0)
         have = self._pairs.get(mode)
-        if have is not None and np.array_equal(have[0], xt) and np.array_equal(have[1], T) \
-                and np.array_equal(have[2], R):
+        if have is not None and all(a.shape == b.shape and (a == b).all()
+                                    for a, b in ((xt, have[0]), (T, have[1]), (R, have[2]))):
             return have[3]
         nh = layouts.JSTAR_DURATIONS
         grid = T.size <= nh
@@ -175,7 +175,7 @@ class Replanner:
         x = np.asarray(x, dtype=np.float64)
         mode = Mode.of(mode)
         pairs = self._pairs_of(mode)
-        if not np.array_equal(pairs[5], self.params):   # the swing-foot positions are of those parameters
+        if not (pairs[5] == self.params).all():   # the swing-foot positions are of those parameters
             self._pairs.pop(mode)
             pairs = self._pairs_of(mode)
         key = (graph_name, mode, x.tobytes())
