@@ -91,9 +91,9 @@ class Replanner:
         # The region check: one at a time (the graph's own edge), and in rank order with an early exit
         # in one C call (BatchCall.first) within the bounds of feasible(), the measured state bound once
         # per search.
-        self._check = {m: model.function("region_" + m).bind("xf", "h") for m in Mode}
+        self._check = {m: model.function("region_" + m).bind("xs", "xf", "h", "p") for m in Mode}
         for rb in self._check.values():
-            rb.set(clearance=self._clr, p=self.params)
+            rb.set(clearance=self._clr)
         L, M_ = self.limits, fz.M
         self._lim = (M_.clearance_min, M_.lambda_y_min, L.lambda_y_min, M_.cop_use_max, L.cop_fraction,
                      M_.friction_max, L.friction_max)
@@ -126,18 +126,14 @@ class Replanner:
     def _ok(self, mg) -> bool:
         """feasible() of one margins row, without numpy's per-call overhead (the same comparisons)."""
         c, ly, ly_min, cu, cu_max, fr, fr_max = self._lim
-        return bool(mg[c] > 0 and mg[ly] >= ly_min and mg[cu] <= cu_max and mg[fr] <= fr_max)
-
-    def _bind(self, mode, x):
-        """The region check of `mode` from state x: a function (xf, h) -> margins, one compiled call."""
-        rb = self._check[mode]
-        rb.set(xs=x, p=self.params)
-        return rb.call
+        m = mg.tolist()   # Python floats compare as float64 does, faster than numpy scalars
+        return m[c] > 0 and m[ly] >= ly_min and m[cu] <= cu_max and m[fr] <= fr_max
 
     def check(self, mode, x, xf, h) -> bool:
         """Whether the segment from x to xf in h stays in the region (feasible(margins(...)) of one)."""
         self.stats["checks"] += 1
-        return self._ok(self._bind(mode, x)(xf, h))
+        rb = self._check[mode]
+        return self._ok(rb.call(x, xf, h, self.params))
 
     def _impact_ok(self, mode, xf) -> bool:
         ok, _ = fz.impact_ok(self.m, Mode.of(mode).event, xf[:5], xf[5:], self.params)
