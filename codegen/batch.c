@@ -12,9 +12,20 @@
  * for a failure (-1 - 1 - k for call k, so any negative value is an error). The level-2/3 search checks
  * its ranked candidates with it in one C call and stops at the first feasible one.
  *
+ * gbmpc_region_first is the online region check of rows start..n-1 (xf + 10 k, h[k], from xs) with an
+ * early exit: the first row whose segment is within the limits, or n. It evaluates region_point at
+ * both ends, then at the grid's points in order, and leaves a row at its first point outside them, so
+ * an infeasible candidate costs a few points instead of all. Within the limits is what region_<mode>'s
+ * margins and runtime.core.feasibility.satisfied say: lambda_y >= lim[0], CoP use <= lim[1], friction
+ * <= lim[2] at every point, and at every interior point the clearance above the profile
+ * (model/closed_loop.py region: height clr[0], quadratic ramp over clr[1] s from an end on the ground)
+ * > 0; a NaN point counts as within, as the margins' fmin/fmax skip it. ix: the point's entries
+ * (lambda_y, cop_use, friction, clearance) by position. Returns -2 - k when call k fails.
+ *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
 #include <limits.h>
+#include <math.h>
 
 #include "gbmpc_model.h"
 
@@ -45,6 +56,11 @@ casadi_int gbmpc_map_until(gbmpc_fn f, casadi_int start, casadi_int n, casadi_in
                             casadi_real** res, const casadi_int* res_stride, casadi_int* iw, casadi_real* w,
                             casadi_int out, casadi_int m, const casadi_real* lo, const int* strict,
                             const casadi_real* hi);
+
+casadi_int gbmpc_region_first(gbmpc_fn point, casadi_int start, casadi_int n, const casadi_real* xs,
+                              const casadi_real* xf, const casadi_real* h, const casadi_real* p,
+                              const casadi_real* clr, const casadi_real* grid, casadi_int n_grid,
+                              const casadi_real* lim, const casadi_int* ix, casadi_int* iw, casadi_real* w);
 
 int gbmpc_call(const gbmpc_call_t* c) { return c->f(c->arg, c->res, c->iw, c->w, c->mem); }
 
@@ -95,6 +111,60 @@ casadi_int gbmpc_map_until(gbmpc_fn f, casadi_int start, casadi_int n, casadi_in
     for (i = 0; i < m && ok; ++i)
       ok = (strict[i] ? lo[i] < y[i] : lo[i] <= y[i]) && y[i] <= hi[i];
     if (ok) return k;
+  }
+  return n;
+}
+
+/* One point: 1 when outside the contact limits (a NaN entry compares false: within). */
+static int gbmpc_contact_out(const casadi_real* y, const casadi_real* lim, const casadi_int* ix) {
+  return y[ix[0]] < lim[0] || y[ix[1]] > lim[1] || y[ix[2]] > lim[2];
+}
+
+casadi_int gbmpc_region_first(gbmpc_fn point, casadi_int start, casadi_int n, const casadi_real* xs,
+                              const casadi_real* xf, const casadi_real* h, const casadi_real* p,
+                              const casadi_real* clr, const casadi_real* grid, casadi_int n_grid,
+                              const casadi_real* lim, const casadi_int* ix, casadi_int* iw, casadi_real* w) {
+  const casadi_real* a[5];
+  casadi_real* r[1];
+  casadi_real s, y0[4], y1[4], y[4];
+  casadi_int j, k;
+  const casadi_real zero = 0.0, one = 1.0;
+  if (start < 0 || n_grid < 0) return -1;
+  a[0] = xs;
+  a[4] = p;
+  for (k = start; k < n; ++k) {
+    casadi_real c0, c1, hk = h[k];
+    int out = 0;
+    a[1] = xf + 10 * k;
+    a[2] = h + k;
+    a[3] = &zero;
+    r[0] = y0;
+    if (point(a, r, iw, w, 0)) return -2 - k;
+    if (gbmpc_contact_out(y0, lim, ix)) continue;
+    a[3] = &one;
+    r[0] = y1;
+    if (point(a, r, iw, w, 0)) return -2 - k;
+    if (gbmpc_contact_out(y1, lim, ix)) continue;
+    c0 = y0[ix[3]];
+    c1 = y1[ix[3]];
+    r[0] = y;
+    for (j = 0; j < n_grid && !out; ++j) {
+      casadi_real t0, t1, tg, ramp;
+      s = grid[j];
+      a[3] = &s;
+      if (point(a, r, iw, w, 0)) return -2 - k;
+      if (gbmpc_contact_out(y, lim, ix)) {
+        out = 1;
+        break;
+      }
+      /* the same operations as region_<mode>'s profile (model/closed_loop.py) */
+      t0 = fabs(c0) < 1e-6 ? grid[j] * hk : HUGE_VAL;
+      t1 = fabs(c1) < 1e-6 ? (1 - grid[j]) * hk : HUGE_VAL;
+      tg = fmin(t0, t1);
+      ramp = clr[1] > 0 ? fmin(1, (tg / clr[1]) * (tg / clr[1])) : 1;
+      if (y[ix[3]] - clr[0] * ramp <= 0) out = 1;
+    }
+    if (!out) return k;
   }
   return n;
 }

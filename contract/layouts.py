@@ -91,6 +91,8 @@ IMPACT_MARGINS = Layout("impact_margins", ("height", "approach_speed", "impulse_
 # smallest lambda_y, largest CoP use (fraction of the sole), largest friction ratio.
 EDGE_MARGINS = Layout("edge_margins", ("clearance_min", "lambda_y_min", "cop_use_max", "friction_max"))
 EDGE_MARGIN_UNITS = {"clearance_min": "m", "lambda_y_min": "N", "cop_use_max": "1", "friction_max": "1"}
+# One point of that check (region_point_<mode>): lambda_y, CoP use, friction ratio, swing-ankle clearance.
+REGION_POINT = Layout("region_point", ("lambda_y", "cop_use", "friction", "clearance"))
 
 
 # ---- the control law's feedback options -----------------------------------------------------------
@@ -224,6 +226,7 @@ def signatures(n_p: int) -> dict:
                          (("u", col(NU)),)),
             "tick_" + m: (tuple((n, tick_in[n]) for n in TICK_INPUTS),
                           tuple((n, tick_out[n]) for n in TICK_OUTPUTS)),
+            "region_point_" + m: ((xs, xf, h, ("s", (1, 1)), p), (("point", col(len(REGION_POINT))),)),
             "jstar_grid_" + m: ((xs, xf, ("h", col(JSTAR_DURATIONS)), ("R", (NU, NU)), p),
                                 (("J", col(JSTAR_DURATIONS)),)),
             "push_" + m: ((q, v, ("impulse", col(2)), p), (("v_plus", col(NQ)), ("ground_impulse", col(2)))),
@@ -241,7 +244,7 @@ def signatures(n_p: int) -> dict:
     return sig
 
 
-LAYOUTS = (STANCE_MARGINS, IMPACT_MARGINS, EDGE_MARGINS, FEEDBACK)
+LAYOUTS = (STANCE_MARGINS, IMPACT_MARGINS, EDGE_MARGINS, REGION_POINT, FEEDBACK)
 
 
 def manifest() -> dict:

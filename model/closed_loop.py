@@ -35,7 +35,7 @@ from __future__ import annotations
 import casadi as ca
 
 from contract.layouts import (EDGE_MARGINS, FEEDBACK, GUARD, JSTAR_DURATIONS, LAW_VARIANTS, REGION_GRID,
-                              STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS, LateRule)
+                              REGION_POINT, STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS, LateRule)
 
 from . import floating as fb
 from . import stance, waypoint
@@ -274,8 +274,40 @@ def region(mode: str) -> ca.Function:
     The points are one compiled function called in a loop (a CasADi map), not REGION_GRID + 2 inlined
     copies: the same operations per point, a tenth of the code, so a check after a landing (the other
     mode's code not in the cache) costs less."""
+    point = region_point(mode)
+    grid = [(i + 0.5) / REGION_GRID for i in range(REGION_GRID)]
+    S = grid + [0.0, 1.0]
+    # The reduction over the points, in the order the points come.
+    pts, hh, cc = ca.SX.sym("pts", 4, len(S)), ca.SX.sym("h"), ca.SX.sym("clearance", 2)
+    P = REGION_POINT
+    c0, c1 = pts[P.clearance, len(S) - 2], pts[P.clearance, len(S) - 1]
+    big = 1e300
+    clearance, lam_min, cop_max, fric_max = big, big, -big, -big
+    for j, sj in enumerate(S):
+        lam_min, cop_max, fric_max = (ca.fmin(lam_min, pts[P.lambda_y, j]), ca.fmax(cop_max, pts[P.cop_use, j]),
+                                      ca.fmax(fric_max, pts[P.friction, j]))
+        if 0 < sj < 1:
+            t0 = ca.if_else(ca.fabs(c0) < 1e-6, sj * hh, ca.inf)
+            t1 = ca.if_else(ca.fabs(c1) < 1e-6, (1 - sj) * hh, ca.inf)
+            tg = ca.fmin(t0, t1)
+            ramp = ca.if_else(cc[1] > 0, ca.fmin(1, (tg / ca.if_else(cc[1] > 0, cc[1], 1)) ** 2), 1)
+            clearance = ca.fmin(clearance, pts[P.clearance, j] - cc[0] * ramp)
+    out = ca.vertcat(*(dict(clearance_min=clearance, lambda_y_min=lam_min, cop_use_max=cop_max,
+                            friction_max=fric_max)[n] for n in EDGE_MARGINS))
+    reduce = ca.Function("region_reduce_" + mode, [pts, hh, cc], ca.cse([out]))
+    Xs, Xf, H = ca.MX.sym("xs", 10), ca.MX.sym("xf", 10), ca.MX.sym("h")
+    C, Pm = ca.MX.sym("clearance", 2), ca.MX.sym("p", NP)
+    allpts = point.map(len(S), "serial")(Xs, Xf, H, ca.DM(S).T, Pm)
+    return ca.Function("region_" + mode, [Xs, Xf, H, C, Pm], [reduce(allpts, H, C)],
+                       ["xs", "xf", "h", "clearance", "p"], ["margins"])
+
+
+def region_point(mode: str) -> ca.Function:
+    """region_point_<mode>(xs, xf, h, s, p) -> point: one point of the region check at normalized time
+    s (contract.layouts.REGION_POINT: lambda_y, CoP use, friction ratio, clearance). The search's
+    early-exit check (codegen/batch.c gbmpc_region_first) evaluates these one at a time."""
     xs, xf, h, s = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h"), ca.SX.sym("s")
-    clr, p = ca.SX.sym("clearance", 2), ca.SX.sym("p", NP)
+    p = ca.SX.sym("p", NP)
     q, v, w = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("w", 5)
     u_id, lam_id = stance.inverse_dynamics(q, v, w, p, mode)
     probe = ca.Function("probe", [q, v, w, p], [u_id, lam_id, fb.feet(q, p)])
@@ -289,39 +321,17 @@ def region(mode: str) -> ca.Function:
     cop = u[4] / ca.if_else(pos, lam_y, 1)
     use = ca.if_else(pos, ca.if_else(cop >= 0, cop / P["w_toe"], -cop / P["w_heel"]), ca.inf)
     fric = ca.if_else(pos, ca.fabs(lam[0]) / ca.if_else(pos, lam_y, 1), ca.inf)
-    point = ca.Function("region_point_" + mode, [xs, xf, h, s, p],
-                        ca.cse([ca.vertcat(lam_y, use, fric, ft[1 - k, 1] - ft[k, 1])]))
-    grid = [(i + 0.5) / REGION_GRID for i in range(REGION_GRID)]
-    S = grid + [0.0, 1.0]
-    # The reduction over the points, in the order the points come.
-    pts, hh, cc = ca.SX.sym("pts", 4, len(S)), ca.SX.sym("h"), ca.SX.sym("clearance", 2)
-    c0, c1 = pts[3, len(S) - 2], pts[3, len(S) - 1]
-    big = 1e300
-    clearance, lam_min, cop_max, fric_max = big, big, -big, -big
-    for j, sj in enumerate(S):
-        lam_min, cop_max, fric_max = (ca.fmin(lam_min, pts[0, j]), ca.fmax(cop_max, pts[1, j]),
-                                      ca.fmax(fric_max, pts[2, j]))
-        if 0 < sj < 1:
-            t0 = ca.if_else(ca.fabs(c0) < 1e-6, sj * hh, ca.inf)
-            t1 = ca.if_else(ca.fabs(c1) < 1e-6, (1 - sj) * hh, ca.inf)
-            tg = ca.fmin(t0, t1)
-            ramp = ca.if_else(cc[1] > 0, ca.fmin(1, (tg / ca.if_else(cc[1] > 0, cc[1], 1)) ** 2), 1)
-            clearance = ca.fmin(clearance, pts[3, j] - cc[0] * ramp)
-    out = ca.vertcat(*(dict(clearance_min=clearance, lambda_y_min=lam_min, cop_use_max=cop_max,
-                            friction_max=fric_max)[n] for n in EDGE_MARGINS))
-    reduce = ca.Function("region_reduce_" + mode, [pts, hh, cc], ca.cse([out]))
-    Xs, Xf, H = ca.MX.sym("xs", 10), ca.MX.sym("xf", 10), ca.MX.sym("h")
-    C, Pm = ca.MX.sym("clearance", 2), ca.MX.sym("p", NP)
-    allpts = point.map(len(S), "serial")(Xs, Xf, H, ca.DM(S).T, Pm)
-    return ca.Function("region_" + mode, [Xs, Xf, H, C, Pm], [reduce(allpts, H, C)],
-                       ["xs", "xf", "h", "clearance", "p"], ["margins"])
+    vals = dict(lambda_y=lam_y, cop_use=use, friction=fric, clearance=ft[1 - k, 1] - ft[k, 1])
+    return ca.Function("region_point_" + mode, [xs, xf, h, s, p],
+                       ca.cse([ca.vertcat(*(vals[n] for n in REGION_POINT))]), ["xs", "xf", "h", "s", "p"],
+                       ["point"])
 
 
 def build(solver: str = "ldl") -> list[ca.Function]:
     out = []
     for mode in fb.MODES:
         tk = tick(mode, solver)
-        out += [law(mode), tk, push(mode, solver), region(mode), jstar_grid(mode)]
+        out += [law(mode), tk, push(mode, solver), region(mode), region_point(mode), jstar_grid(mode)]
         for var in LAW_VARIANTS:
             out += [law(mode, var), tick(mode, solver, var)]
     return out

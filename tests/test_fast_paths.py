@@ -201,3 +201,35 @@ def test_batch_first_stops_at_the_first_row_within_the_bounds(model, graphs):
             assert bc.first(start=3) == (3 + later[0] if later.size else n)
     bc.until("margins", np.full(4, -inf), np.zeros(4, int), np.full(4, -inf))   # nothing is within
     assert bc.first() == n
+
+
+@pytest.mark.parametrize("mode", ["L", "R"])
+def test_point_by_point_check_decides_as_the_region_margins(model, graphs, mode, make_rng):
+    """gbmpc_region_first leaves a candidate at its first point outside the limits; over random
+    candidates (many infeasible, some feasible, some with a foot on the ground at an end) its first
+    feasible row is the first row that feasible(region margins) accepts."""
+    rp = Replanner(model, graphs, graphs.params)
+    rng = make_rng(7)
+    W = np.asarray(graphs.waypoints)
+    mine = rp.targets[mode]
+    hits = 0
+    for trial in range(40):
+        x = W[rng.choice(mine)] + np.r_[rng.normal(0, 0.01, 5), rng.normal(0, 0.3 * (trial % 3), 5)]
+        n = rp.candidates
+        xf = W[rng.choice(mine, n)]
+        h = rng.uniform(0.05, 0.9, n)
+        ok = rp.feasible(rp.margins(mode, x, xf, h))
+        got = rp._first(rp_mode(mode), x, xf, h)
+        if ok.any():
+            i = int(np.argmax(ok))
+            hits += 1
+            assert got is not None and got[0] == i
+            np.testing.assert_array_equal(got[1], rp.margins(mode, x, xf[i], h[i])[0])
+        else:
+            assert got is None
+    assert hits > 0   # the construction reaches feasible candidates too
+
+
+def rp_mode(mode):
+    from runtime.core.modes import Mode
+    return Mode(mode)

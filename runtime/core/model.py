@@ -383,6 +383,11 @@ class Model:
         except AttributeError as exc:
             raise _mismatch(path, f"the library has no batch driver with an early exit ({exc})") from None
         self._map_until.restype, self._map_until.argtypes = int_t, None
+        try:
+            self.region_first_driver = lib.gbmpc_region_first   # runtime.core.replanning's early-exit check
+        except AttributeError as exc:
+            raise _mismatch(path, f"the library has no early-exit region check ({exc})") from None
+        self.region_first_driver.restype, self.region_first_driver.argtypes = int_t, None
         self._map.restype = ctypes.c_int
         self._map.argtypes = None
         for w in WRAPPERS:

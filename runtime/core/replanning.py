@@ -30,7 +30,7 @@ import numpy as np
 from contract import layouts
 
 from . import feasibility as fz
-from .errors import InputError
+from .errors import EvaluationError, InputError
 from .modes import Mode
 
 
@@ -97,16 +97,26 @@ class Replanner:
         L, M_ = self.limits, fz.M
         self._lim = (M_.clearance_min, M_.lambda_y_min, L.lambda_y_min, M_.cop_use_max, L.cop_fraction,
                      M_.friction_max, L.friction_max)
-        inf = np.inf
-        bounds = {"clearance_min": (0.0, 1, inf), "lambda_y_min": (L.lambda_y_min, 0, inf),
-                  "cop_use_max": (-inf, 0, L.cop_fraction), "friction_max": (-inf, 0, L.friction_max)}
-        lo, strict, hi = zip(*(bounds[n] for n in M_.names))
-        self._rows = {}
+        # Candidates checked in rank order in one C call, point by point with an early exit
+        # (codegen/batch.c gbmpc_region_first: the same decision as feasible() of region_'s margins).
+        import ctypes
+        it = model.map_driver[1]
+        cap = max(self.candidates, self.batch, 1)
+        self._xf_rows, self._h_rows = np.zeros((cap, layouts.NX)), np.zeros(cap)
+        self._xs_buf, self._p_buf = np.zeros(layouts.NX), np.zeros(self.params.size)
+        grid = np.array([(i + 0.5) / layouts.REGION_GRID for i in range(layouts.REGION_GRID)])
+        lim = np.array([L.lambda_y_min, L.cop_fraction, L.friction_max], dtype=np.float64)
+        RP = layouts.REGION_POINT
+        ix = np.array([RP.lambda_y, RP.cop_use, RP.friction, RP.clearance], dtype=np.dtype(it))
+        self._keep = (grid, lim, ix)   # the driver reads them by pointer
+        ptr = lambda a: ctypes.c_void_p(a.ctypes.data)
+        self._first_args = {}
         for m in Mode:
-            rb = model.batch_call("region_" + m, max(self.candidates, self.batch, 1), ("xf", "h"))
-            rb.set(clearance=self._clr, p=self.params)
-            rb.until("margins", lo, strict, hi)
-            self._rows[m] = rb
+            pf = model.function("region_point_" + m)
+            self._first_args[m] = (ctypes.c_void_p(pf.address), ptr(self._xs_buf), ptr(self._xf_rows),
+                                   ptr(self._h_rows), ptr(self._p_buf), ptr(self._clr), ptr(grid), it(grid.size),
+                                   ptr(lim), ptr(ix), pf._iw_p, pf._w_p)
+        self._int_t, self._driver = it, model.region_first_driver
 
     # ---- checks -----------------------------------------------------------------------------
     def margins(self, mode, x, xf, h) -> np.ndarray:
@@ -198,19 +208,24 @@ class Replanner:
         """Rows of xf (k, 10), h (k,) from x checked in order in one C call up to the first feasible one
         that `accept(i)` (default: any) takes: (i, its margins), or None. The answer of checking all of
         them and taking the first feasible accepted one."""
-        rb = self._rows[mode]
-        rb.set(xs=x, p=self.params)
         n = len(h)
-        rb.inputs["xf"][:n] = xf
-        rb.inputs["h"][:n] = h
+        self._xs_buf[...] = x
+        self._p_buf[...] = self.params
+        self._xf_rows[:n] = xf
+        self._h_rows[:n] = h
+        point, xs, xfp, hp, p, clr, grid, ng, lim, ix, iw, w = self._first_args[mode]
+        it = self._int_t
         start = 0
         while start < n:
-            i = rb.first(start, n)
+            i = self._driver(point, it(start), it(n), xs, xfp, hp, p, clr, grid, ng, lim, ix, iw, w)
+            if i < 0:
+                raise EvaluationError(f"region_point_{mode}: evaluation {-2 - i} failed" if i < -1
+                                      else "the region check driver refused the call")
             self.stats["checks"] += min(i + 1, n) - start
             if i >= n:
                 return None
             if accept is None or accept(i):
-                return i, rb.outputs[0][i].copy()
+                return i, self._check[mode].call(x, self._xf_rows[i].copy(), float(h[i]), self.params)
             start = i + 1
         return None
 
