@@ -343,9 +343,7 @@ class Controller:
         x = np.asarray(x, dtype=np.float64)
         if rp.check(mode, x, xf, h):
             return None
-        choice = rp.level2(self.active, mode, x)
-        if choice is None and self.level >= 3:
-            choice = rp.level3(self.active, mode, x)
+        choice = rp.search(self.active, mode, x, self.level)
         how = "no-alternative" if choice is None else "level%d" % choice.level
         self.history.append((float(t), -1 if choice is None else choice.target, how + tag))
         return choice

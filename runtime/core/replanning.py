@@ -87,6 +87,7 @@ class Replanner:
         # the stored targets, durations or weight change (_pairs_of).
         self._pairs = {}
         self._rank_memo = None
+        self._search_id, self._searching = 0, False   # search(): one ranking for its level 2 and 3
         self._feet = model.function("feet")
         # The region check: one at a time (the graph's own edge), and in rank order with an early exit
         # in one C call (BatchCall.first) within the bounds of feasible(), the measured state bound once
@@ -117,6 +118,8 @@ class Replanner:
                                    ptr(self._h_rows), ptr(self._p_buf), ptr(self._clr), ptr(grid), it(grid.size),
                                    ptr(lim), ptr(ix), pf._iw_p, pf._w_p)
         self._int_t, self._driver = it, model.region_first_driver
+        for m in Mode:
+            self._pairs_of(m)   # built now, not in the first search (about 0.5 ms)
 
     # ---- checks -----------------------------------------------------------------------------
     def margins(self, mode, x, xf, h) -> np.ndarray:
@@ -180,14 +183,15 @@ class Replanner:
         """Stored (target, duration) pairs of the mode, cheapest first by the graph's values."""
         x = np.asarray(x, dtype=np.float64)
         mode = Mode.of(mode)
+        # Level 3 after level 2 within one search (search()): the same ranking.
+        key = (graph_name, mode, x.tobytes())
+        memo = self._rank_memo
+        if self._searching and memo is not None and memo[0] == key and memo[1] == self._search_id:
+            return memo[2]
         pairs = self._pairs_of(mode)
         if not (pairs[5] == self.params).all():   # the swing-foot positions are of those parameters
             self._pairs.pop(mode)
             pairs = self._pairs_of(mode)
-        key = (graph_name, mode, x.tobytes())
-        memo = self._rank_memo
-        if memo is not None and memo[0] == key and memo[1] is pairs:
-            return memo[2]   # level 3 after level 2 from the same state
         if not np.isfinite(x).all():
             raise InputError(f"jstar_{mode}: input 'xs' must be finite")
         G = self.g.graphs[graph_name]
@@ -201,7 +205,7 @@ class Replanner:
         cost = np.where(np.isfinite(cost), cost, np.inf)
         order = np.argsort(cost, kind="stable")
         out = tt[order], T[dd[order]], cost[order]
-        self._rank_memo = (key, pairs, out)
+        self._rank_memo = (key, self._search_id, out)
         return out
 
     def _first(self, mode, x, xf, h, accept=None):
@@ -228,6 +232,18 @@ class Replanner:
                 return i, self._check[mode].call(x, self._xf_rows[i].copy(), float(h[i]), self.params)
             start = i + 1
         return None
+
+    def search(self, graph_name, mode, x, level: int) -> Optional[Choice]:
+        """Level 2, then level 3 when `level` >= 3 and level 2 finds nothing: one ranking for both."""
+        self._search_id += 1
+        self._searching = True
+        try:
+            choice = self.level2(graph_name, mode, x)
+            if choice is None and level >= 3:
+                choice = self.level3(graph_name, mode, x)
+            return choice
+        finally:
+            self._searching = False
 
     def level2(self, graph_name, mode, x, skip=None) -> Optional[Choice]:
         t0 = time.perf_counter()
