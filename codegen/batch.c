@@ -16,10 +16,10 @@
  * early exit: the first row whose segment is within the limits, or n. It evaluates region_point at
  * both ends, then at the grid's points in order, and leaves a row at its first point outside them, so
  * an infeasible candidate costs a few points instead of all. Within the limits is what region_<mode>'s
- * margins and runtime.core.feasibility.satisfied say: lambda_y >= lim[0], CoP use <= lim[1], friction
+ * margins and runtime.core.replanning's feasible say: lambda_y >= lim[0], CoP use <= lim[1], friction
  * <= lim[2] at every point, and at every interior point the clearance above the profile
  * (model/closed_loop.py region: height clr[0], quadratic ramp over clr[1] s from an end on the ground)
- * > 0; a NaN point counts as within, as the margins' fmin/fmax skip it. ix: the point's entries
+ * plus the tolerance lim[3] > 0; a NaN point counts as within, as the margins' fmin/fmax skip it. ix: the point's entries
  * (lambda_y, cop_use, friction, clearance) by position. Returns -2 - k when call k fails.
  *
  * casadi_int and casadi_real come from the generated header, so the types always match.
@@ -162,7 +162,7 @@ casadi_int gbmpc_region_first(gbmpc_fn point, casadi_int start, casadi_int n, co
       t1 = fabs(c1) < 1e-6 ? (1 - grid[j]) * hk : HUGE_VAL;
       tg = fmin(t0, t1);
       ramp = clr[1] > 0 ? fmin(1, (tg / clr[1]) * (tg / clr[1])) : 1;
-      if (y[ix[3]] - clr[0] * ramp <= 0) out = 1;
+      if ((y[ix[3]] - clr[0] * ramp) + lim[3] <= 0) out = 1;
     }
     if (!out) return k;
   }

@@ -102,9 +102,13 @@ def test_the_clamp_is_what_carries_a_landing_far_off_its_waypoint(model, graphs)
     continuation, the plan's first tick tips the foot. Without the clamp that is a fall there; with
     it the run completes and the plant's CoP stays on its sole at every tick."""
     kw = dict(model_error=0.03, seed=7, model=model, graphs=graphs, law="level2")
-    bare = runtime.simulate(controller_options={"clamp": 0.0}, **kw)
+    # Level 2 as it was (nominal model, any stored alternative): the case the clamp was made for.
+    old = {"estimate": False, "scope": "all", "replanner_options": {"clearance_tol": 0.0}}
+    bare = runtime.simulate(controller_options={**old, "clamp": 0.0}, **kw)
     assert not bare.success and bare.failure.kind is FailureKind.TOE and "beyond the toe" in bare.failure.detail
-    r = runtime.simulate(**kw)
+    # The default (on the estimate, alternatives on the path) does not land that far off.
+    assert runtime.simulate(controller_options={"clamp": 0.0}, **kw).success
+    r = runtime.simulate(controller_options=old, **kw)
     assert r.success, r.failure
     lay = list(graphs.param_layout)
     w_toe, w_heel = r.params_plant[lay.index("w_toe")], r.params_plant[lay.index("w_heel")]
@@ -194,7 +198,7 @@ def test_every_edge_stores_the_error_it_absorbs(default_build, graphs):
     from graphbuild import robustness
     names = graphs.edges.margin_names
     assert names[-1] == "absorbed_error"
-    col = graphs.edges.margins[:, -1]
+    col = graphs.edges.margins[:, names.index("absorbed_error")]
     assert set(np.unique(col)) <= set((0.0,) + robustness.LADDER)
     assert (col > 0).mean() > 0.5   # most edges absorb at least the smallest error
 
@@ -227,7 +231,8 @@ def test_absorbed_error_is_what_the_samples_show(model, default_build):
 def test_a_sweep_counts_a_planted_failure(default_build, model):
     _, path = default_build
     res = sweep("push", levels=[0.0, 60.0], laws=["level1"], graphs_path=path, workers=2)
-    assert res.successes == {"level1": [1, 0]}
+    assert res.successes == {"level1": [1, 0]} and res.on_command == {"level1": [1, 0]}
+    assert "1/1" in res.table() and "0/0" in res.table()
     fell = [r for r in res.runs if r["level"] == 60.0][0]
     assert fell["failure"] is not None and not fell["success"]
 
@@ -241,13 +246,13 @@ def test_model_error_axes_run_what_simulate_runs_with_those_legs(default_build, 
     for axis, legs in (("model_error", "alike"), ("model_error_apart", "apart")):
         res = sweep(axis, levels=[0.03], seeds=2, laws=["level1"], graphs_path=path, workers=1)
         assert res.settings["model_error_legs"] == legs
-        got = sorted((r["seed"], r["success"], r["failure"], r["impacts"]) for r in res.runs)
+        got = sorted((r["seed"], r["success"], r["failure"], r["impacts"], r["on_command"]) for r in res.runs)
         want = []
         for seed in range(2):
             d = runtime.simulate(model=model, graphs=graphs, law="level1", seed=seed, model_error=0.03,
                                  model_error_legs=legs, friction_limit=FRICTION_LIMIT)
             want.append((seed, bool(d.success), None if d.failure is None else [float(d.failure.t), d.failure.detail],
-                         len(d.events)))
+                         len(d.events), d.on_command))
         assert got == want
         outcome[legs] = got
     assert outcome["alike"] != outcome["apart"]

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from contract.layouts import STANCE_MARGINS
 import runtime
 from runtime import FailureKind, InputError, Push
 from runtime.sim.scenario import PAPER, Phase, Scenario
@@ -130,8 +131,8 @@ def test_impacts_happen_when_the_swing_foot_reaches_the_ground(nominal, fns):
         assert abs(clearance(fns, r.x[i], ev[0], p)) < 1e-10
     # never below the ground between impacts: every tick start has the swing ankle above it, except
     # at the impacts themselves
-    c = r.margins[:, 4]
-    at_impact = np.isin(r.t, [e[0] for e in r.events])
+    c = r.margins[:, STANCE_MARGINS.clearance]
+    at_impact = np.isin(r.t, [e.t for e in r.events])
     assert (c[~at_impact] > -1e-12).all()
 
 
@@ -332,12 +333,17 @@ def test_a_rest_phase_that_keeps_walking_is_a_failure_within_its_settle_time(mod
     start = r.phases[1].start
     assert start + 0.4 < r.failure.t <= start + 0.4 + max(graphs.edges.duration) + 1e-9
     assert len(r.events) >= 3
-    # Model error +-10 %, seed 0 (docs/robustness.md): in the last stand phase the braking edge is
-    # infeasible at every step and level 2 continues to a heel strike each time: landings only.
-    r = runtime.simulate(model_error=0.1, seed=0, model=model, graphs=graphs, max_time=30)
+    # Model error +-10 %, seed 0 (docs/robustness.md), level 2 as it was (nominal model, any stored
+    # alternative): in the last stand phase the braking edge is infeasible at every step and level 2
+    # continues to a heel strike each time: landings only.
+    old = {"estimate": False, "scope": "all", "replanner_options": {"clearance_tol": 0.0}}
+    r = runtime.simulate(model_error=0.1, seed=0, model=model, graphs=graphs, max_time=30,
+                         controller_options=old)
     assert not r.success and r.failure.kind is FailureKind.UNSETTLED
     assert "phase 5 (stand) did not come to rest within 6.0 s" in r.failure.detail
     assert r.failure.t < r.phases[4].start + 6.0 + 0.6
+    # The default (on the estimate, alternatives on the graph's path) brakes and comes to rest.
+    assert runtime.simulate(model_error=0.1, seed=0, model=model, graphs=graphs, max_time=30).success
 
 
 def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, capsys):
@@ -347,9 +353,10 @@ def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, ca
     rc = cli.main(["simulate", "--out", str(tmp_path), "--no-gif"])
     out = capsys.readouterr().out
     assert rc == 0, out
-    assert "completed; 10 impacts" in out
+    assert "completed, on command; 10 impacts" in out
     data = json.loads((tmp_path / "summary.json").read_text())
-    assert data["success"] and len(data["phases"]) == 5
+    assert data["success"] and data["on_command"] and len(data["phases"]) == 5
+    assert [p["graph"] for p in data["command"]["phases"]] == ["low", "high", "low"]
     for name in ("run_stick.png", "run_phase.png", "run_joints.png", "run_margins.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     assert not list(tmp_path.glob(".*"))  # no temporary files left

@@ -28,7 +28,7 @@ from typing import Optional
 import numpy as np
 
 from contract import layouts
-from contract.layouts import Feedback, LateRule
+from contract.layouts import EDGE_MARGINS, Feedback, LateRule
 
 from .errors import InputError
 from .modes import Mode
@@ -45,9 +45,17 @@ CHECK_PERIOD = 0.02     # s: levels 2 and 3 re-check the segment from the measur
 CHECK_TAIL = 0.03       # s: and not in a segment's last instants (a short horizon's plan is no test)
 GUARD = layouts.GUARD.cop    # the contact guard's usable fraction of the sole (model/closed_loop.py)
 CLAMP = layouts.CLAMP_COP    # the ankle clamp's (docs/robustness.md: measured over 0.8..1.0)
+FALLBACK = 1.6   # scope "path": CoP use of a kept plan above which level 2 leaves the path (measured)
+SCOPES = ("path", "prefer", "all")
 TRACKING_OMEGA = 20.0   # rad/s: the tracking law's error dynamics e'' + 2 w e' + w^2 e = 0 (critical)
-_MODES = frozenset(Mode._value2member_map_)
-_F64, _SHAPE_X = np.dtype(np.float64), (layouts.NX,)
+# Landings that take time (docs/mujoco.md: a real foot's impact lasts ms and rings), Controller(landing=):
+LANDINGS = ("predict", "measured")
+LANDING_SETTLE = 0.04   # s: after a predicted landing the law's state moves from the plan to the measurement
+LANDING_TOL = 0.3       # rad/s: a landing measured within this of the impact map's prediction is rigid: as is
+LANDING_POSTURE_TOL = 0.01  # rad: and a prediction this close in posture (and LANDING_TOL in velocity)
+#                             to the landing waypoint is that waypoint's landing (no level-2 search)
+LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
+LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
 
 
 def _sole_fraction(value, name, default) -> float:
@@ -69,6 +77,7 @@ class ReplannerConfig:
     samples: int = 16
     batch: int = 8
     limits: Optional[object] = None
+    clearance_tol: Optional[float] = None   # m: None takes runtime.core.replanning.CLEARANCE_TOL
 
     def __post_init__(self):
         for f in ("candidates", "samples", "batch"):
@@ -103,8 +112,23 @@ class ControllerConfig:
     late: Optional[str] = None
     seed: int = 0
     replanner: ReplannerConfig = field(default_factory=ReplannerConfig)
+    # Walking on command under model error (docs/robustness.md, "Walking at the commanded speed"):
+    estimate: object = None     # online identification: None (on for levels 2/3), bool, Estimator, dict
+    targets: object = None      # impact waypoints corrected for the estimate: None/False, "swing", "all"
+    adapt_checks: bool = True   # the region checks and ranking on the estimate too
+    adapt_law: bool = True      # the law on the estimate
+    scope: str = "path"         # level 2's alternatives: on the active graph's path, "prefer" it, "all"
+    fallback: float = FALLBACK  # scope "path": leave the path when the kept plan's CoP use exceeds this
+    landing: str = "predict"
+    landing_settle: float = LANDING_SETTLE
 
     def __post_init__(self):
+        if self.landing not in LANDINGS:
+            raise InputError(f"unknown landing rule {self.landing!r}; expected one of {', '.join(LANDINGS)}")
+        v = self.landing_settle
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not (math.isfinite(v) and 0 <= v <= 1):
+            raise InputError(f"landing_settle must be a number of seconds in [0, 1], got {v!r}")
+        object.__setattr__(self, "landing_settle", float(v))
         if self.law not in LAWS:
             raise InputError(f"unknown control law {self.law!r}; expected one of {', '.join(LAWS)}")
         for name in ("hold", "omega"):
@@ -121,6 +145,13 @@ class ControllerConfig:
         object.__setattr__(self, "hold", float(self.hold))
         object.__setattr__(self, "omega", float(self.omega))
         object.__setattr__(self, "replanner", ReplannerConfig.of(self.replanner))
+        if self.targets not in (None, False, "swing", "all"):
+            raise InputError(f"targets must be None, False, 'swing' or 'all', got {self.targets!r}")
+        if self.scope not in SCOPES:
+            raise InputError(f"scope must be one of {', '.join(SCOPES)}, got {self.scope!r}")
+        fb = self.fallback
+        if isinstance(fb, bool) or not isinstance(fb, (int, float, np.floating)) or not fb > 0:
+            raise InputError(f"fallback must be a CoP use > 0 (inf: never), got {fb!r}")
 
     @property
     def level(self) -> int:
@@ -195,6 +226,23 @@ class Controller:
         Seeds level 3's sampling.
     replanner_options : dict, optional
         ReplannerConfig fields (candidates, samples, batch, limits).
+    landing : str
+        What `step` does at a landing (a change of stance mode; docs/mujoco.md). "measured" starts
+        the next edge from the state handed over, as it is. "predict" (the default) starts it from the
+        controller's impact map applied to the last state measured before the impact began (the
+        posture as measured), when the measurement is farther than LANDING_TOL from that prediction:
+        a real foot's impact takes milliseconds and rings, and the velocities measured meanwhile are
+        not the rigid post-impact ones the graph was planned for. For `landing_settle` s the law then
+        runs on the plan's state blended into the measurement (weight smoothstep(t / settle)): the
+        plan's own torques through the impact, the feedback back in as the contact settles. The edge
+        that starts there absorbs the landing: levels 2/3 check it at its start (from the prediction;
+        not even then when the prediction lies within LANDING_POSTURE_TOL and LANDING_TOL of the
+        landing waypoint: the graph's own landing, otherwise judged by the estimate's error), not
+        during it (its tracking error is the landing's, decaying; a re-plan over the edge's last tens
+        of ms would read it as a plan leaving the region). A rigid impact (the project's simulator,
+        which calls `land` itself) is measured within the tolerance and nothing changes.
+    landing_settle : float
+        The blend's window (s), default LANDING_SETTLE.
     config : ControllerConfig, optional
         All of law..replanner_options at once (then those keywords are unused).
 
@@ -207,12 +255,18 @@ class Controller:
     def __init__(self, model, graphs, graph: Optional[str] = None, params=None, law: str = DEFAULT_LAW,
                  hold: float = 0.0, omega: float = TRACKING_OMEGA, guard: Optional[float] = None,
                  clamp: Optional[float] = None, late: Optional[str] = None, seed: int = 0,
-                 replanner_options: Optional[dict] = None, *, config: Optional[ControllerConfig] = None):
+                 replanner_options: Optional[dict] = None, landing: str = "predict",
+                 landing_settle: float = LANDING_SETTLE, *, config: Optional[ControllerConfig] = None,
+                 estimate=None, targets=None, adapt_checks: bool = True, adapt_law: bool = True,
+                 scope: str = "path", fallback: float = FALLBACK):
         self.model = model
         self.graphs = graphs
         if config is None:
             config = ControllerConfig(law=law, hold=hold, omega=omega, guard=guard, clamp=clamp, late=late,
-                                      seed=seed, replanner=ReplannerConfig.of(replanner_options))
+                                      seed=seed, replanner=ReplannerConfig.of(replanner_options),
+                                      landing=landing, landing_settle=landing_settle,
+                                      estimate=estimate, targets=targets, adapt_checks=adapt_checks,
+                                      adapt_law=adapt_law, scope=scope, fallback=fallback)
         self.config = config
         self.law, self.hold = config.law, config.hold
         # The compiled law's selector: the paper's law as it is; the others guard the contact and let
@@ -220,6 +274,12 @@ class Controller:
         self.feedback = config.feedback()
         self.fb = np.array(self.feedback.vector())
         self._last_t = -math.inf
+        self.landing, self.landing_settle = config.landing, config.landing_settle
+        self._recent: list = []        # (t, x, planned acceleration) in the current mode, the last LANDING_LOOKBACK s
+        self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
+        self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
+        self._absorbing: Optional[Segment] = None   # the edge from a predicted landing (no mid checks)
+        self._on_graph = False   # a predicted landing within its uncertainty of the landing waypoint
         self.params = np.array(graphs.params if params is None else params, dtype=np.float64)
         names = list(graphs.graphs)
         # A robot starts standing: "stand" when the file has it, else its first graph.
@@ -234,22 +294,33 @@ class Controller:
         self._impact = np.asarray(graphs.after_impact) >= 0
         self._modes = np.asarray(graphs.modes)
         self._wp = np.asarray(wp, dtype=np.float64)
-        # The law with its own buffers: a segment's inputs are written when it begins (see _bound_law),
-        # a step writes only x and t.
-        # It is the law specialized to this feedback (contract.layouts.law_variant): the same numbers,
-        # only the branches this feedback takes.
-        var = layouts.law_variant(self.feedback)
-        self._law = {m: model.function("law_" + var + m).bind("x", "t") for m in Mode}
-        self._bound = None      # (segment, fb, params) the law's held inputs were written for
-        self._due = None        # (segment, next check, anchor time, check time) of the fast path
+        # The law specialized to this feedback (contract.layouts.law_variant): the same numbers, only
+        # the branches this feedback takes.
+        self._law = {m: model.function("law_" + layouts.law_variant(self.feedback) + m) for m in Mode}
+        self._traj = model.function("trajectory")
+        self._H = {e: model.function("H_" + e) for e in ("LR", "RL")}
         self.level = config.level
         self.replanner = None
         self._next_check = np.inf
         if self.level >= 2:
             from .replanning import Replanner
             rc = config.replanner
+            extra = {} if rc.clearance_tol is None else {"clearance_tol": rc.clearance_tol}
             self.replanner = Replanner(model, graphs, self.params, limits=rc.limits, candidates=rc.candidates,
-                                       samples=rc.samples, batch=rc.batch, seed=config.seed)
+                                       samples=rc.samples, batch=rc.batch, seed=config.seed, **extra)
+        # Online identification (runtime/core/estimation.py, docs/robustness.md): the law, the checks
+        # and the ranking run on the estimate, adopted at waypoints. Default on for levels 2 and 3.
+        from .adaptation import make_estimator
+        self.estimator = make_estimator(model, self.params, graphs.param_layout, config.estimate,
+                                        default=self.level >= 2)
+        self.correct_targets = config.targets if config.targets in ("swing", "all") else None
+        self._nominal_params = self.params.copy()
+        self.adapt_checks, self.adapt_law = bool(config.adapt_checks), bool(config.adapt_law)
+        self.estimate_params = None   # the estimate last adopted (None: none yet)
+        self.scope, self.fallback = config.scope, float(config.fallback)
+        self._paths = {}
+        if self.correct_targets and params is not None:
+            self.set_params(self.params, force=True)
 
     # ---- graph switching --------------------------------------------------------------------
     def _check_graph(self, name):
@@ -289,6 +360,8 @@ class Controller:
         return self._begin(t, x, node)
 
     def _begin(self, t, x, node) -> Segment:
+        if self.estimator is not None:
+            self.set_params(self.estimator.estimate())
         if self.requested is not None:
             self.active, self.requested = self.requested, None
         e = self.graphs.edge_of(self.active, node)
@@ -298,8 +371,8 @@ class Controller:
         E = self.graphs.edges
         target, h, xf = int(E.target[e]), float(E.duration[e]), self._wp[int(E.target[e])].copy()
         mode = str(self._modes[node])
-        if self.replanner is not None:
-            choice = self._search(t, x, mode, xf, h, "")
+        if self.replanner is not None and not self._on_graph:
+            choice = self._search(t, x, mode, xf, h, "", node)
             if choice is not None:
                 e, target, h, xf = -1, choice.target, choice.h, choice.xf
         self.node = node
@@ -317,7 +390,8 @@ class Controller:
     def check_time(self) -> Optional[float]:
         """When levels 2/3 next re-check the segment from the measured state (None: no more checks)."""
         seg = self.segment
-        if self.replanner is None or seg is None or self._next_check > seg.t0 + seg.h - CHECK_TAIL:
+        if self.replanner is None or seg is None or self._next_check > seg.t0 + seg.h - CHECK_TAIL \
+                or seg is self._absorbing:
             return None
         return self._next_check
 
@@ -330,20 +404,31 @@ class Controller:
         time; when it would leave the region, continue now toward the best feasible alternative."""
         seg = self._need()
         self._next_check = float(t) + CHECK_PERIOD
-        choice = self._search(t, x, seg.mode, seg.xf, seg.t0 + seg.h - t, "-mid")
+        choice = self._search(t, x, seg.mode, seg.xf, seg.t0 + seg.h - t, "-mid", seg.source,
+                              (seg.target, seg.t0 + seg.h - t))
         if choice is None:
             return seg
         return self._set_segment(-1, seg.source, choice.target, seg.mode, choice.h, t, x, choice.xf)
 
-    def _search(self, t, x, mode, xf, h, tag):
+    def _search(self, t, x, mode, xf, h, tag, node=None, no_later=None):
         """Level 2/3: None when the plan from the measured state to xf in h stays in the region, else
         the continuation found (module runtime.core.replanning), or None when there is none. History
         entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment)."""
         rp = self.replanner
         x = np.asarray(x, dtype=np.float64)
-        if rp.check(mode, x, xf, h):
+        mg = rp.margins(mode, x, xf, h)
+        if rp.feasible(mg)[0]:
             return None
-        choice = rp.search(self.active, mode, x, self.level)
+        allowed = None
+        if self.scope in ("path", "prefer") and node is not None:
+            from .adaptation import path_targets
+            allowed = path_targets(self, self.active, node)
+        choice = rp.level2(self.active, mode, x, allowed=allowed, no_later=no_later)
+        if choice is None and allowed is not None and (
+                self.scope == "prefer" or float(mg[0, EDGE_MARGINS.cop_use_max]) > self.fallback):
+            choice = rp.level2(self.active, mode, x)   # off the path: the kept plan would tip the foot
+        if choice is None and self.level >= 3:
+            choice = rp.level3(self.active, mode, x, allowed=allowed)
         how = "no-alternative" if choice is None else "level%d" % choice.level
         self.history.append((float(t), -1 if choice is None else choice.target, how + tag))
         return choice
@@ -388,6 +473,20 @@ class Controller:
             raise ControllerError("the controller has not started; call start() or step()")
         return self.segment
 
+    def set_params(self, params, force: bool = False) -> bool:
+        """Run on another model of the robot from the next segment on: the law, the region checks and
+        (when target correction is on) the impact waypoints' postures (runtime/core/targets.py).
+        Adopted only when some entry moved by more than adaptation.ADOPT (relative to nominal) from
+        the estimate in use, or `force`. True when adopted."""
+        from .adaptation import adopt
+        return adopt(self, np.asarray(params, dtype=np.float64), force)
+
+    def observe(self, t, x, u, mode) -> None:
+        """Measurements for the estimator: rows t (K,), x (K, 10), u (K, 5) applied from t on, mode
+        (a string or (K,)); a no-op without an estimator."""
+        if self.estimator is not None:
+            self.estimator.add(t, x, u, mode)
+
     # ---- one step at a time -----------------------------------------------------------------
     def step(self, t: float, x, mode: str) -> np.ndarray:
         """u_I for the measured state x in stance mode `mode` at time t, for a user's own loop.
@@ -415,49 +514,13 @@ class Controller:
         The first call starts at the nearest waypoint. A change of mode is taken as a landing; an
         ordinary target is reached when t passes the segment's end.
         """
-        if mode not in _MODES:
+        if mode not in Mode._value2member_map_:
             raise InputError(f"mode must be 'L' or 'R', got {mode!r}")
-        # The common case first (a float t, a float64 vector x), each check as cheap as it can be.
-        if not (type(t) is float or type(t) is np.float64) or not -math.inf < t < math.inf:
-            if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
-                raise InputError(f"t must be a finite number of seconds, got {t!r}")
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
+            raise InputError(f"t must be a finite number of seconds, got {t!r}")
         if t < self._last_t:
             raise InputError(f"t = {t!r} s is earlier than the previous step's {self._last_t!r} s; "
                              "time must not go backwards (start a new Controller for a new run)")
-        if not (type(x) is np.ndarray and x.dtype is _F64 and x.shape == _SHAPE_X and x.dot(x) < math.inf):
-            x = self._checked_state(x)
-        self._last_t = float(t)
-        seg = self.segment
-        if seg is None:
-            seg = self.start(t, x, mode)
-        elif mode != seg.mode:
-            seg = self.land(t, x, mode)
-        else:
-            while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
-                seg = self.arrive(seg.t0 + seg.h, x)
-        due = self._due
-        if due is None or due[0] is not seg or due[1] != self._next_check:
-            due = self._due = (seg, self._next_check, self.anchor_time(), self.check_time())
-        # anchor_due(t) and check_due(t), from the times cached for this segment
-        if due[2] is not None and t >= due[2] - 1e-12:
-            seg = self.reanchor(t, x)
-            due = self._due = (seg, self._next_check, self.anchor_time(), self.check_time())
-        if due[3] is not None and t >= due[3] - 1e-12:
-            seg = self.recheck(t, x)
-        if self._bound is None or self._bound[0] is not seg or self._bound[1] is not self.fb \
-                or self._bound[2] is not self.params:
-            self._bind_law(seg)
-        return self._law[mode].call(x, t - seg.t0)
-
-    def _bind_law(self, seg) -> None:
-        """Write the segment's inputs into both modes' laws (read again whenever the segment, fb or
-        params is replaced by another object)."""
-        for law in self._law.values():
-            law.set(xs=seg.xs, xf=seg.xf, h=seg.h, hold=self.hold, fb=self.fb, p=self.params)
-        self._bound = (seg, self.fb, self.params)
-
-    @staticmethod
-    def _checked_state(x) -> np.ndarray:
         try:
             x = np.asarray(x, dtype=np.float64)
         except (TypeError, ValueError):
@@ -468,7 +531,103 @@ class Controller:
             bad = np.flatnonzero(~np.isfinite(x)).tolist()
             raise InputError(f"x must be finite; entries {bad} are {x[bad].tolist()} (x = [q; v], "
                              "q = theta_body, hip_l, hip_r, knee_l, knee_r)")
-        return x
+        self._last_t = float(t)
+        seg = self.segment
+        raw = x
+        if seg is None:
+            seg = self.start(t, x, mode)
+        elif mode != seg.mode:
+            seg = self._landing(t, x, mode)
+        else:
+            x = self._settled(t, x)
+            while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
+                seg = self.arrive(seg.t0 + seg.h, x)
+        x = self._settled(t, raw)
+        self._remember(t, raw)
+        if self.anchor_due(t):
+            seg = self.reanchor(t, x)
+        if self.check_due(t):
+            seg = self.recheck(t, x)
+        u = self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
+        if self.estimator is not None:
+            self.estimator.observe(t, x, u, mode)
+        return u
+
+    # ---- landings that take time (the `landing` option) ------------------------------------------
+    def _remember(self, t, x) -> None:
+        """Keep the measurement with the plan's acceleration at it (for pre_impact)."""
+        if self.landing != "predict":
+            return
+        seg, rec = self.segment, self._recent
+        _, _, acc = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
+        rec.append((float(t), x.copy(), np.asarray(acc, dtype=np.float64).ravel()))
+        while rec and rec[0][0] < t - LANDING_LOOKBACK - 1e-12:
+            rec.pop(0)
+
+    def pre_impact(self, t) -> Optional[tuple]:
+        """(time, state, planned acceleration) of the last measurement before an impact under way
+        began: the earliest tick in the recent measurements whose velocity changed by more than
+        LANDING_JUMP from what the plan's acceleration explains, the one before it; with none the
+        latest. None without measurements in the current mode."""
+        rec = self._recent
+        if not rec:
+            return None
+        for i in range(1, len(rec)):
+            (ta, xa, aa), (tb, xb, ab) = rec[i - 1], rec[i]
+            dt = tb - ta
+            if dt > 0 and np.abs(xb[5:] - xa[5:] - 0.5 * dt * (aa + ab)).max() > LANDING_JUMP * dt:
+                return rec[i - 1]
+        return rec[-1]
+
+    def _landing(self, t, x, mode) -> Segment:
+        """step's landing: the `landing` rule (class doc), then land()."""
+        seg = self.segment
+        pre = self.pre_impact(t) if self.landing == "predict" else None
+        self._recent, self._settle_from = [], None
+        if pre is None:
+            self.last_landing = {"t": float(t), "measured": x.copy(), "used": x.copy(), "predicted": None}
+            return self.land(t, x, mode)
+        tp, xp, acc = pre
+        # the velocity just before the impact: the last clean measurement, on with the plan's acceleration
+        v_minus = xp[5:] + (t - tp) * acc
+        H = self._H[seg.mode + mode](x[:5], self.params)
+        pred = np.concatenate([x[:5], np.asarray(H) @ v_minus])
+        use = x if np.abs(x[5:] - pred[5:]).max() <= LANDING_TOL else pred
+        self.last_landing = {"t": float(t), "measured": x.copy(), "predicted": pred, "used": use.copy()}
+        if use is pred:
+            # A prediction as close to the landing waypoint as its own uncertainty: the landing the graph
+            # planned; levels 2/3 then take the graph's edge (a region check from an estimate that
+            # close judges the estimate's error, not the plan: the edges' margins are thinner).
+            node, _ = self.landing_waypoint(mode)
+            if node >= 0:
+                d = pred - self._wp[node]
+                self._on_graph = bool(np.abs(d[:5]).max() <= LANDING_POSTURE_TOL
+                                      and np.abs(d[5:]).max() <= LANDING_TOL)
+        try:
+            seg = self.land(t, use, mode)
+        finally:
+            self._on_graph = False
+        if use is pred:
+            self._absorbing = seg
+            if self.landing_settle > 0:
+                self._settle_from = float(t)
+        return seg
+
+    def _settled(self, t, x) -> np.ndarray:
+        """The state the law is evaluated on: within a predicted landing's window, the plan's state
+        blended into the measurement; else the measurement."""
+        t0 = self._settle_from
+        if t0 is None:
+            return x
+        s = (t - t0) / self.landing_settle
+        if s >= 1:
+            self._settle_from = None
+            return x
+        seg = self.segment
+        q, v, _ = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
+        ref = np.concatenate([np.asarray(q).ravel(), np.asarray(v).ravel()])
+        w = max(s, 0.0) ** 2 * (3 - 2 * max(s, 0.0))
+        return ref + w * (x - ref)
 
     def anchor_time(self) -> Optional[float]:
         """When the re-planning law stops re-planning in the current segment (None: it does not)."""

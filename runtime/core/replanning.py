@@ -29,9 +29,14 @@ import numpy as np
 
 from contract import layouts
 
+from contract.layouts import EDGE_MARGINS
+
 from . import feasibility as fz
 from .errors import EvaluationError, InputError
 from .modes import Mode
+
+
+CLEARANCE_TOL = 0.001  # m (docs/robustness.md: measured)
 
 
 @dataclass(frozen=True)
@@ -61,9 +66,14 @@ class Replanner:
     """Level-2/3 search for one graph file and one controller model (params)."""
 
     def __init__(self, model, graphs, params, limits: Optional[fz.Limits] = None,
-                 candidates: int = 16, samples: int = 16, batch: int = 8, seed: int = 0):
+                 candidates: int = 16, samples: int = 16, batch: int = 8, seed: int = 0,
+                 clearance_tol: float = CLEARANCE_TOL):
         self.m, self.g = model, graphs
         self.params = np.asarray(params, dtype=np.float64)
+        if isinstance(clearance_tol, bool) or not (np.isfinite(clearance_tol) and clearance_tol >= 0):
+            raise ValueError(f"clearance_tol must be a length >= 0 (m), got {clearance_tol!r}")
+        self.clearance_tol = float(clearance_tol)   # m: a predicted dip of the swing ankle this deep passes
+        self._own_limits = limits is None
         self.limits = limits or default_limits(graphs, self.params)
         self._region = {m: model.function("region_" + m) for m in Mode}
         self._clr = np.array(self.limits.clearance, dtype=np.float64)
@@ -96,8 +106,7 @@ class Replanner:
         for rb in self._check.values():
             rb.set(clearance=self._clr)
         L, M_ = self.limits, fz.M
-        self._lim = (M_.clearance_min, M_.lambda_y_min, L.lambda_y_min, M_.cop_use_max, L.cop_fraction,
-                     M_.friction_max, L.friction_max)
+        self._lim = (M_.clearance_min, M_.lambda_y_min, M_.cop_use_max, M_.friction_max)
         # Candidates checked in rank order in one C call, point by point with an early exit
         # (codegen/batch.c gbmpc_region_first: the same decision as feasible() of region_'s margins).
         import ctypes
@@ -106,7 +115,7 @@ class Replanner:
         self._xf_rows, self._h_rows = np.zeros((cap, layouts.NX)), np.zeros(cap)
         self._xs_buf, self._p_buf = np.zeros(layouts.NX), np.zeros(self.params.size)
         grid = np.array([(i + 0.5) / layouts.REGION_GRID for i in range(layouts.REGION_GRID)])
-        lim = np.array([L.lambda_y_min, L.cop_fraction, L.friction_max], dtype=np.float64)
+        lim = np.zeros(4)   # lambda_y_min, cop_fraction, friction_max, clearance_tol: written per call
         RP = layouts.REGION_POINT
         ix = np.array([RP.lambda_y, RP.cop_use, RP.friction, RP.clearance], dtype=np.dtype(it))
         self._keep = (grid, lim, ix)   # the driver reads them by pointer
@@ -133,14 +142,26 @@ class Replanner:
         return self.m.batch("region_" + mode, check=False, xs=np.asarray(x, float), xf=xf, h=h,
                             clearance=self._clr, p=self.params)[0]
 
+    def set_params(self, params, waypoints=None) -> None:
+        """Check and rank on another model of the robot (and, given, corrected waypoint states)."""
+        self.params = np.asarray(params, dtype=np.float64)
+        if self._own_limits:
+            self.limits = default_limits(self.g, self.params)
+        if waypoints is not None:
+            self.wp = np.asarray(waypoints, dtype=np.float64)
+
     def feasible(self, margins) -> np.ndarray:
-        return fz.satisfied(margins, self.limits)
+        m = np.array(np.atleast_2d(margins), dtype=np.float64)
+        m[:, EDGE_MARGINS.clearance_min] += self.clearance_tol
+        return fz.satisfied(m, self.limits)
 
     def _ok(self, mg) -> bool:
         """feasible() of one margins row, without numpy's per-call overhead (the same comparisons)."""
-        c, ly, ly_min, cu, cu_max, fr, fr_max = self._lim
+        c, ly, cu, fr = self._lim
+        L = self.limits
         m = mg.tolist()   # Python floats compare as float64 does, faster than numpy scalars
-        return m[c] > 0 and m[ly] >= ly_min and m[cu] <= cu_max and m[fr] <= fr_max
+        return (m[c] + self.clearance_tol > 0 and m[ly] >= L.lambda_y_min and m[cu] <= L.cop_fraction
+                and m[fr] <= L.friction_max)
 
     def check(self, mode, x, xf, h) -> bool:
         """Whether the segment from x to xf in h stays in the region (feasible(margins(...)) of one)."""
@@ -217,6 +238,8 @@ class Replanner:
         self._p_buf[...] = self.params
         self._xf_rows[:n] = xf
         self._h_rows[:n] = h
+        L = self.limits
+        self._keep[1][:] = (L.lambda_y_min, L.cop_fraction, L.friction_max, self.clearance_tol)
         point, xs, xfp, hp, p, clr, grid, ng, lim, ix, iw, w = self._first_args[mode]
         it = self._int_t
         start = 0
@@ -245,9 +268,17 @@ class Replanner:
         finally:
             self._searching = False
 
-    def level2(self, graph_name, mode, x, skip=None) -> Optional[Choice]:
+    def level2(self, graph_name, mode, x, skip=None, allowed=None, no_later=None) -> Optional[Choice]:
+        """The best feasible of the `candidates` cheapest stored pairs; `allowed`: only these target
+        waypoints (e.g. those on the active graph's path, runtime.adaptation.path_targets);
+        no_later=(target, h): that target only within h (a re-check must not postpone its arrival)."""
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
+        if allowed is not None:
+            keep = np.isin(tt, np.asarray(list(allowed), dtype=np.int64))
+            if no_later is not None:
+                keep &= (tt != no_later[0]) | (hh <= no_later[1] + 1e-9)
+            tt, hh, cc = tt[keep], hh[keep], cc[keep]
         n = min(tt.size, self.candidates)
         n = int(np.count_nonzero(cc[:n] < math.inf))   # sorted: past the first infinite, all are
         accept = None
@@ -263,11 +294,14 @@ class Replanner:
 
     # ---- level 3 ----------------------------------------------------------------------------
     def level3(self, graph_name, mode, x, n_best: int = 4, sigma_q: float = 0.05,
-               sigma_v: float = 0.3, sigma_h: float = 0.2) -> Optional[Choice]:
-        """Sample near the n_best stored pairs (level-2 ranking) until one is feasible or the sample
-        budget is spent."""
+               sigma_v: float = 0.3, sigma_h: float = 0.2, allowed=None) -> Optional[Choice]:
+        """Sample near the n_best stored pairs (level-2 ranking; `allowed`: of these targets only)
+        until one is feasible or the sample budget is spent."""
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
+        if allowed is not None:
+            keep = np.isin(tt, np.asarray(list(allowed), dtype=np.int64))
+            tt, hh, cc = tt[keep], hh[keep], cc[keep]
         tt, hh = tt[:n_best], hh[:n_best]
         x = np.asarray(x, dtype=np.float64)
         mode = Mode.of(mode)

@@ -1,0 +1,67 @@
+"""The controller on an estimate of the robot: building its estimator and adopting new parameters.
+
+Kept apart from runtime/core/controller.py (which calls these two functions): the estimator is
+runtime/core/estimation.py, the target correction runtime/core/targets.py; docs/robustness.md ("Walking at the
+commanded speed") has what each contributes, measured.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InputError
+
+ADOPT = 0.002   # relative change of some entry before the controller adopts a new estimate
+
+
+def make_estimator(model, params, layout, estimate, default: bool):
+    """None (no estimation), or an Estimator: `estimate` None (the law's default), a bool, an
+    Estimator, or a dict of Estimator keywords."""
+    from .estimation import Estimator
+    if estimate is None:
+        estimate = default
+    if isinstance(estimate, Estimator):
+        return estimate
+    if isinstance(estimate, dict):
+        return Estimator(model, params, layout, **estimate)
+    if isinstance(estimate, bool):
+        return Estimator(model, params, layout) if estimate else None
+    raise InputError(f"estimate must be a bool, an Estimator or a dict of its options, got {estimate!r}")
+
+
+def adopt(ctrl, params, force: bool = False) -> bool:
+    """Give controller `ctrl` parameter vector `params` (module doc of runtime.controller.set_params)."""
+    p = np.asarray(params, dtype=np.float64)
+    if p.shape != ctrl.params.shape or not np.isfinite(p).all() or (p <= 0).any():
+        raise InputError(f"params must be {ctrl.params.size} finite positive numbers")
+    ref = ctrl.estimate_params if ctrl.estimate_params is not None else ctrl.params
+    if not force and np.max(np.abs(p - ref) / np.abs(ctrl._nominal_params)) <= ADOPT:
+        return False
+    ctrl.estimate_params = p
+    if ctrl.adapt_law:
+        ctrl.params = p
+    if ctrl.correct_targets:
+        from .targets import corrected_waypoints
+        ctrl._wp = corrected_waypoints(ctrl.model, ctrl.graphs, p, joints=ctrl.correct_targets)
+    if ctrl.replanner is not None and ctrl.adapt_checks:
+        ctrl.replanner.set_params(p, ctrl._wp)
+    return True
+
+PATH_DEPTH = 6   # edges of the active graph's path whose targets level 2 may take instead
+
+
+def path_targets(ctrl, graph, node, depth: int = PATH_DEPTH) -> frozenset:
+    """Targets of the first `depth` edges of graph `graph`'s path from waypoint `node` (cached): the
+    alternatives that keep the robot on the way the graph is taking it (back into its cycle)."""
+    key = (graph, int(node))
+    out = ctrl._paths.get(key)
+    if out is None:
+        g, E = ctrl.graphs, ctrl.graphs.edges
+        targets, w = [], int(node)
+        for _ in range(depth):
+            e = g.edge_of(graph, w)
+            if e < 0:
+                break
+            targets.append(int(E.target[e]))
+            w = int(E.dest[e])
+        out = ctrl._paths[key] = frozenset(targets)
+    return out
