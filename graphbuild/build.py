@@ -89,17 +89,23 @@ def _design_one(model, cfg, params, g):
     lim = design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack)
     o = cfg.optimizer
     hip_height = float(np.sqrt((g.extension * leg) ** 2 - (g.stride / 2) ** 2))
-    return gaits.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), name=g.name, stride=g.stride,
-                        period=g.period, clearance=g.clearance, hip_height=hip_height,
-                        hip_height_swing=g.extension_swing * leg, restarts=o.restarts, max_evals=o.max_evals,
-                        xatol=o.xatol, fatol=o.fatol, seed=o.seed)
+    result = gaits.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), name=g.name, stride=g.stride,
+                          period=g.period, clearance=g.clearance, hip_height=hip_height,
+                          hip_height_swing=g.extension_swing * leg, restarts=o.restarts, max_evals=o.max_evals,
+                          xatol=o.xatol, fatol=o.fatol, seed=o.seed)
+    if o.polish:   # SLSQP from the Nelder-Mead optimum (graphbuild/polish.py)
+        from .polish import polish
+        result = polish(model, params, cfg.R, lim, fz.grid(cfg.check_points), result)
+    return result
 
 
 _worker_model = None
 
 
-def _worker_init(build_dir):
+def _worker_init(build_dir, parent=None):
     global _worker_model
+    from .workers import die_with_parent
+    die_with_parent(parent)
     import runtime
     _worker_model = runtime.load_model(build_dir)
 
@@ -117,13 +123,20 @@ def design_gaits(model, cfg, params, progress=True, log=print, workers=None):
     try:
         if workers > 1:
             from concurrent.futures import ProcessPoolExecutor
-            with ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(model.build_dir,)) as ex:
+            from .workers import terminate
+            ex = ProcessPoolExecutor(workers, initializer=_worker_init,
+                                     initargs=(model.build_dir, os.getpid()))
+            try:
                 futures = [ex.submit(_worker_design, cfg, params, g) for g in cfg.gaits]
                 results = []
                 for f in futures:
                     results.append(f.result())
                     if update:
                         update(1)
+            except BaseException:   # an error or Ctrl-C: stop the other designs now, not when they end
+                terminate(ex)
+                raise
+            ex.shutdown()
         else:
             results = []
             for g in cfg.gaits:
@@ -411,7 +424,7 @@ def stop_row(r: BuildResult):
                 evaluations=st.evaluations)
 
 
-def report(r: BuildResult, out=print):
+def report(r: BuildResult, out=print, cfg=None):
     out("Gaits (one step; J* and the torque-cost quadrature in (N m)^2 s with R):")
     out(f"{'gait':>6} {'T1 s':>7} {'speed':>6} {'J*':>8} {'J*/m':>8} {'quad':>8} {'clear m':>8} "
         f"{'lam_y N':>8} {'CoP':>5} {'fric':>5} {'spread':>8}")
@@ -419,6 +432,10 @@ def report(r: BuildResult, out=print):
         out(f"{row['gait']:>6} {row['T1']:7.4f} {row['speed']:6.3f} {row['jstar']:8.1f} {row['jstar_per_m']:8.0f} "
             f"{row['torque_cost']:8.1f} {row['clearance_min']:8.4f} {row['lambda_y_min']:8.1f} "
             f"{row['cop_use_max']:5.2f} {row['friction_max']:5.2f} {row['simplex_spread']:8.1e}")
+    if cfg is not None:
+        from .diagnose import gait_warnings
+        for w in gait_warnings(r, cfg):
+            out(w)
     st = stop_row(r)
     if st is not None:
         out(f"Stop from {st['gait']}: {st['waypoint']} ({st['h1']:.3f} s + {st['h2']:.3f} s), J* {st['jstar']:.1f}, "
@@ -438,9 +455,13 @@ def report(r: BuildResult, out=print):
             f"gamma {row['gamma']:.0f}{' (auto)' if row['from_auto'] else ''}{flag}")
     out("Graphs:")
     for s in r.summaries:
-        status = "on its gait" if s.on_gait else "MISSES ITS GAIT"
+        never = sum(v is None for v in s.entries.values())
+        status = ("on its gait" if s.on_gait else "MISSES ITS GAIT" if sorted(s.cycle) != sorted(
+            _effective_cycle(r.waypoints, s.name)) else f"cycle on its gait, but {never} waypoints never reach it")
         out(f"  {s.name:>6} gamma {s.gamma:>8.0f}: cycle {' -> '.join(s.cycle) or '(none)'}  [{status}]")
-        ent = ", ".join(f"{k}->{v if v is not None else 'ELSEWHERE'}" for k, v in s.entries.items())
+        ent = ", ".join(f"{k}->{v if v is not None else 'never'}" for k, v in s.entries.items())
         out(f"         entries: {ent}")
+    out("  (entries: the waypoint where each waypoint's path joins the graph's cycle; 'never': it settles on "
+        "another cycle)")
     if r.timings:
         out("Time: " + ", ".join(f"{k} {v:.2f} s" for k, v in r.timings.items()))
