@@ -34,8 +34,8 @@ from __future__ import annotations
 
 import casadi as ca
 
-from contract.layouts import (EDGE_MARGINS, FEEDBACK, GUARD, REGION_GRID, STANCE_MARGINS, TICK_INPUTS,
-                              TICK_OUTPUTS, LateRule)
+from contract.layouts import (EDGE_MARGINS, FEEDBACK, GUARD, JSTAR_DURATIONS, LAW_VARIANTS, REGION_GRID,
+                              REGION_POINT, STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS, LateRule)
 
 from . import floating as fb
 from . import stance, waypoint
@@ -51,8 +51,20 @@ def _is_rule(late, rule: LateRule):
     return ca.logic_and(late > rule - 0.5, late < rule + 0.5)
 
 
-def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
+def _pick(fixed, cond, a, b):
+    """if_else(cond, a, b), or a / b alone when the variant fixes the choice (fixed True / False): SX
+    evaluates both branches of an if_else, a specialized law only the one it takes."""
+    if fixed is None:
+        return ca.if_else(cond, a, b)
+    return a if fixed else b
+
+
+def control_law(x, xs, xf, h, t, hold, feedback, p, mode, variant=None):
     """u_I of the selected law (module doc) on the measured state x at segment time t.
+
+    variant: None (every branch, selected by feedback), or a dict of contract.layouts.LAW_VARIANTS
+    fixing which branches run (replan, guard, clamp: on or off; late: the rule); the feedback's values
+    stay inputs, and the result is the general law's for any feedback that variant serves.
 
     hold: how long the torque is held (the tick, s; 0 for a continuous law). Held, a torque computed at
     the tick's start lags the plan by hold/2 and the arrival misses the waypoint by O(hold) (about
@@ -62,23 +74,33 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     """
     F = FEEDBACK.unpack(feedback)
     replan, kp, kd, cop, late, clamp = (F[n] for n in ("replan", "kp", "kd", "guard", "late", "clamp"))
+    V = variant or {}
+    fix_re = False if V.get("replan") is False else None
     half = hold / 2
     re = ca.logic_and(replan > 0, h - t > replan)
-    horizon = ca.if_else(re, h - t, 1.0)   # 1.0: any positive value where the branch is unused
     # The plan the law follows: from xs over [0, h] (level 1), or from x now over [t, h] (re-planned).
     _, _, uh_now = waypoint.trajectory(xs, xf, h, ca.fmin(t, h))
-    _, _, uh_re0 = waypoint.trajectory(x, xf, horizon, 0)
-    a0 = ca.if_else(re, uh_re0, uh_now)
+    if fix_re is None:
+        horizon = ca.if_else(re, h - t, 1.0)   # 1.0: any positive value where the branch is unused
+        _, _, uh_re0 = waypoint.trajectory(x, xf, horizon, 0)
+        a0 = ca.if_else(re, uh_re0, uh_now)
+    else:
+        a0 = uh_now
     q_mid = x[:5] + half * x[5:] + half**2 / 2 * a0
     v_mid = x[5:] + half * a0
     tm = t + half
     q_l1, v_l1, uh_l1 = waypoint.trajectory(xs, xf, h, ca.fmin(tm, h))
     q_l1 = q_l1 + ca.fmax(tm - h, 0) * xf[5:]   # past h the reference moves on with xf's velocity
     uh_track = uh_l1 + kp * (q_l1 - q_mid) + kd * (v_l1 - v_mid)
-    _, _, uh_re = waypoint.trajectory(x, xf, horizon, ca.fmin(half, horizon))
-    uh = ca.if_else(re, uh_re, uh_track)
+    if fix_re is None:
+        _, _, uh_re = waypoint.trajectory(x, xf, horizon, ca.fmin(half, horizon))
+        uh = ca.if_else(re, uh_re, uh_track)
+    else:
+        uh = uh_track
     ident = _inverse_dynamics(mode)
     u1, lam1 = ident(q_mid, v_mid, uh, p)
+    if V.get("guard") is False:
+        return _law_tail(u1, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V)
     # Contact guard: u_I and lambda are affine in u_hat, so along u_hat(a) = uh_l1 + a (uh - uh_l1)
     # every contact condition is a + b a >= 0; take the largest a in [0, 1] that keeps them all.
     u0, lam0 = ident(q_mid, v_mid, uh_l1, p)
@@ -93,15 +115,27 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode):
     alpha = 1
     for a, b in conds:
         alpha = ca.fmin(alpha, ca.if_else(b < -1e-12, ca.fmax(-a / ca.fmin(b, -1e-12), 0), 1))
-    u = ca.if_else(cop > 0, u0 + alpha * du, u1)
-    ankle = ca.if_else(ca.logic_and(_is_rule(late, LateRule.FREE_ANKLE), t >= h), 0, u[4])
-    u = ca.vertcat(u[:4], ankle)
-    # Torque hold: past h, the plan's own torque at its end (at xf with u_hat(h)): the contact it made
-    # there changes little over the few ms a late foot needs.
-    _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
-    u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
-    u = ca.if_else(ca.logic_and(_is_rule(late, LateRule.TORQUE), t >= h), u_end, u)
-    return ca.if_else(clamp > 0, _ankle_clamp(u, q_mid, v_mid, p, clamp, mode), u)
+    u = _pick(V.get("guard"), cop > 0, u0 + alpha * du, u1)
+    return _law_tail(u, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V)
+
+
+def _law_tail(u, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V):
+    """The late rule and the ankle clamp, last (V: the variant's fixed choices, control_law)."""
+    rule = V.get("late")
+    if rule is None or rule == LateRule.FREE_ANKLE:
+        free = ca.logic_and(_is_rule(late, LateRule.FREE_ANKLE), t >= h) if rule is None else t >= h
+        u = ca.vertcat(u[:4], ca.if_else(free, 0, u[4]))
+    if rule is None or rule == LateRule.TORQUE:
+        # Torque hold: past h, the plan's own torque at its end (at xf with u_hat(h)): the contact it
+        # made there changes little over the few ms a late foot needs.
+        _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
+        u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
+        hold_end = ca.logic_and(_is_rule(late, LateRule.TORQUE), t >= h) if rule is None else t >= h
+        u = ca.if_else(hold_end, u_end, u)
+    if V.get("clamp") is False:
+        return u
+    clamped = _ankle_clamp(u, q_mid, v_mid, p, clamp, mode)
+    return clamped if V.get("clamp") else ca.if_else(clamp > 0, clamped, u)
 
 
 def _ankle_clamp(u, q, v, p, frac, mode):
@@ -144,7 +178,7 @@ def _rhs(mode, solver):
     return ca.Function("rhs_" + mode, [q, v, u, p], [acc, lam])
 
 
-def tick(mode: str, solver: str = "ldl") -> ca.Function:
+def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
     """tick_<mode>(x, xs, xf, h, t, dt, hold, w, fb, pc, pp) -> x_next, u, lam, margins,
     clearance_next, hip_height_next.
 
@@ -159,7 +193,7 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
     h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", len(FEEDBACK))
     hold, w = ca.SX.sym("hold"), ca.SX.sym("w", 5)
     pc, pp = ca.SX.sym("pc", NP), ca.SX.sym("pp", NP)
-    u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode)
+    u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode, LAW_VARIANTS.get(variant))
     u = u_ctrl + ca.norm_2(u_ctrl) * w
     rhs = _rhs(mode, solver)
 
@@ -184,18 +218,38 @@ def tick(mode: str, solver: str = "ldl") -> ca.Function:
     outs = dict(x_next=x_next, u=u, lam=lam, margins=margins, clearance_next=ft1[1 - k, 1] - ft1[k, 1],
                 hip_height_next=-ft1[k, 1])
     ins = dict(x=x, xs=xs, xf=xf, h=h, t=t, dt=dt, hold=hold, w=w, fb=fbk, pc=pc, pp=pp)
-    return ca.Function("tick_" + mode, [ins[n] for n in TICK_INPUTS], ca.cse([outs[n] for n in TICK_OUTPUTS]),
-                       list(TICK_INPUTS), list(TICK_OUTPUTS))
+    return ca.Function("tick_" + variant + mode, [ins[n] for n in TICK_INPUTS],
+                       ca.cse([outs[n] for n in TICK_OUTPUTS]), list(TICK_INPUTS), list(TICK_OUTPUTS))
 
 
-def law(mode: str) -> ca.Function:
-    """law_<mode>(x, xs, xf, h, t, hold, fb, p) -> u: the control law alone (Controller.step)."""
+def law(mode: str, variant: str = "") -> ca.Function:
+    """law_<variant><mode>(x, xs, xf, h, t, hold, fb, p) -> u: the control law alone (Controller.step)."""
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
     h, t, hold, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("fb", len(FEEDBACK))
     p = ca.SX.sym("p", NP)
-    u = control_law(x, xs, xf, h, t, hold, fbk, p, mode)
-    return ca.Function("law_" + mode, [x, xs, xf, h, t, hold, fbk, p], ca.cse([u]),
+    u = control_law(x, xs, xf, h, t, hold, fbk, p, mode, LAW_VARIANTS.get(variant))
+    return ca.Function("law_" + variant + mode, [x, xs, xf, h, t, hold, fbk, p], ca.cse([u]),
                        ["x", "xs", "xf", "h", "t", "hold", "fb", "p"], ["u"])
+
+
+def jstar_grid(mode: str) -> ca.Function:
+    """jstar_grid_<mode>(xs, xf, h, R, p) -> J: J* of xs -> xf for JSTAR_DURATIONS durations h at once
+    (the level-2 ranking). The midpoint's inverse dynamics (A, c), which does not depend on h, is
+    computed once; then one small function per duration (a CasADi map: a loop in C, little code to
+    bring into the cache) does what jstar_<mode> does with them, so each J is the same number."""
+    xs, xf, R, p = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("R", 5, 5), ca.SX.sym("p", NP)
+    h = ca.SX.sym("h")
+    A, c = ca.SX.sym("A", 5, 5), ca.SX.sym("c", 5)
+    one = ca.Function("jstar_given_" + mode, [xs, xf, h, R, A, c],
+                      ca.cse([waypoint.jstar_affine(xs, xf, h, R, A, c)]))
+    qm, vm = (xs[:5] + xf[:5]) / 2, (xs[5:] + xf[5:]) / 2
+    A_, c_ = waypoint._affine_inverse_dynamics(mode)(qm, vm, p)
+    mid = ca.Function("jstar_mid_" + mode, [xs, xf, p], ca.cse([ca.densify(A_), ca.densify(c_)]))
+    Xs, Xf, H = ca.MX.sym("xs", 10), ca.MX.sym("xf", 10), ca.MX.sym("h", JSTAR_DURATIONS)
+    Rm, Pm = ca.MX.sym("R", 5, 5), ca.MX.sym("p", NP)
+    Am, cm = mid(Xs, Xf, Pm)
+    J = one.map(JSTAR_DURATIONS, "serial")(Xs, Xf, H.T, Rm, Am, cm)
+    return ca.Function("jstar_grid_" + mode, [Xs, Xf, H, Rm, Pm], [J.T], ["xs", "xf", "h", "R", "p"], ["J"])
 
 
 def push(mode: str, solver: str = "ldl") -> ca.Function:
@@ -215,45 +269,69 @@ def push(mode: str, solver: str = "ldl") -> ca.Function:
 def region(mode: str) -> ca.Function:
     """region_<mode>(xs, xf, h, clearance, p) -> margins: the online region check of levels 2 and 3 in
     one call, the same margins as runtime.core.feasibility.edge_margins on its grid of REGION_GRID interior
-    points and both ends (clearance = [profile height, ramp]: the swing ankle's required height)."""
-    xs, xf, h = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h")
-    clr, p = ca.SX.sym("clearance", 2), ca.SX.sym("p", NP)
+    points and both ends (clearance = [profile height, ramp]: the swing ankle's required height).
+
+    The points are one compiled function called in a loop (a CasADi map), not REGION_GRID + 2 inlined
+    copies: the same operations per point, a tenth of the code, so a check after a landing (the other
+    mode's code not in the cache) costs less."""
+    point = region_point(mode)
+    grid = [(i + 0.5) / REGION_GRID for i in range(REGION_GRID)]
+    S = grid + [0.0, 1.0]
+    # The reduction over the points, in the order the points come.
+    pts, hh, cc = ca.SX.sym("pts", 4, len(S)), ca.SX.sym("h"), ca.SX.sym("clearance", 2)
+    P = REGION_POINT
+    c0, c1 = pts[P.clearance, len(S) - 2], pts[P.clearance, len(S) - 1]
+    big = 1e300
+    clearance, lam_min, cop_max, fric_max = big, big, -big, -big
+    for j, sj in enumerate(S):
+        lam_min, cop_max, fric_max = (ca.fmin(lam_min, pts[P.lambda_y, j]), ca.fmax(cop_max, pts[P.cop_use, j]),
+                                      ca.fmax(fric_max, pts[P.friction, j]))
+        if 0 < sj < 1:
+            t0 = ca.if_else(ca.fabs(c0) < 1e-6, sj * hh, ca.inf)
+            t1 = ca.if_else(ca.fabs(c1) < 1e-6, (1 - sj) * hh, ca.inf)
+            tg = ca.fmin(t0, t1)
+            ramp = ca.if_else(cc[1] > 0, ca.fmin(1, (tg / ca.if_else(cc[1] > 0, cc[1], 1)) ** 2), 1)
+            clearance = ca.fmin(clearance, pts[P.clearance, j] - cc[0] * ramp)
+    out = ca.vertcat(*(dict(clearance_min=clearance, lambda_y_min=lam_min, cop_use_max=cop_max,
+                            friction_max=fric_max)[n] for n in EDGE_MARGINS))
+    reduce = ca.Function("region_reduce_" + mode, [pts, hh, cc], ca.cse([out]))
+    Xs, Xf, H = ca.MX.sym("xs", 10), ca.MX.sym("xf", 10), ca.MX.sym("h")
+    C, Pm = ca.MX.sym("clearance", 2), ca.MX.sym("p", NP)
+    allpts = point.map(len(S), "serial")(Xs, Xf, H, ca.DM(S).T, Pm)
+    return ca.Function("region_" + mode, [Xs, Xf, H, C, Pm], [reduce(allpts, H, C)],
+                       ["xs", "xf", "h", "clearance", "p"], ["margins"])
+
+
+def region_point(mode: str) -> ca.Function:
+    """region_point_<mode>(xs, xf, h, s, p) -> point: one point of the region check at normalized time
+    s (contract.layouts.REGION_POINT: lambda_y, CoP use, friction ratio, clearance). The search's
+    early-exit check (codegen/batch.c gbmpc_region_first) evaluates these one at a time."""
+    xs, xf, h, s = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h"), ca.SX.sym("s")
+    p = ca.SX.sym("p", NP)
     q, v, w = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("w", 5)
     u_id, lam_id = stance.inverse_dynamics(q, v, w, p, mode)
     probe = ca.Function("probe", [q, v, w, p], [u_id, lam_id, fb.feet(q, p)])
     P = fb.param_dict(p)
     k = fb.LEG[mode]
-    grid = [(i + 0.5) / REGION_GRID for i in range(REGION_GRID)]
-    pts = []
-    for s in grid + [0.0, 1.0]:
-        qq, vv, uu = waypoint.trajectory(xs, xf, h, s * h)
-        u, lam, ft = probe(qq, vv, uu, p)
-        pts.append((s, u, lam, ft[1 - k, 1] - ft[k, 1]))
-    c0, c1 = pts[-2][3], pts[-1][3]
-    big = 1e300
-    clearance, lam_min, cop_max, fric_max = big, big, -big, -big
-    for s, u, lam, c in pts:
-        lam_y = lam[1]
-        pos = lam_y > 0
-        cop = u[4] / ca.if_else(pos, lam_y, 1)
-        use = ca.if_else(pos, ca.if_else(cop >= 0, cop / P["w_toe"], -cop / P["w_heel"]), ca.inf)
-        fric = ca.if_else(pos, ca.fabs(lam[0]) / ca.if_else(pos, lam_y, 1), ca.inf)
-        lam_min, cop_max, fric_max = ca.fmin(lam_min, lam_y), ca.fmax(cop_max, use), ca.fmax(fric_max, fric)
-        if 0 < s < 1:
-            t0 = ca.if_else(ca.fabs(c0) < 1e-6, s * h, ca.inf)
-            t1 = ca.if_else(ca.fabs(c1) < 1e-6, (1 - s) * h, ca.inf)
-            tg = ca.fmin(t0, t1)
-            ramp = ca.if_else(clr[1] > 0, ca.fmin(1, (tg / ca.if_else(clr[1] > 0, clr[1], 1)) ** 2), 1)
-            clearance = ca.fmin(clearance, c - clr[0] * ramp)
-    out = ca.vertcat(*(dict(clearance_min=clearance, lambda_y_min=lam_min, cop_use_max=cop_max,
-                            friction_max=fric_max)[n] for n in EDGE_MARGINS))
-    return ca.Function("region_" + mode, [xs, xf, h, clr, p], ca.cse([out]),
-                       ["xs", "xf", "h", "clearance", "p"], ["margins"])
+    # One point at normalized time s: (lambda_y, CoP use, friction ratio, clearance).
+    qq, vv, uu = waypoint.trajectory(xs, xf, h, s * h)
+    u, lam, ft = probe(qq, vv, uu, p)
+    lam_y = lam[1]
+    pos = lam_y > 0
+    cop = u[4] / ca.if_else(pos, lam_y, 1)
+    use = ca.if_else(pos, ca.if_else(cop >= 0, cop / P["w_toe"], -cop / P["w_heel"]), ca.inf)
+    fric = ca.if_else(pos, ca.fabs(lam[0]) / ca.if_else(pos, lam_y, 1), ca.inf)
+    vals = dict(lambda_y=lam_y, cop_use=use, friction=fric, clearance=ft[1 - k, 1] - ft[k, 1])
+    return ca.Function("region_point_" + mode, [xs, xf, h, s, p],
+                       ca.cse([ca.vertcat(*(vals[n] for n in REGION_POINT))]), ["xs", "xf", "h", "s", "p"],
+                       ["point"])
 
 
 def build(solver: str = "ldl") -> list[ca.Function]:
     out = []
     for mode in fb.MODES:
         tk = tick(mode, solver)
-        out += [law(mode), tk, push(mode, solver), region(mode)]
+        out += [law(mode), tk, push(mode, solver), region(mode), region_point(mode), jstar_grid(mode)]
+        for var in LAW_VARIANTS:
+            out += [law(mode, var), tick(mode, solver, var)]
     return out

@@ -294,7 +294,9 @@ class Controller:
         self._impact = np.asarray(graphs.after_impact) >= 0
         self._modes = np.asarray(graphs.modes)
         self._wp = np.asarray(wp, dtype=np.float64)
-        self._law = {m: model.function("law_" + m) for m in Mode}
+        # The law specialized to this feedback (contract.layouts.law_variant): the same numbers, only
+        # the branches this feedback takes.
+        self._law = {m: model.function("law_" + layouts.law_variant(self.feedback) + m) for m in Mode}
         self._traj = model.function("trajectory")
         self._H = {e: model.function("H_" + e) for e in ("LR", "RL")}
         self.level = config.level

@@ -29,6 +29,7 @@ from .errors import FIX, EvaluationError, InputError, LibraryMismatch, LibraryMi
 MODES, EVENTS = layouts.MODES, layouts.EVENTS
 _P = "p"  # the parameter input's name in every function (its last input)
 _F64 = np.dtype(np.float64)
+_KEEP_BATCH = 256   # Model.batch keeps the buffers of batches up to this many evaluations
 
 _CTYPES_INT = {"long long int": ctypes.c_longlong, "long long": ctypes.c_longlong,
                "long int": ctypes.c_long, "long": ctypes.c_long, "int": ctypes.c_int}
@@ -141,30 +142,43 @@ class CFunction:
         sz_arg, sz_res, sz_iw, sz_w = (s.value for s in sz)
         self.sz_arg, self.sz_res = sz_arg, sz_res
 
-        # One contiguous block for all inputs, one for all outputs; views into them per argument.
-        self._in = np.zeros(sum(self._in_sizes))
-        self._out = np.zeros(sum(self._out_sizes))
-        self._in_views = self._views(self._in, self._in_sizes, entry["inputs"])
-        self._out_views = self._views(self._out, self._out_sizes, entry["outputs"])
-        self._iw = np.zeros(max(sz_iw, 1), dtype=np.dtype(int_t))
-        self._w = np.zeros(max(sz_w, 1))
-        base_in, base_out = self._in.ctypes.data, self._out.ctypes.data
-        offs_in = np.cumsum([0] + self._in_sizes[:-1]) * 8
-        offs_out = np.cumsum([0] + self._out_sizes[:-1]) * 8
-        self._arg = (ctypes.c_void_p * max(sz_arg, 1))(*[base_in + int(o) for o in offs_in])
-        self._res = (ctypes.c_void_p * max(sz_res, 1))(*[base_out + int(o) for o in offs_out])
+        self._entry, self._int_np = entry, np.dtype(int_t)
+        self._sz_iw, self._sz_w = sz_iw, sz_w
         cfn.restype = ctypes.c_int
         cfn.argtypes = None  # the fastest ctypes call: arguments are already ctypes objects
         self.address = ctypes.cast(cfn, ctypes.c_void_p).value
         self._cfn = cfn
+        self._trampoline = trampoline
+        self._alloc_buffers()
+        self._call = self._compile_call(checked=False)
+        self.checked = self._compile_call(checked=True)
+
+    def _alloc_buffers(self):
+        """One contiguous block for all inputs, one for all outputs, views into them per argument,
+        the work arrays and the prebound call (the object's own: `bind` gives a copy new ones)."""
+        entry = self._entry
+        self._in = np.zeros(sum(self._in_sizes))
+        self._out = np.zeros(sum(self._out_sizes))
+        self._in_views = self._views(self._in, self._in_sizes, entry["inputs"])
+        self._out_views = self._views(self._out, self._out_sizes, entry["outputs"])
+        self._iw = np.zeros(max(self._sz_iw, 1), dtype=self._int_np)
+        self._w = np.zeros(max(self._sz_w, 1))
+        base_in, base_out = self._in.ctypes.data, self._out.ctypes.data
+        offs_in = np.cumsum([0] + self._in_sizes[:-1]) * 8
+        offs_out = np.cumsum([0] + self._out_sizes[:-1]) * 8
+        self._arg = (ctypes.c_void_p * max(self.sz_arg, 1))(*[base_in + int(o) for o in offs_in])
+        self._res = (ctypes.c_void_p * max(self.sz_res, 1))(*[base_out + int(o) for o in offs_out])
         self._iw_p = ctypes.c_void_p(self._iw.ctypes.data)
         self._w_p = ctypes.c_void_p(self._w.ctypes.data)
         self._closure = _Call(self.address, ctypes.addressof(self._arg), ctypes.addressof(self._res),
                               self._iw.ctypes.data, self._w.ctypes.data, 0)
         self._closure_ref = ctypes.byref(self._closure)
-        self._trampoline = trampoline
-        self._call = self._compile_call(checked=False)
-        self.checked = self._compile_call(checked=True)
+
+    def bind(self, *free: str) -> "BoundCall":
+        """A copy of this function with its own buffers whose inputs other than `free` hold their
+        values between calls (set them with BoundCall.set); a call takes the `free` inputs only, in
+        that order. For a caller whose inputs mostly change once per segment (the controller's law)."""
+        return BoundCall(self, free)
 
     @staticmethod
     def _views(block, sizes, specs):
@@ -176,19 +190,19 @@ class CFunction:
             o += n
         return views
 
-    def _compile_call(self, checked: bool):
+    def _compile_call(self, checked: bool, free=None):
         """A closure specialized to this function's arity: the per-call work is only the copies,
         the C call and the output copies (no loops, no attribute lookups). The checked variant also
         refuses non-finite inputs with one dot product of the whole input block with itself: NaN
         stays NaN and inf stays inf without a floating-point warning (inf*inf and inf+inf are exact);
         a finite block gives a finite sum unless some |x| > 1e154, which the slow check then clears."""
-        n_in = len(self.in_names)
+        which = range(len(self.in_names)) if free is None else [self.in_names.index(n) for n in free]
         env = {"call_c": self._trampoline, "closure": self._closure_ref,
                "EvaluationError": EvaluationError, "name": self.name, "block": self._in,
                "INF": math.inf, "nonfinite": self._raise_nonfinite}
-        args = ", ".join(f"a{i}" for i in range(n_in))
+        args = ", ".join(f"a{i}" for i in which)
         lines = [f"def call({args}):"]
-        for i in range(n_in):
+        for i in which:
             env[f"v{i}"] = self._in_views[i]
             lines.append(f"    v{i}[...] = a{i}")
         if checked:
@@ -212,6 +226,116 @@ class CFunction:
 
     def __call__(self, *args):
         return self._call(*args)
+
+
+class BoundCall:
+    """CFunction.bind: one compiled function with its own buffers, some inputs held between calls.
+    Unchecked, like CFunction's call."""
+
+    def __init__(self, f: CFunction, free):
+        unknown = [n for n in free if n not in f.in_names]
+        if unknown:
+            raise InputError(f"{f.name} has no input {', '.join(unknown)}; inputs {', '.join(f.in_names)}")
+        import copy
+        self._f = copy.copy(f)
+        self._f._alloc_buffers()
+        self.name, self.free = f.name, tuple(free)
+        self._views = dict(zip(f.in_names, self._f._in_views))
+        self.call = self._f._compile_call(checked=False, free=self.free)   # the fastest way in
+
+    def set(self, **fixed) -> None:
+        """Inputs that hold for the calls that follow, by name."""
+        for k, v in fixed.items():
+            self._views[k][...] = v
+
+    def __call__(self, *args):
+        return self.call(*args)
+
+
+class BatchCall:
+    """Model.batch_call: n evaluations of one function in one C call (gbmpc_map) with its own buffers and
+    pointer arrays built once, so that a repeated batch costs the C calls and no Python set-up.
+    The inputs named in `stacked` hold n rows each, the others one value; `set` writes inputs by name,
+    `run` evaluates and returns the outputs (views into buffers the next run overwrites), each with a
+    leading axis n."""
+
+    def __init__(self, model: "Model", f: CFunction, n: int, stacked):
+        unknown = [s for s in stacked if s not in f.in_names]
+        if unknown:
+            raise InputError(f"{f.name} has no input {', '.join(unknown)}; inputs {', '.join(f.in_names)}")
+        self.name, self.n = f.name, int(n)
+        self._map, it = model.map_driver
+        self._map_until_fn, self._it = model._map_until, it
+        self._out_names = f.out_names
+        # Matrices stored column-major per row: (n, cols, rows); set() and the outputs transpose.
+        store = lambda shape: shape[::-1] if len(shape) == 2 else shape
+        self._in = {nm: np.zeros(((self.n,) if nm in stacked else ()) + store(sh))
+                    for nm, sh in zip(f.in_names, f.in_shapes)}
+        self._in_shapes = dict(zip(f.in_names, f.in_shapes))
+        self._out = [np.zeros((self.n,) + store(sh)) for sh in f.out_shapes]
+        self._views = tuple(o.swapaxes(-1, -2) if len(sh) == 2 else o for o, sh in zip(self._out, f.out_shapes))
+        size = lambda sh: int(np.prod(sh)) if sh else 1
+        self._arg = (ctypes.c_void_p * len(f.in_names))(*[self._in[nm].ctypes.data for nm in f.in_names])
+        self._arg_s = (it * len(f.in_names))(*[size(sh) if nm in stacked else 0
+                                               for nm, sh in zip(f.in_names, f.in_shapes)])
+        self._res = (ctypes.c_void_p * len(self._out))(*[o.ctypes.data for o in self._out])
+        self._res_s = (it * len(self._out))(*[size(sh) for sh in f.out_shapes])
+        self._args = (ctypes.c_void_p(f.address), it(self.n), it(len(f.in_names)), self._arg, self._arg_s,
+                      it(len(self._out)), self._res, self._res_s, f._iw_p, f._w_p)
+
+    def set(self, **values) -> None:
+        for k, v in values.items():
+            buf = self._in[k]
+            buf[...] = np.swapaxes(v, -1, -2) if len(self._in_shapes[k]) == 2 else v
+
+    def until(self, output: str, lo, strict, hi) -> None:
+        """Bounds for `first`: row k of output `output` (a vector) is within them when lo < y (strict)
+        or lo <= y, and y <= hi, entry by entry."""
+        if output not in self._out_names:
+            raise InputError(f"{self.name} has no output {output!r}; outputs {', '.join(self._out_names)}")
+        j = self._out_names.index(output)
+        m = self._out[j].shape[1] if self._out[j].ndim == 2 else 1
+        self._lo = np.ascontiguousarray(lo, dtype=np.float64)
+        self._hi = np.ascontiguousarray(hi, dtype=np.float64)
+        self._strict = np.ascontiguousarray(strict, dtype=np.intc)
+        if not (self._lo.shape == self._hi.shape == self._strict.shape == (m,)):
+            raise InputError(f"{self.name}: bounds on {output!r} need {m} entries each")
+        it = self._it
+        f, _, n_in, arg, arg_s, n_out, res, res_s, iw, w = self._args
+        self._until = (f, n_in, arg, arg_s, n_out, res, res_s, iw, w, it(j), it(m),
+                       ctypes.c_void_p(self._lo.ctypes.data), ctypes.c_void_p(self._strict.ctypes.data),
+                       ctypes.c_void_p(self._hi.ctypes.data))
+
+    def first(self, start: int = 0, n: Optional[int] = None) -> int:
+        """Evaluate rows start, start + 1, ... (up to n, default all) in one C call and stop at the first
+        whose output is within the bounds of `until`: its index, or n when there is none. The outputs
+        of the rows evaluated are in the views `run` returns."""
+        it = self._it
+        f, n_in, arg, arg_s, n_out, res, res_s, iw, w, j, m, lo, strict, hi = self._until
+        n = self.n if n is None else min(int(n), self.n)
+        k = self._map_until_fn(f, it(start), it(n), n_in, arg, arg_s, n_out, res, res_s, iw, w, j, m, lo, strict, hi)
+        if k < 0:
+            raise EvaluationError(f"{self.name}: batch evaluation {-2 - k} failed" if k < -1
+                                  else f"{self.name}: the batch driver refused the call")
+        return int(k)
+
+    @property
+    def inputs(self) -> dict:
+        """The input buffers by name (a stacked input: (n, ...) rows to fill in place; matrices
+        column-major, as `set` writes them)."""
+        return self._in
+
+    @property
+    def outputs(self) -> tuple:
+        """The output buffers, each (n, ...): what the last run or first wrote."""
+        return self._views
+
+    def run(self) -> tuple:
+        rc = self._map(*self._args)
+        if rc != 0:
+            raise EvaluationError(f"{self.name}: batch evaluation {rc - 1} failed" if rc > 0
+                                  else f"{self.name}: the batch driver refused the call ({rc})")
+        return self._views
 
 
 class Model:
@@ -246,6 +370,8 @@ class Model:
                 self._pairs[name[:-2]] = (name, name[:-2] + "_r")
         self._index = {n: i for i, n in enumerate(self.param_layout)}
         self._eye5 = np.eye(5)
+        self._plans = {}   # batch(): per function, what does not change between calls
+        self._batches = {}  # batch(): prebuilt BatchCalls by (function, n, which inputs are stacked)
         try:
             self._map = lib.gbmpc_map
             max_arg = lib.gbmpc_map_max_arg
@@ -253,6 +379,16 @@ class Model:
             raise _mismatch(path, f"the library has no batch driver ({exc})") from None
         max_arg.restype, max_arg.argtypes = ctypes.c_int, []
         self._map_max = max_arg()
+        try:
+            self._map_until = lib.gbmpc_map_until
+        except AttributeError as exc:
+            raise _mismatch(path, f"the library has no batch driver with an early exit ({exc})") from None
+        self._map_until.restype, self._map_until.argtypes = int_t, None
+        try:
+            self.region_first_driver = lib.gbmpc_region_first   # runtime.core.replanning's early-exit check
+        except AttributeError as exc:
+            raise _mismatch(path, f"the library has no early-exit region check ({exc})") from None
+        self.region_first_driver.restype, self.region_first_driver.argtypes = int_t, None
         self._map.restype = ctypes.c_int
         self._map.argtypes = None
         for w in WRAPPERS:
@@ -372,6 +508,14 @@ class Model:
         return p
 
     # ---- batch ------------------------------------------------------------------------------
+    def batch_call(self, name: str, n: int, stacked) -> BatchCall:
+        """A prebuilt batch of n evaluations of `name`, the inputs in `stacked` with n rows (BatchCall).
+        It shares the function's work arrays: not for use from several threads."""
+        f = self.function(name)
+        if f.sz_arg > self._map_max or f.sz_res > self._map_max:
+            raise InputError(f"{name} has too many arguments for the batch driver")
+        return BatchCall(self, f, n, tuple(stacked))
+
     def batch(self, name: str, check: bool = True, **inputs):
         """Many evaluations of function `name` in one C call (gbmpc_map).
 
@@ -380,26 +524,28 @@ class Model:
         arrays with leading axis n, one per output: (n,) for scalars, (n, rows) for vectors,
         (n, rows, cols) for matrices. check=False skips the finiteness check (shapes are always
         needed to find n and the strides)."""
-        f = self.function(name)
-        if f.sz_arg > self._map_max or f.sz_res > self._map_max:
-            raise InputError(f"{name} has too many arguments for the batch driver")
+        plan = self._plans.get(name)
+        if plan is None:
+            plan = self._plans[name] = self._plan(name)
+        f, in_specs, out_specs, arg_t, res_t = plan
         if _P in f.in_names and _P not in inputs:
             inputs[_P] = self._defaults
-        unknown = set(inputs) - set(f.in_names)
-        missing = [n for n in f.in_names if n not in inputs]
-        if unknown or missing:
+        if len(inputs) != len(in_specs) or any(nm not in inputs for nm, *_ in in_specs):
+            unknown = set(inputs) - set(f.in_names)
+            missing = [n for n in f.in_names if n not in inputs]
             raise InputError(f"{name} takes inputs {', '.join(f.in_names)}; "
                              + (f"unknown: {', '.join(sorted(unknown))}" if unknown else "")
                              + ("; " if unknown and missing else "")
                              + (f"missing: {', '.join(missing)}" if missing else ""))
         n = None
-        bufs, strides = [], []
-        for nm, shape in zip(f.in_names, f.in_shapes):
+        arrays, stacked = [], []
+        for nm, shape, size, nd in in_specs:
             a = np.asarray(inputs[nm], dtype=np.float64)
-            if a.shape == shape or (shape == () and a.shape == (1,)):
-                stacked = False
-            elif a.shape[1:] == shape and a.ndim == len(shape) + 1:
-                stacked = True
+            if a.shape == shape or (nd == 0 and a.shape == (1,)):
+                st = False
+                a = a.reshape(shape)
+            elif a.ndim == nd + 1 and a.shape[1:] == shape:
+                st = True
                 if n is None:
                     n = a.shape[0]
                 elif a.shape[0] != n:
@@ -409,32 +555,36 @@ class Model:
                                  f"(n, {', '.join(map(str, shape))}) (a stack), got {a.shape}")
             if check and not np.isfinite(a).all():
                 raise InputError(f"{name}: input {nm!r} must be finite")
-            if len(shape) == 2:  # matrices to CasADi's column-major layout
-                a = a.swapaxes(-1, -2)
-            a = np.ascontiguousarray(a)
-            size = int(np.prod(shape)) if shape else 1
-            bufs.append(a)
-            strides.append(size if stacked else 0)
+            arrays.append(a)
+            stacked.append(st)
         if n is None:
             n = 1
-        outs, out_strides = [], []
-        for shape in f.out_shapes:
-            # Matrices are written column-major: (n, cols, rows), transposed back below.
-            alloc = (n,) + (shape[::-1] if len(shape) == 2 else shape)
-            outs.append(np.empty(alloc))
-            out_strides.append(int(np.prod(shape)) if shape else 1)
-        int_t = self._int_t
-        arg = (ctypes.c_void_p * len(bufs))(*[b.ctypes.data for b in bufs])
-        res = (ctypes.c_void_p * len(outs))(*[o.ctypes.data for o in outs])
-        arg_s = (int_t * len(bufs))(*strides)
-        res_s = (int_t * len(outs))(*out_strides)
-        rc = self._map(ctypes.c_void_p(f.address), int_t(n), int_t(len(bufs)), arg, arg_s,
-                       int_t(len(outs)), res, res_s, f._iw_p, f._w_p)
-        if rc != 0:
-            raise EvaluationError(f"{name}: batch evaluation {rc - 1} failed" if rc > 0
-                                  else f"{name}: the batch driver refused the call ({rc})")
-        return tuple(np.ascontiguousarray(o.swapaxes(-1, -2)) if len(s) == 2 else o
-                     for o, s in zip(outs, f.out_shapes))
+        # The buffers and pointer arrays of a small batch of this size and stacking are built once (a
+        # BatchCall, the last few kept): a repeated batch costs the copies in and out and the C call.
+        key = (name, n, tuple(stacked))
+        bc = self._batches.pop(key, None)
+        if bc is None:
+            bc = BatchCall(self, f, n, tuple(nm for (nm, *_), st in zip(in_specs, stacked) if st))
+        if n <= _KEEP_BATCH:
+            if len(self._batches) >= 32:
+                self._batches.pop(next(iter(self._batches)))
+            self._batches[key] = bc   # most recently used last
+        bufs = bc.inputs
+        for (nm, _, _, nd), a in zip(in_specs, arrays):
+            bufs[nm][...] = a.swapaxes(-1, -2) if nd == 2 else a   # matrices column-major
+        outs = bc.run()
+        return tuple(np.ascontiguousarray(o) if mat else o.copy() for o, (_, _, mat) in zip(outs, out_specs))
+
+    def _plan(self, name):
+        """What batch() needs of function `name` that does not change between calls."""
+        f = self.function(name)
+        if f.sz_arg > self._map_max or f.sz_res > self._map_max:
+            raise InputError(f"{name} has too many arguments for the batch driver")
+        size = lambda shape: int(np.prod(shape)) if shape else 1
+        in_specs = tuple((nm, shape, size(shape), len(shape)) for nm, shape in zip(f.in_names, f.in_shapes))
+        out_specs = tuple((shape[::-1] if len(shape) == 2 else shape, size(shape), len(shape) == 2)
+                          for shape in f.out_shapes)
+        return f, in_specs, out_specs, ctypes.c_void_p * len(in_specs), ctypes.c_void_p * len(out_specs)
 
 
 def _check_manifest(path: Path, data: dict) -> None:

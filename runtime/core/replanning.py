@@ -10,11 +10,17 @@ graph's values:
 Level 3, when no stored pair is feasible, samples targets near the best-ranked stored ones (velocities,
 and positions for ordinary targets; a heel-strike target keeps its posture, the foot on the ground, and
 must pass the impact conditions) and durations near the stored ones, until a feasible one turns up or
-the sample budget is spent. The sampling is seeded: runs are reproducible. The budgets (16 candidates,
-16 samples, in batches of 8 segments per compiled call) keep a search within a 1 kHz tick.
+the sample budget is spent. The sampling is seeded: runs are reproducible.
+
+Cost (a search must fit a 1 kHz tick, docs/performance.md): the ranking is one compiled call over all
+of the mode's stored pairs (J* of each, buffers built once); the candidates are then checked one compiled
+region check at a time in rank order and the search stops at the first feasible one, the answer of
+checking them all and taking the best feasible. Level 3 draws its samples in batches of `batch` (the
+random stream, so the runs, do not depend on how many are checked) and checks them in order the same way.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Optional
@@ -22,9 +28,11 @@ from typing import Optional
 import numpy as np
 
 from contract import layouts
+
 from contract.layouts import EDGE_MARGINS
 
 from . import feasibility as fz
+from .errors import EvaluationError, InputError
 from .modes import Mode
 
 
@@ -83,14 +91,44 @@ class Replanner:
         self.durations = np.asarray(graphs.durations, dtype=np.float64)
         self.R = np.asarray(graphs.R, dtype=np.float64)
         self.stats = {"checks": 0, "level2": 0, "level3": 0, "failed": 0}
-
-    def set_params(self, params, waypoints=None) -> None:
-        """Check and rank on another model of the robot (and, given, corrected waypoint states)."""
-        self.params = np.asarray(params, dtype=np.float64)
-        if self._own_limits:
-            self.limits = default_limits(self.g, self.params)
-        if waypoints is not None:
-            self.wp = np.asarray(waypoints, dtype=np.float64)
+        # Per mode, everything of the ranking that does not depend on the measured state: the stored
+        # (target, duration) pairs, their swing-foot positions, a prebuilt J* batch over them.
+        # Per mode, what the ranking needs of the stored pairs, built on first use and again whenever
+        # the stored targets, durations or weight change (_pairs_of).
+        self._pairs = {}
+        self._rank_memo = None
+        self._search_id, self._searching = 0, False   # search(): one ranking for its level 2 and 3
+        self._feet = model.function("feet")
+        # The region check: one at a time (the graph's own edge), and in rank order with an early exit
+        # in one C call (BatchCall.first) within the bounds of feasible(), the measured state bound once
+        # per search.
+        self._check = {m: model.function("region_" + m).bind("xs", "xf", "h", "p") for m in Mode}
+        for rb in self._check.values():
+            rb.set(clearance=self._clr)
+        L, M_ = self.limits, fz.M
+        self._lim = (M_.clearance_min, M_.lambda_y_min, M_.cop_use_max, M_.friction_max)
+        # Candidates checked in rank order in one C call, point by point with an early exit
+        # (codegen/batch.c gbmpc_region_first: the same decision as feasible() of region_'s margins).
+        import ctypes
+        it = model.map_driver[1]
+        cap = max(self.candidates, self.batch, 1)
+        self._xf_rows, self._h_rows = np.zeros((cap, layouts.NX)), np.zeros(cap)
+        self._xs_buf, self._p_buf = np.zeros(layouts.NX), np.zeros(self.params.size)
+        grid = np.array([(i + 0.5) / layouts.REGION_GRID for i in range(layouts.REGION_GRID)])
+        lim = np.zeros(4)   # lambda_y_min, cop_fraction, friction_max, clearance_tol: written per call
+        RP = layouts.REGION_POINT
+        ix = np.array([RP.lambda_y, RP.cop_use, RP.friction, RP.clearance], dtype=np.dtype(it))
+        self._keep = (grid, lim, ix)   # the driver reads them by pointer
+        ptr = lambda a: ctypes.c_void_p(a.ctypes.data)
+        self._first_args = {}
+        for m in Mode:
+            pf = model.function("region_point_" + m)
+            self._first_args[m] = (ctypes.c_void_p(pf.address), ptr(self._xs_buf), ptr(self._xf_rows),
+                                   ptr(self._h_rows), ptr(self._p_buf), ptr(self._clr), ptr(grid), it(grid.size),
+                                   ptr(lim), ptr(ix), pf._iw_p, pf._w_p)
+        self._int_t, self._driver = it, model.region_first_driver
+        for m in Mode:
+            self._pairs_of(m)   # built now, not in the first search (about 0.5 ms)
 
     # ---- checks -----------------------------------------------------------------------------
     def margins(self, mode, x, xf, h) -> np.ndarray:
@@ -104,32 +142,131 @@ class Replanner:
         return self.m.batch("region_" + mode, check=False, xs=np.asarray(x, float), xf=xf, h=h,
                             clearance=self._clr, p=self.params)[0]
 
+    def set_params(self, params, waypoints=None) -> None:
+        """Check and rank on another model of the robot (and, given, corrected waypoint states)."""
+        self.params = np.asarray(params, dtype=np.float64)
+        if self._own_limits:
+            self.limits = default_limits(self.g, self.params)
+        if waypoints is not None:
+            self.wp = np.asarray(waypoints, dtype=np.float64)
+
     def feasible(self, margins) -> np.ndarray:
         m = np.array(np.atleast_2d(margins), dtype=np.float64)
         m[:, EDGE_MARGINS.clearance_min] += self.clearance_tol
         return fz.satisfied(m, self.limits)
+
+    def _ok(self, mg) -> bool:
+        """feasible() of one margins row, without numpy's per-call overhead (the same comparisons)."""
+        c, ly, cu, fr = self._lim
+        L = self.limits
+        m = mg.tolist()   # Python floats compare as float64 does, faster than numpy scalars
+        return (m[c] + self.clearance_tol > 0 and m[ly] >= L.lambda_y_min and m[cu] <= L.cop_fraction
+                and m[fr] <= L.friction_max)
+
+    def check(self, mode, x, xf, h) -> bool:
+        """Whether the segment from x to xf in h stays in the region (feasible(margins(...)) of one)."""
+        self.stats["checks"] += 1
+        rb = self._check[mode]
+        return self._ok(rb.call(x, xf, h, self.params))
 
     def _impact_ok(self, mode, xf) -> bool:
         ok, _ = fz.impact_ok(self.m, Mode.of(mode).event, xf[:5], xf[5:], self.params)
         return ok
 
     # ---- level 2 ----------------------------------------------------------------------------
-    def ranked(self, graph_name, mode, x):
-        """Stored (target, duration) pairs of the mode, cheapest first by the graph's values."""
-        G = self.g.graphs[graph_name]
-        tj = self.targets[mode]
-        T = self.durations
+    def _pairs_of(self, mode):
+        """(tt, dd, ft, jb, grid) of `mode`: the stored pairs (target, duration index), their swing-foot
+        positions and a prebuilt J* batch over them. J* of one target for all durations is one
+        jstar_grid call (the midpoint dynamics once) when there are at most JSTAR_DURATIONS of them,
+        else one jstar call per pair."""
+        tj, T, R = self.targets[mode], self.durations, self.R
+        xt = self.wp.take(tj, axis=0)
+        have = self._pairs.get(mode)
+        if have is not None and all(a.shape == b.shape and (a == b).all()
+                                    for a, b in ((xt, have[0]), (T, have[1]), (R, have[2]))):
+            return have[3]
+        nh = layouts.JSTAR_DURATIONS
+        grid = T.size <= nh
         tt, dd = np.repeat(tj, T.size), np.tile(np.arange(T.size), tj.size)
         xf = self.wp[tt]
-        J = self.m.batch("jstar_" + mode, xs=np.broadcast_to(x, xf.shape), xf=xf, h=T[dd], R=self.R,
-                         p=self.params)[0].ravel()
-        k = Mode.of(mode).leg
-        f0 = self.m.feet(np.asarray(x[:5], float), self.params)[k, 0]
-        ft = self.m.batch("feet", q=xf[:, :5], p=self.params)[0][:, k, 0]
-        cost = J - G.gamma * (f0 - ft) + G.value[tt]
+        if grid:
+            jb = self.m.batch_call("jstar_grid_" + mode, tj.size, ("xf",))
+            jb.set(xf=xt, h=np.concatenate([T, np.ones(nh - T.size)]), R=R)
+        else:
+            jb = self.m.batch_call("jstar_" + mode, tt.size, ("xf", "h"))
+            jb.set(xf=xf, h=T[dd], R=R)
+        ft = self.m.batch("feet", q=xf[:, :5], p=self.params)[0][:, mode.leg, 0] if tt.size else np.zeros(0)
+        out = (tt, dd, ft, jb, grid, self.params.copy())
+        self._pairs[mode] = (xt.copy(), T.copy(), R.copy(), out)
+        return out
+
+    def ranked(self, graph_name, mode, x):
+        """Stored (target, duration) pairs of the mode, cheapest first by the graph's values."""
+        x = np.asarray(x, dtype=np.float64)
+        mode = Mode.of(mode)
+        # Level 3 after level 2 within one search (search()): the same ranking.
+        key = (graph_name, mode, x.tobytes())
+        memo = self._rank_memo
+        if self._searching and memo is not None and memo[0] == key and memo[1] == self._search_id:
+            return memo[2]
+        pairs = self._pairs_of(mode)
+        if not (pairs[5] == self.params).all():   # the swing-foot positions are of those parameters
+            self._pairs.pop(mode)
+            pairs = self._pairs_of(mode)
+        if not np.isfinite(x).all():
+            raise InputError(f"jstar_{mode}: input 'xs' must be finite")
+        G = self.g.graphs[graph_name]
+        tt, dd, ft, jb, grid, _ = pairs
+        T = self.durations
+        value = G.value[tt]
+        jb.set(xs=x, p=self.params)
+        J = jb.run()[0][:, :T.size].ravel() if grid else jb.run()[0]
+        f0 = self._feet(x[:5], self.params)[mode.leg, 0]
+        cost = J - G.gamma * (f0 - ft) + value
         cost = np.where(np.isfinite(cost), cost, np.inf)
         order = np.argsort(cost, kind="stable")
-        return tt[order], T[dd[order]], cost[order]
+        out = tt[order], T[dd[order]], cost[order]
+        self._rank_memo = (key, self._search_id, out)
+        return out
+
+    def _first(self, mode, x, xf, h, accept=None):
+        """Rows of xf (k, 10), h (k,) from x checked in order in one C call up to the first feasible one
+        that `accept(i)` (default: any) takes: (i, its margins), or None. The answer of checking all of
+        them and taking the first feasible accepted one."""
+        n = len(h)
+        self._xs_buf[...] = x
+        self._p_buf[...] = self.params
+        self._xf_rows[:n] = xf
+        self._h_rows[:n] = h
+        L = self.limits
+        self._keep[1][:] = (L.lambda_y_min, L.cop_fraction, L.friction_max, self.clearance_tol)
+        point, xs, xfp, hp, p, clr, grid, ng, lim, ix, iw, w = self._first_args[mode]
+        it = self._int_t
+        start = 0
+        while start < n:
+            i = self._driver(point, it(start), it(n), xs, xfp, hp, p, clr, grid, ng, lim, ix, iw, w)
+            if i < 0:
+                raise EvaluationError(f"region_point_{mode}: evaluation {-2 - i} failed" if i < -1
+                                      else "the region check driver refused the call")
+            self.stats["checks"] += min(i + 1, n) - start
+            if i >= n:
+                return None
+            if accept is None or accept(i):
+                return i, self._check[mode].call(x, self._xf_rows[i].copy(), float(h[i]), self.params)
+            start = i + 1
+        return None
+
+    def search(self, graph_name, mode, x, level: int) -> Optional[Choice]:
+        """Level 2, then level 3 when `level` >= 3 and level 2 finds nothing: one ranking for both."""
+        self._search_id += 1
+        self._searching = True
+        try:
+            choice = self.level2(graph_name, mode, x)
+            if choice is None and level >= 3:
+                choice = self.level3(graph_name, mode, x)
+            return choice
+        finally:
+            self._searching = False
 
     def level2(self, graph_name, mode, x, skip=None, allowed=None, no_later=None) -> Optional[Choice]:
         """The best feasible of the `candidates` cheapest stored pairs; `allowed`: only these target
@@ -142,23 +279,18 @@ class Replanner:
             if no_later is not None:
                 keep &= (tt != no_later[0]) | (hh <= no_later[1] + 1e-9)
             tt, hh, cc = tt[keep], hh[keep], cc[keep]
-        tt, hh, cc = tt[:self.candidates], hh[:self.candidates], cc[:self.candidates]
-        checked = 0
-        for lo in range(0, tt.size, self.batch):
-            sl = slice(lo, lo + self.batch)
-            if not np.isfinite(cc[sl][0]):
-                break
-            mg = self.margins(mode, x, self.wp[tt[sl]], hh[sl])
-            checked += mg.shape[0]
-            ok = self.feasible(mg) & np.isfinite(cc[sl])
-            if skip is not None:
-                ok &= ~((tt[sl] == skip[0]) & np.isclose(hh[sl], skip[1]))
-            if ok.any():
-                i = int(np.argmax(ok))
-                self.stats["level2"] += 1
-                return Choice(int(tt[sl][i]), self.wp[tt[sl][i]].copy(), float(hh[sl][i]), 2, mg[i],
-                              float(cc[sl][i]), checked, time.perf_counter() - t0)
-        return None
+        n = min(tt.size, self.candidates)
+        n = int(np.count_nonzero(cc[:n] < math.inf))   # sorted: past the first infinite, all are
+        accept = None
+        if skip is not None:   # (np.isclose's test)
+            accept = lambda i: not (tt[i] == skip[0] and abs(hh[i] - skip[1]) <= 1e-08 + 1e-05 * abs(skip[1]))
+        found = self._first(Mode.of(mode), np.asarray(x, dtype=np.float64), self.wp[tt[:n]], hh[:n], accept)
+        if found is None:
+            return None
+        i, mg = found
+        self.stats["level2"] += 1
+        return Choice(int(tt[i]), self.wp[tt[i]].copy(), float(hh[i]), 2, mg, float(cc[i]), i + 1,
+                      time.perf_counter() - t0)
 
     # ---- level 3 ----------------------------------------------------------------------------
     def level3(self, graph_name, mode, x, n_best: int = 4, sigma_q: float = 0.05,
@@ -171,9 +303,11 @@ class Replanner:
             keep = np.isin(tt, np.asarray(list(allowed), dtype=np.int64))
             tt, hh, cc = tt[keep], hh[keep], cc[keep]
         tt, hh = tt[:n_best], hh[:n_best]
-        checked = 0
-        while checked < self.samples:
-            n = min(self.batch, self.samples - checked)
+        x = np.asarray(x, dtype=np.float64)
+        mode = Mode.of(mode)
+        drawn = 0
+        while drawn < self.samples:
+            n = min(self.batch, self.samples - drawn)
             pick = self.rng.integers(0, tt.size, n)
             tgt = tt[pick]
             xf = self.wp[tgt].copy()
@@ -181,13 +315,12 @@ class Replanner:
             xf[:, :5] += ordinary[:, None] * self.rng.normal(0, sigma_q, (n, 5))
             xf[:, 5:] += self.rng.normal(0, sigma_v, (n, 5))
             h = np.clip(hh[pick] * np.exp(self.rng.normal(0, sigma_h, n)), 0.05, 1.5)
-            mg = self.margins(mode, x, xf, h)
-            checked += n
-            ok = self.feasible(mg)
-            for i in np.flatnonzero(ok):
-                if ordinary[i] or self._impact_ok(mode, xf[i]):
-                    self.stats["level3"] += 1
-                    return Choice(int(tgt[i]), xf[i], float(h[i]), 3, mg[i], float("nan"), checked,
-                                  time.perf_counter() - t0)
+            found = self._first(mode, x, xf, h, lambda i: ordinary[i] or self._impact_ok(mode, xf[i]))
+            if found is not None:
+                i, mg = found
+                self.stats["level3"] += 1
+                return Choice(int(tgt[i]), xf[i], float(h[i]), 3, mg, float("nan"), drawn + i + 1,
+                              time.perf_counter() - t0)
+            drawn += n
         self.stats["failed"] += 1
         return None
