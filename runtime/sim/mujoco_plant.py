@@ -478,25 +478,6 @@ class MujocoSimulator(Simulator):
         }
         self.rows = rows
 
-    def _arrival(self, seg, x) -> bool:
-        """The project simulator's _arrive bookkeeping without its controller call. True: stop."""
-        g = self.g
-        self.waypoints.append(WaypointVisit(self.t, g.waypoint_names[seg.target],
-                                            float(np.linalg.norm(x - g.waypoints[seg.target]))))
-        ph = self.sc.phases[self.phase]
-        if ph.rest is not None:
-            if seg.source == seg.target:
-                if self.rest_since is None:
-                    self.rest_since = seg.t0
-                if self.t - self.rest_since >= ph.rest - 1e-9:
-                    if not self._next_phase():
-                        return True
-            else:
-                self.rest_since = None
-                if self._unsettled():
-                    return True
-        return False
-
     def _log(self, rows, t, x, ctrl_u, force, cop_w, ank, hip, tilt):
         st = self.mode.leg
         # the last row of a run (no new torque computed): the torque held from the tick before

@@ -507,8 +507,17 @@ class Simulator:
 
     def _arrive(self, seg) -> bool:
         """The segment's time ran out at an ordinary target. True when the scenario is over."""
+        if self._arrival(seg, self.x):
+            return True
+        seg2 = self.ctrl.arrive(self.t, self.x)
+        self._note_segment(seg2)
+        return False
+
+    def _arrival(self, seg, x) -> bool:
+        """The bookkeeping of an arrival at state x (the visit, a rest phase's clock), before the
+        controller continues. True when the scenario is over (or a rest phase failed to settle)."""
         g = self.g
-        err = float(np.linalg.norm(self.x - g.waypoints[seg.target]))
+        err = float(np.linalg.norm(x - g.waypoints[seg.target]))
         self.waypoints.append(WaypointVisit(self.t, g.waypoint_names[seg.target], err))
         ph = self.sc.phases[self.phase]
         if ph.rest is not None:
@@ -522,8 +531,6 @@ class Simulator:
                 self.rest_since = None
                 if self._unsettled():
                     return True
-        seg2 = self.ctrl.arrive(self.t, self.x)
-        self._note_segment(seg2)
         return False
 
     def _unsettled(self) -> bool:
