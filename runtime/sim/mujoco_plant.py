@@ -9,10 +9,10 @@ tick) sees only what a robot's sensors give: joint angles and rates (hips, knees
 orientation and rate (an IMU), and which foot carries the load (foot force sensors). It is never told
 the state after an impact, nor when an impact happens.
 
-Mapping (MODEL.md conventions): MuJoCo's x-z plane is the model's x-y plane; every hinge turns about
+Mapping (docs/conventions.md): MuJoCo's x-z plane is the model's x-y plane; every hinge turns about
 -y, so MuJoCo joint angles are counter-clockwise angles in the model's view and q = [pitch, hip_l,
 hip_r, knee_l, knee_r] are joint positions as they are. The stance ankle's torque u[4] acts on the
-shank with its reaction on the foot (MODEL.md); a MuJoCo joint torque acts on the child (the foot),
+shank with its reaction on the foot (docs/conventions.md); a MuJoCo joint torque acts on the child (the foot),
 so the ankle motor gets -u[4]. The swing ankle, free in the model, is held by a local servo keeping
 the sole parallel to the ground (a robot's ankle servo; its gains from the foot's inertia).
 
@@ -34,11 +34,11 @@ import numpy as np
 
 from contract.layouts import STANCE_MARGINS, TORQUES
 
-from ..core.controller import DEFAULT_LAW, Controller
+from ..core.controller import DEFAULT_LAW
 from ..core.errors import InputError
 from ..core.modes import Mode
 from .result import Event, Failure, FailureKind, SimResult, WaypointVisit, _clean
-from .simulator import SimConfig, Simulator, _PhaseMark, perturbed_params, prepare, sim_config
+from .simulator import SimConfig, Simulator, _PhaseMark, prepare, sim_config
 
 SM = STANCE_MARGINS
 
@@ -47,7 +47,7 @@ CONTACT_TIME = 0.01     # s: MuJoCo's soft-contact time constant (solref[0]), cr
 TIMESTEP = 2e-4         # s: MuJoCo's step; five per 1 ms control tick
 FRICTION = 1.0          # sole-ground friction coefficient
 SOLIMP = "0.9 0.95 0.001"     # MuJoCo's default impedance (docs/mujoco.md: harder tips light feet)
-SOLE_THICKNESS = 0.02   # m: the box sole, its bottom at the ankle's height (MODEL.md: ankle on the sole)
+SOLE_THICKNESS = 0.02   # m: the box sole, its bottom at the ankle's height (docs/conventions.md: ankle on the sole)
 SOLE_WIDTH = 0.10       # m: across the walking plane (out of the plane: no effect on the planar motion)
 ANKLE_ARMATURE = 0.01   # kg m^2: the ankle motor's reflected rotor inertia (joint armature)
 SWING_OMEGA = 60.0      # rad/s: the swing ankle servo's natural frequency (critically damped)
@@ -85,7 +85,7 @@ def _positive(value, name, hi=None):
 
 def _rod(name, mass, length, up):
     """A uniform slender rod from the body's origin along +z (up) or -z: CoM at mid-length, m l^2/12
-    about the pitch axis (MODEL.md); a small positive value about its own axis (MuJoCo needs one)."""
+    about the pitch axis (docs/conventions.md); a small positive value about its own axis (MuJoCo needs one)."""
     s, i = (1.0 if up else -1.0), mass * length ** 2 / 12.0
     return (f'<inertial pos="0 0 {s * length / 2!r}" mass="{mass!r}" diaginertia="{i!r} {i!r} 1e-6"/>'
             f'<geom name="{name}" type="capsule" size="0.02" fromto="0 0 0 0 0 {s * length!r}" '
@@ -249,7 +249,7 @@ class MujocoBiped:
 
     # ---- actuation ----------------------------------------------------------------------------
     def actuate(self, u, stance: str) -> None:
-        """u = u_I (hips, knees, stance ankle; MODEL.md signs); the swing ankle's servo keeps its sole
+        """u = u_I (hips, knees, stance ankle; docs/conventions.md signs); the swing ankle's servo keeps its sole
         parallel to the ground (setpoint and rate target from the measured angles, once per call)."""
         m, d = self.model, self.data
         k = Mode(stance).leg
@@ -304,18 +304,7 @@ class MujocoSimulator(Simulator):
     def __init__(self, model, graphs, scenario, config: SimConfig, foot_mass=FOOT_MASS,
                  contact_time=CONTACT_TIME, timestep=TIMESTEP, friction=FRICTION, tilt_limit=TILT_LIMIT):
         # Not Simulator.__init__: no compiled tick loop here. The attributes its bookkeeping uses:
-        self.m, self.g, self.sc, self.cfg = model, graphs, scenario, config
-        self.pc = np.array(graphs.params, dtype=np.float64)
-        rng_p = np.random.default_rng([config.seed, 1])   # the same draws as the project's simulator
-        self.rng = np.random.default_rng([config.seed, 2])
-        if config.plant_params is not None:
-            self.pp = np.array(config.plant_params, dtype=np.float64)
-        elif config.model_error > 0:
-            self.pp = perturbed_params(self.pc, graphs.param_layout, config.model_error, rng_p,
-                                       config.model_error_legs)
-        else:
-            self.pp = self.pc.copy()
-        self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, config=config.controller)
+        self._plant_and_controller(model, graphs, scenario, config)   # the same robot and draws
         self.events, self.waypoints, self.segments = [], [], []
         self.phase_marks = []
         self.failure: Optional[Failure] = None

@@ -248,18 +248,7 @@ class Simulator:
     """One run of `scenario` under `config`. Use `simulate()`; this class holds the loop's state."""
 
     def __init__(self, model, graphs, scenario, config: SimConfig):
-        self.m, self.g, self.sc, self.cfg = model, graphs, scenario, config
-        self.pc = np.array(graphs.params, dtype=np.float64)
-        rng_p = np.random.default_rng([config.seed, 1])
-        self.rng = np.random.default_rng([config.seed, 2])
-        if config.plant_params is not None:
-            self.pp = np.array(config.plant_params, dtype=np.float64)
-        elif config.model_error > 0:
-            self.pp = perturbed_params(self.pc, graphs.param_layout, config.model_error, rng_p,
-                                       config.model_error_legs)
-        else:
-            self.pp = self.pc.copy()
-        self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, config=config.controller)
+        self._plant_and_controller(model, graphs, scenario, config)
         # The tick specialized to the controller's law (the same numbers as the general tick_<mode>).
         var = law_variant(self.ctrl.feedback)
         self.loops = {m: TickLoop(model, m, variant=var) for m in Mode}
@@ -282,6 +271,23 @@ class Simulator:
         self.phase, self.phase_impacts, self.rest_since = 0, 0, None
         self.u_at_event = np.zeros(len(TORQUES))
         self._start = node
+
+    def _plant_and_controller(self, model, graphs, scenario, config: SimConfig):
+        """What every plant's run shares: the settings, the controller's and the plant's parameters
+        (model error drawn from the seed, so each plant sees the same robot), the noise generator,
+        the controller."""
+        self.m, self.g, self.sc, self.cfg = model, graphs, scenario, config
+        self.pc = np.array(graphs.params, dtype=np.float64)
+        rng_p = np.random.default_rng([config.seed, 1])
+        self.rng = np.random.default_rng([config.seed, 2])
+        if config.plant_params is not None:
+            self.pp = np.array(config.plant_params, dtype=np.float64)
+        elif config.model_error > 0:
+            self.pp = perturbed_params(self.pc, graphs.param_layout, config.model_error, rng_p,
+                                       config.model_error_legs)
+        else:
+            self.pp = self.pc.copy()
+        self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, config=config.controller)
 
     # ---- the loop ---------------------------------------------------------------------------
     def run(self) -> SimResult:
