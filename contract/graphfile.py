@@ -304,6 +304,24 @@ class GraphSet:
             raise IndexError(f"waypoint index {waypoint_index} out of range [0, {self.n_waypoints})")
         return int(self.graphs[graph_name].successor[i])
 
+    def settled_cycle(self, graph_name: str, start: int) -> tuple:
+        """The cycle graph ``graph_name``'s walk from waypoint ``start`` settles on: waypoint indices in
+        order of travel, from the first one the walk meets twice (an impact waypoint steps to its
+        landing, an ordinary one along its successor edge to that edge's destination). Empty when the
+        walk reaches a waypoint without an edge."""
+        succ = self.graphs[graph_name].successor
+        w, seen, path = int(start), {}, []
+        while w not in seen:
+            seen[w] = len(path)
+            path.append(w)
+            if self.after_impact[w] >= 0:
+                w = int(self.after_impact[w])
+            elif succ[w] >= 0:
+                w = int(self.edges.dest[succ[w]])
+            else:
+                return ()
+        return tuple(path[seen[w]:])
+
 
 # ---------------------------------------------------------------------------------------------------------
 # Checking and assembling

@@ -104,3 +104,12 @@ def test_every_run_carries_its_verdict(model, graphs):
         assert r.command == want and r.on_command == want.ok
         assert r.summary()["on_command"] == want.ok and r.summary()["command"]["tolerance"] == want.tol
     assert tolerance_for(0.1) == 0.12 and tolerance_for(0.03) == 0.05
+
+
+def test_every_waypoints_walk_settles_on_its_graphs_gait_cycle(graphs):
+    """GraphSet.settled_cycle (the one walk both the criterion and the inspection command use): from
+    every waypoint, a graph's walk ends on the same cycle, the one gait_of names."""
+    for name in graphs.graphs:
+        want = set(gait_of(graphs, name).cycle)
+        for w in range(graphs.n_waypoints):
+            assert set(graphs.settled_cycle(name, w)) == want, (name, graphs.waypoint_names[w])

@@ -54,17 +54,11 @@ def home(gs: GraphSet, graph: str) -> int:
 
 
 def cycle(gs: GraphSet, graph: str, start: Optional[int] = None) -> list:
-    """The cycle (ordinary waypoints in order of travel) the walk from `start` settles on."""
-    nxt = next_map(gs, graph)
-    w = home(gs, graph) if start is None else int(start)
-    seen, path = {}, []
-    while w >= 0 and w not in seen:
-        seen[w] = len(path)
-        path.append(w)
-        w = int(nxt[w])
-    if w < 0:
+    """The cycle (ordinary waypoints in order of travel) the walk from `start` settles on, from its
+    lowest-indexed waypoint."""
+    cyc = list(gs.settled_cycle(graph, home(gs, graph) if start is None else int(start)))
+    if not cyc:
         return []
-    cyc = path[seen[w]:]
     k = cyc.index(min(cyc))
     return cyc[k:] + cyc[:k]
 

@@ -75,23 +75,14 @@ def gait_of(graphs, name: str) -> Gait:
     """The settled cycle of graph `name` (walked from its first ordinary waypoint)."""
     if name not in graphs.graphs:
         raise InputError(f"no graph {name!r}; the graph file has {', '.join(graphs.graphs)}")
-    succ = np.asarray(graphs.graphs[name].successor)
     E = graphs.edges
-    after = np.asarray(graphs.after_impact)
-    ordinary = np.flatnonzero(after < 0)
+    ordinary = np.flatnonzero(np.asarray(graphs.after_impact) < 0)
     if ordinary.size == 0:
         raise InputError("the graph file has no ordinary waypoint")
-    w, seen, order = int(ordinary[0]), {}, []
-    while w not in seen:
-        e = int(succ[w])
-        if e < 0:
-            raise InputError(f"graph {name!r} has no edge from waypoint {graphs.waypoint_names[w]}")
-        seen[w] = len(order)
-        order.append((w, e))
-        w = int(E.dest[e])
-    loop = order[seen[w]:]
-    cycle = tuple(a for a, _ in loop)
-    edges = tuple(e for _, e in loop)
+    cycle = graphs.settled_cycle(name, int(ordinary[0]))
+    if not cycle:
+        raise InputError(f"graph {name!r} has no edge on the walk from waypoint {graphs.waypoint_names[ordinary[0]]}")
+    edges = tuple(int(graphs.graphs[name].successor[w]) for w in cycle)
     duration = float(sum(E.duration[e] for e in edges))
     travel = float(sum(E.travel[e] for e in edges))
     gaits = {graphs.gaits[i] for i in cycle} | {graphs.gaits[int(E.target[e])] for e in edges}
