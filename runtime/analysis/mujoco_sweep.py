@@ -17,7 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-GAIT_SPEEDS = (0.5, 0.8, 0.5)
+from contract.layouts import GROUND_FORCE, TORQUES
+
+from ..core.feasibility import body_weight
+
 LAWS = ("level1", "tracking", "replan", "level2", "level3")
 FOOT_MASSES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
 CONTACT_TIMES = (0.005, 0.01, 0.02)
@@ -50,10 +53,13 @@ def run_one(kw: dict) -> dict:
     t0 = time.perf_counter()
     r = simulate_mujoco(model=m, graphs=g, **kw)
     wall = time.perf_counter() - t0
-    speeds = [p.steady_speed for p in r.phases[1:4]] if len(r.phases) >= 4 else []
+    # The walking phases' last steps against their gaits' speeds (runtime.core.command); `within_5pct`
+    # counts the speeds alone, `on_command` also the gait's waypoints.
+    judged = r.command.phases
+    speeds = [p.speed for p in judged]
     walking = [p for p in r.phases if p.graph != "stand"]
-    within = (r.success and len(speeds) == 3 and all(s is not None for s in speeds)
-              and all(abs(s - w) <= 0.05 * w for s, w in zip(speeds, GAIT_SPEEDS)))
+    within = (r.success and len(judged) == 3
+              and all(p.rel_error is not None and p.rel_error <= 0.05 for p in judged))
     own = _own_events(kw.get("law", "level2")) if kw.get("noise", 0) == 0 and kw.get("model_error", 0) == 0 \
         else None
     ev = [e[0] for e in r.events]
@@ -62,16 +68,17 @@ def run_one(kw: dict) -> dict:
         dtd = float(np.max(np.abs(np.array(ev) - np.array(own))))
     lay = list(g.param_layout)
     pp = dict(zip(lay, r.params_plant))
-    weight = pp["g"] * (pp["m_body"] + pp["m_thigh_l"] + pp["m_thigh_r"] + pp["m_shank_l"] + pp["m_shank_r"])
-    loaded = r.lam[:, 1] > 0.1 * weight     # the stance foot carrying a tenth of the weight or more
+    lam_y = r.lam[:, GROUND_FORCE.y]
+    loaded = lam_y > 0.1 * body_weight(r.params_plant, lay)   # the stance foot carrying a tenth of the weight
     # the ankle torque the controller asked for, as a CoP on the measured load: past 1 the sole cannot
     # carry it (the foot rolls; MuJoCo's measured CoP stays on the sole, its cop_use at most 1)
-    cop = r.u[loaded, 4] / r.lam[loaded, 1]
+    cop = r.u[loaded, TORQUES.ankle] / lam_y[loaded]
     demand = np.where(cop >= 0, cop / pp["w_toe"], -cop / pp["w_heel"]) if loaded.any() else np.zeros(1)
     return {
         "settings": {k: v for k, v in kw.items()},
         "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure.t), r.failure.detail],
         "speeds": [None if s is None else float(s) for s in speeds], "within_5pct": bool(within),
+        "on_command": r.on_command,
         "impacts": len(ev), "touchdown_diff_max": dtd,
         "cop_use": max((p.cop_use for p in walking), default=0.0),
         "ankle_demand": float(np.nanmax(demand)),
