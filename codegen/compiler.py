@@ -17,12 +17,15 @@ from .errors import CompileError, CompilerNotFound
 #     function (F_L, F_L_n_in, ...) is defined without a previous prototype.
 # -std=c99 (ISO, not gnu99) also keeps GCC from contracting a*b+c into fused multiply-adds, so the
 # library rounds like CasADi's own evaluation (the tests compare to 1e-12).
+# -fno-semantic-interposition: CasADi's helpers (casadi_sq, casadi_fabs) are exported functions, and
+# under -fPIC every call to them went through the PLT (88 calls per tick); with the flag GCC inlines
+# them. The same operations, so the same numbers (docs/performance.md, "Where a tick goes").
 # Not used: -march=native (10-20 % faster F/G on this machine, mostly from FMA contraction, but the
 # library would no longer run on another CPU and would round differently from CasADi) and
 # -ffast-math (reassociation breaks the 1e-12 agreement and the NaN/inf semantics).
 WARNINGS = ("-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wconversion", "-Wstrict-prototypes",
             "-Wdouble-promotion", "-Wcast-qual", "-Wundef", "-Werror", "-Wno-unused-parameter")
-CFLAGS = ("-std=c99", "-O3", "-fPIC") + WARNINGS
+CFLAGS = ("-std=c99", "-O3", "-fPIC", "-fno-semantic-interposition") + WARNINGS
 LDFLAGS = ("-shared",)
 LIBS = ("-lm",)
 
