@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     stale = diagnose.report_path(args.out)
     if not result.ok:
         found = diagnose.problems(result, cfg)
-        found += [f'{o}: set gamma = "auto" or a value in the band' for o in build.outside_bands(result)]
+        found += build.outside_bands(result)
         path = diagnose.write_report(args.out, result, cfg, lines, found)
         print("graphbuild: no graph file written:\n" + "\n".join(f"  - {p}" for p in found)
               + f"\ngraphbuild: diagnostic report in {path}", file=sys.stderr)

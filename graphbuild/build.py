@@ -314,10 +314,13 @@ def resolve_gammas(cfg, X, ed, dest):
     gammas = {}
     for g, v in wanted.items():
         if v == gammamod.AUTO:
-            if not bands[g].exists:
-                raise GraphBuildError(f"gait {g!r} has gamma = \"auto\" but no gamma settles the DP on its cycle: "
-                                      f"{bands[g].reason}; change the gait or make it a transition gait (no gamma)")
-            gammas[g] = float(round(bands[g].auto))
+            if bands[g].exists:
+                gammas[g] = float(round(bands[g].auto))
+            else:
+                # No band: build on with the middle of the span where its cycle is cheapest per edge (or
+                # 0), so that the failed build's report shows where each waypoint's path goes instead.
+                span = env[g]
+                gammas[g] = float(round(0.5 * (span[0] + min(span[1], top)))) if span else 0.0
         else:
             gammas[g] = float(v)
     return gammas, bands, lines
@@ -393,14 +396,20 @@ def band_table(r: BuildResult):
 
 
 def outside_bands(r: BuildResult) -> list:
-    """'low: gamma 6000 is outside its band [3569, 5157]' for every graph whose gamma is out of its band."""
+    """'low: gamma 6000 is outside its band [3569, 5157]: set gamma = "auto" or ...' for every graph whose
+    gamma is out of its band, or that has no band, each with what to change."""
     out = []
     for row in band_table(r):
         if row["lo"] is not None and not row["inside"]:
             hi = "inf" if row["open"] else f"{row['hi']:.0f}"
-            out.append(f"{row['graph']}: gamma {row['gamma']:.0f} is outside its band [{row['lo']:.0f}, {hi}]")
+            out.append(f"{row['graph']}: gamma {row['gamma']:.0f} is outside its band [{row['lo']:.0f}, {hi}]: "
+                       'set gamma = "auto" or a value in the band')
         elif row["lo"] is None:
-            out.append(f"{row['graph']}: no gamma settles on its cycle ({row['reason']})")
+            what = ("it has gamma = \"auto\", and the build used " if row["from_auto"] else "at ") + \
+                f"gamma {row['gamma']:.0f}"
+            fix = ("change the stand posture ([stand]) or see the problems above" if row["graph"] == "stand" else
+                   "change the gait's numbers, add a transition gait, or make it a transition gait (no gamma)")
+            out.append(f"{row['graph']}: no gamma settles on its cycle ({row['reason']}; {what}): {fix}")
     return out
 
 

@@ -323,3 +323,22 @@ def test_a_gait_added_with_auto_gets_its_graph_and_the_others_keep_their_gammas(
     assert sorted(next(s for s in r.summaries if s.name == name).cycle) == sorted(c + label for c in "abde")
     # its band lies between the paper's gammas, inside the others' bands' gap
     assert r.bands["low"].hi < b.lo and b.hi < r.bands["high"].lo
+
+
+def test_an_auto_gamma_without_a_band_fails_the_build_with_its_report(built, model, monkeypatch):
+    """A twin of the low gait with gamma = "auto" never wins (low is as cheap per metre): the build must
+    not stop with an exception before its report, but go on, fail, and name the gait and the fix."""
+    r0, _ = built
+    cfg0 = config.default()
+    twin = dataclasses.replace(next(g for g in cfg0.gaits if g.name == "low"), name="twin", label="5", gamma="auto")
+    cfg = dataclasses.replace(cfg0, gaits=cfg0.gaits + (twin,))
+    twin_result = dataclasses.replace(next(g for g in r0.gaits if g.name == "low"), name="twin")
+    monkeypatch.setattr(build, "design_gaits", lambda model_, cfg_, params, progress=True, log=print, workers=None:
+                        (r0.waypoints.states[0], list(r0.gaits) + [twin_result]))
+    monkeypatch.setattr(build, "design_stop", lambda *a, **k: r0.stop)
+    r = build.run(model, cfg, out=None, progress=False)
+    assert not r.ok and not r.bands["twin"].exists and "twin" in r.gammas
+    assert r.gammas["low"] == 6000.0 and r.bands["low"].exists
+    (line,) = build.outside_bands(r)
+    assert line.startswith("twin: no gamma settles on its cycle") and 'it has gamma = "auto"' in line
+    assert "make it a transition gait" in line
