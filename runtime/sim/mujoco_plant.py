@@ -46,6 +46,8 @@ FOOT_MASS = 0.05        # kg per foot (the model's feet are massless)
 CONTACT_TIME = 0.01     # s: MuJoCo's soft-contact time constant (solref[0]), critically damped
 TIMESTEP = 2e-4         # s: MuJoCo's step; five per 1 ms control tick
 FRICTION = 1.0          # sole-ground friction coefficient
+FRICTION_TIME = 0.002   # s: the friction dimensions' time constant (solreffriction), critically damped:
+#                         a loaded sole does not creep (docs/mujoco.md, "Contact settings, and why")
 SOLIMP = "0.9 0.95 0.001"     # MuJoCo's default impedance (docs/mujoco.md: harder tips light feet)
 SOLE_THICKNESS = 0.02   # m: the box sole, its bottom at the ankle's height (docs/conventions.md: ankle on the sole)
 SOLE_WIDTH = 0.10       # m: across the walking plane (out of the plane: no effect on the planar motion)
@@ -100,15 +102,19 @@ def foot_inertia(foot_mass, w_heel, w_toe):
 
 
 def mjcf(params, layout, foot_mass=FOOT_MASS, contact_time=CONTACT_TIME, timestep=TIMESTEP,
-         friction=FRICTION, armature=None) -> str:
+         friction=FRICTION, armature=None, friction_time=FRICTION_TIME) -> str:
     """The MJCF of the biped for parameter vector `params` (layout `layout`, model.params.LAYOUT).
     Joint order: root_x, root_z (the hip's world position), root_pitch (theta_body), hip_l, knee_l,
-    ankle_l, hip_r, knee_r, ankle_r."""
+    ankle_l, hip_r, knee_r, ankle_r. Each sole meets the ground through an explicit contact pair:
+    the friction dimensions get their own time constant `friction_time` (MuJoCo's solreffriction,
+    which only the elliptic cone honours; None: the normal contact's, with which a loaded foot
+    creeps)."""
     P = {n: float(v) for n, v in zip(layout, params)}
     armature = ANKLE_ARMATURE if armature is None else float(armature)
     cx, cz, iy = foot_inertia(foot_mass, P["w_heel"], P["w_toe"])
     hx, hz = (P["w_heel"] + P["w_toe"]) / 2, SOLE_THICKNESS / 2
     solref = f'{contact_time!r} 1'
+    solref_friction = "0 0" if friction_time is None else f'{float(friction_time)!r} 1'   # "0 0": solref's
 
     def leg(side):
         lt, ls = P["l_thigh_" + side], P["l_shank_" + side]
@@ -119,20 +125,22 @@ def mjcf(params, layout, foot_mass=FOOT_MASS, contact_time=CONTACT_TIME, timeste
                 f'<body name="foot_{side}" pos="0 0 {-ls!r}"><joint name="ankle_{side}" armature="{armature!r}"/>'
                 f'<inertial pos="{cx!r} 0 {cz!r}" mass="{foot_mass!r}" diaginertia="{iy!r} {iy!r} {iy!r}"/>'
                 f'<geom name="sole_{side}" type="box" size="{hx!r} {SOLE_WIDTH / 2!r} {hz!r}" '
-                f'pos="{cx!r} 0 {hz!r}" contype="1" conaffinity="0" mass="0" friction="{friction!r} 0.005 0.0001" '
-                f'solref="{solref}" solimp="{SOLIMP}" condim="3"/></body></body></body>')
+                f'pos="{cx!r} 0 {hz!r}" contype="0" conaffinity="0" mass="0"/></body></body></body>')
 
     motors = "".join(f'<motor name="{j}" joint="{j}"/>' for j in
                      ("hip_l", "hip_r", "knee_l", "knee_r", "ankle_l", "ankle_r"))
     servos = "".join(f'<general name="servo_{s}" joint="ankle_{s}" gainprm="0" biastype="affine" '
                      f'biasprm="0 0 0"/>' for s in "lr")
+    pairs = "".join(f'<pair geom1="sole_{s}" geom2="ground" condim="3" '
+                    f'friction="{friction!r} {friction!r} 0.005 0.0001 0.0001" solref="{solref}" '
+                    f'solreffriction="{solref_friction}" solimp="{SOLIMP}"/>' for s in "lr")
     return f"""<mujoco model="gbmpc_biped">
   <compiler angle="radian" autolimits="true" boundmass="0" boundinertia="0"/>
-  <option timestep="{timestep!r}" integrator="Euler" cone="pyramidal" gravity="0 0 {-P['g']!r}"/>
+  <option timestep="{timestep!r}" integrator="Euler" cone="elliptic" gravity="0 0 {-P['g']!r}"/>
   <default><joint type="hinge" axis="0 -1 0" limited="false"/><motor ctrllimited="false"/>
     <general ctrllimited="false"/></default>
   <worldbody>
-    <geom name="ground" type="plane" size="50 1 0.1" contype="0" conaffinity="1" friction="{friction!r} 0.005 0.0001" solref="{solref}" solimp="{SOLIMP}" condim="3"/>
+    <geom name="ground" type="plane" size="50 1 0.1" contype="0" conaffinity="0"/>
     <body name="torso">
       <joint name="root_x" type="slide" axis="1 0 0"/><joint name="root_z" type="slide" axis="0 0 1"/>
       <joint name="root_pitch"/>{_rod("torso", P["m_body"], P["l_body"], True)}
@@ -140,6 +148,7 @@ def mjcf(params, layout, foot_mass=FOOT_MASS, contact_time=CONTACT_TIME, timeste
       {leg("r")}
     </body>
   </worldbody>
+  <contact>{pairs}</contact>
   <actuator>{motors}{servos}</actuator>
 </mujoco>"""
 
@@ -148,12 +157,12 @@ class MujocoBiped:
     """The MuJoCo model and data of one robot, and the mapping to the model's coordinates."""
 
     def __init__(self, params, layout, foot_mass=FOOT_MASS, contact_time=CONTACT_TIME, timestep=TIMESTEP,
-                 friction=FRICTION, armature=None):
+                 friction=FRICTION, armature=None, friction_time=FRICTION_TIME):
         mj = _mujoco()
         self.mj = mj
         self.layout = list(layout)
         self.P = {n: float(v) for n, v in zip(layout, params)}
-        self.xml = mjcf(params, layout, foot_mass, contact_time, timestep, friction, armature)
+        self.xml = mjcf(params, layout, foot_mass, contact_time, timestep, friction, armature, friction_time)
         self.model = mj.MjModel.from_xml_string(self.xml)
         self.data = mj.MjData(self.model)
         self.timestep = timestep
@@ -302,7 +311,8 @@ class MujocoSimulator(Simulator):
     waypoints, segments, the per-phase numbers), the plant replaced. Use `simulate_mujoco()`."""
 
     def __init__(self, model, graphs, scenario, config: SimConfig, foot_mass=FOOT_MASS,
-                 contact_time=CONTACT_TIME, timestep=TIMESTEP, friction=FRICTION, tilt_limit=TILT_LIMIT):
+                 contact_time=CONTACT_TIME, timestep=TIMESTEP, friction=FRICTION, tilt_limit=TILT_LIMIT,
+                 friction_time=FRICTION_TIME):
         # Not Simulator.__init__: no compiled tick loop here. The attributes its bookkeeping uses:
         self._plant_and_controller(model, graphs, scenario, config)   # the same robot and draws
         self.events, self.waypoints, self.segments = [], [], []
@@ -315,7 +325,8 @@ class MujocoSimulator(Simulator):
         if self.substeps < 1 or abs(self.substeps * timestep - config.dt) > 1e-12:
             raise InputError(f"dt ({config.dt}) must be a whole number of MuJoCo timesteps ({timestep})")
         self._u_last = np.zeros(len(TORQUES))
-        self.plant = MujocoBiped(self.pp, graphs.param_layout, foot_mass, contact_time, timestep, friction)
+        self.plant = MujocoBiped(self.pp, graphs.param_layout, foot_mass, contact_time, timestep, friction,
+                                 friction_time=friction_time)
         self.weight = float(self.plant.model.body_subtreemass[self.plant.torso] * self.pp[idx["g"]])
 
     def run(self) -> "MujocoResult":
@@ -516,7 +527,8 @@ def simulate_mujoco(scenario=None, noise: float = 0.0, model_error: float = 0.0,
                     controller_options: Optional[dict] = None, model_error_legs: str = "alike",
                     foot_mass: float = FOOT_MASS, contact_time: float = CONTACT_TIME,
                     timestep: float = TIMESTEP, friction: float = FRICTION,
-                    tilt_limit: float = TILT_LIMIT, config: Optional[SimConfig] = None) -> MujocoResult:
+                    tilt_limit: float = TILT_LIMIT, friction_time: Optional[float] = FRICTION_TIME,
+                    config: Optional[SimConfig] = None) -> MujocoResult:
     """runtime.simulate's scenarios, laws, noise, model error and pushes on the MuJoCo plant (module
     doc; docs/mujoco.md); the same SimResult (a MujocoResult: plus `contact` and `foot_tilt`).
 
@@ -536,6 +548,9 @@ def simulate_mujoco(scenario=None, noise: float = 0.0, model_error: float = 0.0,
         The sole-ground friction coefficient.
     tilt_limit : float
         A stance foot tilted more than this (rad) has tipped over: a fall.
+    friction_time : float or None
+        The friction dimensions' time constant (s), at least two MuJoCo timesteps; None: the normal
+        contact's (MuJoCo's default, with which a loaded sole creeps; docs/mujoco.md).
 
     A run fails (with its kind, time and cause) when the hip drops below hip_min above the stance
     ankle, the stance foot tips over, no foot carries the robot for LIFT_TIME, a heel strike does not
@@ -562,11 +577,17 @@ def simulate_mujoco(scenario=None, noise: float = 0.0, model_error: float = 0.0,
                          f"({2 * timestep} s); MuJoCo stiffens a faster contact silently")
     friction = _positive(friction, "friction", 10.0)
     tilt_limit = _positive(tilt_limit, "tilt_limit", math.pi / 2)
+    if friction_time is not None:
+        friction_time = _positive(friction_time, "friction_time", 1.0)
+        if friction_time < 2 * timestep:
+            raise InputError(f"friction_time ({friction_time} s) must be at least two MuJoCo timesteps "
+                             f"({2 * timestep} s), or None for the normal contact's")
     model, graphs, sc = prepare(model, graphs, scenario, config)
-    sim = MujocoSimulator(model, graphs, sc, config, foot_mass, contact_time, timestep, friction, tilt_limit)
+    sim = MujocoSimulator(model, graphs, sc, config, foot_mass, contact_time, timestep, friction, tilt_limit,
+                          friction_time)
     sim.settings = dict(config.settings(sc.name), plant="mujoco", foot_mass=foot_mass,
                         contact_time=contact_time, timestep=timestep, friction=friction,
-                        tilt_limit=tilt_limit, landing=config.controller.landing,
+                        tilt_limit=tilt_limit, friction_time=friction_time, landing=config.controller.landing,
                         landing_settle=config.controller.landing_settle)
     return sim.run()
 
