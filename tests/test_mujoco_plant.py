@@ -57,7 +57,12 @@ def test_mjcf_carries_the_parameter_vector(model, graphs):
     assert mass["shank_l"] == pytest.approx(11.0) and mass["foot_l"] == pytest.approx(0.2)
     assert M.opt.gravity[2] == pytest.approx(-9.7)
     assert M.opt.timestep == pytest.approx(mp.TIMESTEP)
-    assert M.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    # the soles meet the ground through contact pairs whose friction has its own time constant, which
+    # only the elliptic cone honours (docs/mujoco.md, "Contact settings, and why")
+    assert M.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and M.npair == 2
+    np.testing.assert_allclose(M.pair_solreffriction, [[mp.FRICTION_TIME, 1.0]] * 2)
+    np.testing.assert_allclose(M.pair_solref, [[mp.CONTACT_TIME, 1.0]] * 2)
+    np.testing.assert_allclose(M.pair_friction[:, :2], mp.FRICTION)
 
 
 def _pinned_acceleration(pl, foot):
@@ -137,6 +142,22 @@ def test_stands_at_a0_and_the_ground_carries_the_weight(standing, model, graphs)
     assert r.contact["penetration_max"] < 2e-3 and r.events == []
 
 
+def test_a_push_changes_the_velocity_as_the_models_push_map(standing, model, graphs):
+    """A push (runtime.Push) on the MuJoCo plant: an impulse at the body's centre of mass, the loaded
+    foot held by the ground; the measured velocity jump is the model's push map's (push_<mode>)."""
+    sc = runtime.Scenario(phases=(runtime.Phase("stand", rest=2.0),), name="stand")
+    t_push, impulse = 0.5004, np.array([3.0, -1.0])
+    r = mp.simulate_mujoco(sc, model=model, graphs=graphs, pushes=[runtime.Push(t_push, *impulse)])
+    assert r.success, r.failure
+    k0 = int(np.searchsorted(standing.t, 0.5))           # the tick the push lands in
+    np.testing.assert_array_equal(r.x[k0], standing.x[k0])
+    jump = r.x[k0 + 1, 5:] - standing.x[k0 + 1, 5:]
+    v_plus, _ = model.function("push_L")(standing.x[k0, :5], standing.x[k0, 5:], impulse, r.params_plant)
+    want = np.asarray(v_plus).ravel() - standing.x[k0, 5:]
+    assert np.abs(want).max() > 0.1
+    np.testing.assert_allclose(jump, want, atol=0.05 * np.abs(want).max())
+
+
 def test_result_has_what_the_simulator_records(standing, tmp_path):
     r = standing
     K = len(r.t)
@@ -169,7 +190,8 @@ def test_simulate_runs_the_mujoco_plant_by_name(standing, model, graphs):
     ({"foot_mass": 0.0}, "foot_mass"), ({"foot_mass": -0.1}, "foot_mass"),
     ({"contact_time": 1e-4}, "two MuJoCo timesteps"), ({"contact_time": float("nan")}, "contact_time"),
     ({"dt": 1.1e-3}, "whole number"), ({"friction": 0}, "friction"), ({"noise": 2.0}, "noise"),
-    ({"seed": -1}, "seed"), ({"model_error_legs": "both"}, "model_error_legs")])
+    ({"seed": -1}, "seed"), ({"model_error_legs": "both"}, "model_error_legs"),
+    ({"friction_time": 1e-4}, "friction_time .* two MuJoCo timesteps"), ({"friction_time": -1}, "friction_time")])
 def test_bad_input_is_refused(model, graphs, kw, match):
     with pytest.raises(InputError, match=match):
         mp.simulate_mujoco(model=model, graphs=graphs, **kw)
@@ -279,6 +301,23 @@ def test_paper_scenario_on_mujoco_default_law(model, graphs, foot_mass, contact_
     assert len(r.events) == 10 and r.kinetic[-1] < 0.05
     # the controller saw a landing at every touchdown, within a few ms of the foot's first contact
     assert all(0 <= b - a <= 5e-3 for a, b in r.contact["touchdowns"])
+
+
+@pytest.mark.slow
+def test_a_loaded_landing_sole_does_not_creep(model, graphs):
+    """The soft contact's friction (docs/mujoco.md, "Contact settings, and why"): with the friction
+    dimensions on the normal contact's 20 ms time constant, a landing sole creeps 10-14 mm under a
+    load well inside its friction cone and the low phases run 5 % fast; with their own 1 ms it
+    stops within a few mm and every phase is on command."""
+    kw = dict(model=model, graphs=graphs, foot_mass=0.1, contact_time=0.02)
+    r = mp.simulate_mujoco(**kw)
+    assert r.on_command, r.command.reason
+    assert r.contact["slide_max"] < 4e-3 and len(r.contact["slides"]) == 10
+    for got, want in zip(_speeds(r), GAIT_SPEEDS):
+        assert got == pytest.approx(want, rel=0.02)
+    creep = mp.simulate_mujoco(friction_time=None, **kw)
+    assert min(creep.contact["slides"]) > 8e-3
+    assert max(abs(s - w) / w for s, w in zip(_speeds(creep), GAIT_SPEEDS)) > 0.04
 
 
 @pytest.mark.slow

@@ -1,8 +1,9 @@
 """The numbers of docs/mujoco.md: the paper's scenario on the MuJoCo plant per law and landing rule,
-sweeps over foot mass and contact time, noise and model error over seeds, touchdown times against
-the project's own simulator, CoP use, slip and penetration.
+sweeps over foot mass and contact time, noise and model error over seeds, pushes (the push sweep's
+impulses at its push times, runtime.analysis.sweep) beside the project's own simulator, touchdown
+times against the project's own simulator, CoP use, slip and penetration.
 
-    python -m runtime.analysis.mujoco_sweep [--seeds 20] [--workers 2] [--out out/mujoco]
+    python -m runtime mujoco [--seeds 20] [--push-seeds 5] [--workers 2] [--out out/mujoco]
 
 prints the tables as Markdown and writes them with every run's numbers to OUT/mujoco_sweep.json.
 """
@@ -24,6 +25,7 @@ from ..core.feasibility import body_weight
 LAWS = ("level1", "tracking", "replan", "level2", "level3")
 FOOT_MASSES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
 CONTACT_TIMES = (0.005, 0.01, 0.02)
+PUSH_NOISE = 0.01       # the pushes over seeds run with this signal noise (nominal: one run, nothing drawn)
 
 _CACHE = {}
 
@@ -45,14 +47,33 @@ def _own_events(law):
     return _CACHE[key]
 
 
+def _push_kw(kw: dict) -> dict:
+    """simulate's arguments of a grid entry: its "push" [t, N s] as runtime's Push."""
+    from ..sim.simulator import Push
+    kw = dict(kw)
+    push = kw.pop("push", None)
+    if push is not None and push[1] > 0:
+        kw["pushes"] = [Push(float(push[0]), float(push[1]))]
+    return kw
+
+
 def run_one(kw: dict) -> dict:
-    """One MuJoCo run of the paper's scenario; its numbers as a dict (JSON-ready)."""
+    """One MuJoCo run of the paper's scenario; its numbers as a dict (JSON-ready). A push run also
+    runs the project's own simulator with the same push, law, noise and seed (`own`: completed, on
+    command, failure), with the push sweep's friction bound (runtime.analysis.sweep)."""
     from ..sim.mujoco_plant import simulate_mujoco
     m, g = _loaded()
-    kw = dict(kw)
+    settings, kw = dict(kw), _push_kw(kw)
     t0 = time.perf_counter()
     r = simulate_mujoco(model=m, graphs=g, **kw)
     wall = time.perf_counter() - t0
+    own_push = None
+    if "push" in settings:
+        from ..sim.simulator import simulate
+        from .sweep import FRICTION_LIMIT
+        o = simulate(model=m, graphs=g, friction_limit=FRICTION_LIMIT, **kw)
+        own_push = {"success": bool(o.success), "on_command": o.on_command,
+                    "failure": None if o.failure is None else [float(o.failure.t), o.failure.detail]}
     # The walking phases' last steps against their gaits' speeds (runtime.core.command); `within_5pct`
     # counts the speeds alone, `on_command` also the gait's waypoints.
     judged = r.command.phases
@@ -61,7 +82,7 @@ def run_one(kw: dict) -> dict:
     within = (r.success and len(judged) == 3
               and all(p.rel_error is not None and p.rel_error <= 0.05 for p in judged))
     own = _own_events(kw.get("law", "level2")) if kw.get("noise", 0) == 0 and kw.get("model_error", 0) == 0 \
-        else None
+        and not kw.get("pushes") else None
     ev = [e[0] for e in r.events]
     dtd = None
     if own is not None and len(ev) == len(own) and ev:
@@ -75,7 +96,7 @@ def run_one(kw: dict) -> dict:
     cop = r.u[loaded, TORQUES.ankle] / lam_y[loaded]
     demand = np.where(cop >= 0, cop / pp["w_toe"], -cop / pp["w_heel"]) if loaded.any() else np.zeros(1)
     return {
-        "settings": {k: v for k, v in kw.items()},
+        "settings": settings, "own": own_push,
         "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure.t), r.failure.detail],
         "speeds": [None if s is None else float(s) for s in speeds], "within_5pct": bool(within),
         "on_command": r.on_command,
@@ -108,7 +129,7 @@ def tables(runs: list, seeds: int) -> str:
             sel = [o for o in runs if o["settings"].get("law") == law
                    and o["settings"].get("controller_options", {}).get("landing", "predict") == landing
                    and "foot_mass" not in o["settings"] and "noise" not in o["settings"]
-                   and "model_error" not in o["settings"]]
+                   and "model_error" not in o["settings"] and "push" not in o["settings"]]
             row[landing] = sel[0] if sel else None
         p = row["predict"]
         if p is None:
@@ -137,19 +158,79 @@ def tables(runs: list, seeds: int) -> str:
     for law in ("level1", "level2"):
         cells = []
         for key, lev in (("noise", 0.01), ("model_error", 0.03)):
-            sel = [o for o in runs if o["settings"].get(key) == lev and o["settings"].get("law") == law]
+            sel = [o for o in runs if o["settings"].get(key) == lev and o["settings"].get("law") == law
+                   and "push" not in o["settings"]]
             if not sel:
                 cells += ["-", "-"]
                 continue
             cells += [f"{sum(o['success'] for o in sel)}/{len(sel)}", f"{sum(o['within_5pct'] for o in sel)}/{len(sel)}"]
         out.append(f"| {law} | " + " | ".join(cells) + " |")
-    fails = [o for o in runs if not o["success"] and ("noise" in o["settings"] or "model_error" in o["settings"])]
+    fails = [o for o in runs if not o["success"] and ("noise" in o["settings"] or "model_error" in o["settings"])
+             and "push" not in o["settings"]]
     if fails:
         out.append("\nFailures: " + "; ".join(
             f"{o['settings'].get('law')} seed {o['settings'].get('seed')} "
             f"{'noise' if 'noise' in o['settings'] else 'model error'}: {o['failure'][1]} at {o['failure'][0]:.2f} s"
             for o in fails))
+    out += _push_tables(runs)
     return "\n".join(out) + "\n"
+
+
+def _push_tables(runs: list) -> list:
+    """Per law and impulse, MuJoCo beside the project's own simulator: "on" completed on command,
+    "off" completed off command, "falls"; over seeds (with noise), the counts completed (on command)."""
+    push = [o for o in runs if "push" in o["settings"]]
+    if not push:
+        return []
+    levels = sorted({o["settings"]["push"][1] for o in push})
+    word = lambda ok, on: "on" if on else ("off" if ok else "falls")
+    out = ["\n### Pushes (MuJoCo / the project's simulator)\n",
+           "| push (N s) | " + " | ".join(f"{lv:g}" for lv in levels) + " |", "|---|" + "---|" * len(levels)]
+    for law in LAWS:
+        cells = []
+        for lv in levels:
+            sel = [o for o in push if o["settings"]["law"] == law and o["settings"]["push"][1] == lv
+                   and "noise" not in o["settings"]]
+            cells.append("-" if not sel else
+                         f"{word(sel[0]['success'], sel[0]['on_command'])} / "
+                         f"{word(sel[0]['own']['success'], sel[0]['own']['on_command'])}")
+        if any(c != "-" for c in cells):
+            out.append(f"| {law} | " + " | ".join(cells) + " |")
+    noisy = [o for o in push if "noise" in o["settings"]]
+    for law in LAWS:
+        sel_law = [o for o in noisy if o["settings"]["law"] == law]
+        if not sel_law:
+            continue
+        n = len({o["settings"]["seed"] for o in sel_law})
+        cells = []
+        for lv in levels:
+            sel = [o for o in sel_law if o["settings"]["push"][1] == lv]
+            cells.append(f"{sum(o['success'] for o in sel)} ({sum(o['on_command'] for o in sel)}) / "
+                         f"{sum(o['own']['success'] for o in sel)} ({sum(o['own']['on_command'] for o in sel)})")
+        out.append(f"| {law}, noise +-{PUSH_NOISE * 100:g} %, {n} seeds: completed (on command) | "
+                   + " | ".join(cells) + " |")
+    fails = [o for o in push if not o["success"] and "noise" not in o["settings"]]
+    if fails:
+        out.append("\nMuJoCo push failures: " + "; ".join(
+            f"{o['settings']['law']} {o['settings']['push'][1]:g} N s: {o['failure'][1]} at {o['failure'][0]:.2f} s"
+            for o in fails))
+    return out
+
+
+def push_grid(push_seeds: int = 5) -> list:
+    """The push sweep's impulses (runtime.analysis.sweep AXES["push"]) at its push times (the middle of
+    the second high-speed step of each law's nominal run on the project's simulator): every law
+    nominal, and the default law with noise over `push_seeds` seeds."""
+    from ..core.controller import DEFAULT_LAW
+    from .sweep import AXES, push_time
+    runs = []
+    for law in LAWS:
+        pt = push_time(law)
+        for lv in AXES["push"]:
+            runs.append({"law": law, "push": [pt, lv]})
+            if law == DEFAULT_LAW:
+                runs += [{"law": law, "push": [pt, lv], "noise": PUSH_NOISE, "seed": s} for s in range(push_seeds)]
+    return runs
 
 
 def grid(seeds: int = 20) -> list:
@@ -170,10 +251,12 @@ def grid(seeds: int = 20) -> list:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m runtime.analysis.mujoco_sweep", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--push-seeds", type=int, default=5,
+                    help=f"seeds of the default law's pushes with noise +-{PUSH_NOISE * 100:g} %%")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="out/mujoco")
     a = ap.parse_args(argv)
-    jobs = grid(a.seeds)
+    jobs = grid(a.seeds) + push_grid(a.push_seeds)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.workers) as ex:
         runs = list(ex.map(run_one, jobs, chunksize=1))
