@@ -307,7 +307,7 @@ def test_paper_scenario_on_mujoco_default_law(model, graphs, foot_mass, contact_
 def test_a_loaded_landing_sole_does_not_creep(model, graphs):
     """The soft contact's friction (docs/mujoco.md, "Contact settings, and why"): with the friction
     dimensions on the normal contact's 20 ms time constant, a landing sole creeps 10-14 mm under a
-    load well inside its friction cone and the low phases run 5 % fast; with their own 1 ms it
+    load well inside its friction cone and the low phases run 5 % fast; with their own 2 ms it
     stops within a few mm and every phase is on command."""
     kw = dict(model=model, graphs=graphs, foot_mass=0.1, contact_time=0.02)
     r = mp.simulate_mujoco(**kw)

@@ -17,10 +17,12 @@ so the ankle motor gets -u[4]. The swing ankle, free in the model, is held by a 
 the sole parallel to the ground (a robot's ankle servo; its gains from the foot's inertia).
 
 Contact (why these settings, docs/mujoco.md): friction 1 (a rubber sole on a floor; the graphs need
-at most ~0.5), pyramidal cone, the soft-contact time constant `contact_time` (default 10 ms) critically
-damped (dampratio 1): an impact then lasts a few ms with a peak of ~10 kN, as a stiff robot foot on
-a hard floor; timestep 0.2 ms (five per control tick; the time constant must exceed two steps),
-Euler integration (MuJoCo's default, implicit in the contact's damping).
+at most ~0.5), the soft-contact time constant `contact_time` (default 10 ms) critically damped
+(dampratio 1): an impact then lasts a few ms with a peak of a few kN, as a stiff robot foot on a hard
+floor; the friction dimensions on their own `friction_time` (2 ms; an elliptic cone, the one whose
+friction MuJoCo gives its own time constant): on the normal contact's, MuJoCo's friction is a
+viscous reference and a loaded sole creeps; timestep 0.2 ms (five per control tick; a time constant
+must exceed two steps), Euler integration (MuJoCo's default, implicit in the contact's damping).
 
 mujoco is imported lazily, here only: the rest of the runtime does not need it.
 """
