@@ -18,12 +18,18 @@ the masses; in the lengths each update re-linearizes around a better point, so a
 Estimated: the five masses and five lengths (runtime's layout names starting m_ and l_). The sole
 (w_heel, w_toe) does not enter the dynamics and gravity is not the robot's: both stay nominal.
 
-Cost: `observe` per tick buffers; every TICK_CHUNK samples (8 ticks) one batch call per mode of
-(TICK_CHUNK new + refresh x as many stored) x 11 inverse dynamics, about 0.5 ms from Python; `add` (rows
-in bulk) linearizes once `chunk` samples are pending; `estimate` is a 10 x 10 solve.
+Cost: `observe` per tick keeps the measurement and, every EVERY ticks, the pair's raw rows; every
+TICK_CHUNK samples a linearization of (TICK_CHUNK new + refresh x as many stored) samples x 11 inverse
+dynamics: one prebuilt batch call per EVAL_CHUNK samples, then a few array operations on all of them.
+By default observe runs it at once; with `spread` it is a job that `work()` advances between ticks
+(Controller.step calls it on its quiet ticks), finished at once whenever anything reads or changes
+the sums (flush, estimate, add, the next chunk): the same operations on the same numbers in the same
+order, so the estimates are the same bit for bit. `add` (rows in bulk) linearizes once `chunk`
+samples are pending; `estimate` is a 10 x 10 solve.
 """
 from __future__ import annotations
 
+import time
 from typing import Optional
 
 import numpy as np
@@ -40,6 +46,7 @@ DT_MIN, DT_MAX = 2e-4, 0.011   # s: a pair of measurements this far apart forms 
 SCALE = 2.0         # N m: residual scale (the information is J^T J / SCALE^2)
 WINDOW = 2000       # samples kept
 REFRESH = 2         # stored samples re-linearized per new sample
+EVAL_CHUNK = 4      # samples per batch call of a linearization (44 inverse dynamics: one short pause point)
 
 
 def estimated_names(layout) -> tuple:
@@ -95,10 +102,19 @@ class Estimator:
         self._n = 0           # samples stored (<= W)
         self._head = 0        # next slot to write
         self._rr = 0          # next stored sample to re-linearize (round robin)
-        self.n_samples = 0    # samples ever taken
+        self._n_samples = 0   # samples ever taken
         self._last = None     # (t, x, u, mode) of the previous measurement
         self._count = 0
         self._pend = []       # new samples not yet linearized: (q, v, a, u, mode index)
+        # observe's samples as raw rows (x0, x1, u, dt, mode) until their chunk is complete: one
+        # conversion for the chunk (_block); a spare set for while a spread job still reads the last one.
+        self._rows, self._spare = self._tick_rows(self.tick_chunk), self._tick_rows(self.tick_chunk)
+        self._nt = 0
+        self.spread = False   # observe leaves its linearizations to work() (module doc)
+        self._job = None      # a linearization under way: a generator, one stage per next()
+        self._steps = FD_STEP * np.ones(n)
+        self._P, self._P_theta = None, None   # the finite differences' parameter sets, for this theta
+        self._batches = {}    # (mode index, samples): prebuilt inverse-dynamics batch calls
 
     # ---- the current estimate -----------------------------------------------------------------
     def params(self, theta=None) -> np.ndarray:
@@ -107,7 +123,14 @@ class Estimator:
         p[self.idx] = self.nominal[self.idx] * (1 + th)
         return p
 
+    @property
+    def n_samples(self) -> int:
+        """Samples ever taken (a linearization under way included)."""
+        self.finish()
+        return self._n_samples
+
     def information(self):
+        self.finish()
         return self.H0 + self._H, self._b.copy()
 
     def estimate(self) -> np.ndarray:
@@ -129,35 +152,62 @@ class Estimator:
 
     def residual_rms(self) -> float:
         """RMS torque residual (N m) of the stored samples at their linearization points."""
+        self.finish()
         return float(np.sqrt(self._sqi[:self._n].sum() / max(5 * self._n, 1)))
 
     # ---- measurements ---------------------------------------------------------------------------
     def observe(self, t: float, x, u, mode: str) -> None:
         """One measurement: time, state [q; v], the torque applied from t on, the stance mode."""
-        x = np.array(x, dtype=np.float64)
-        u = np.array(u, dtype=np.float64)
-        mode = str(getattr(mode, "value", mode))
-        last, self._last = self._last, (float(t), x, u, mode)
+        self.measure(float(t), np.array(x, dtype=np.float64), np.array(u, dtype=np.float64),
+                     str(getattr(mode, "value", mode)))
+
+    def measure(self, t: float, x: np.ndarray, u: np.ndarray, mode: str) -> None:
+        """observe for a caller that hands over its own arrays, already in form: t a float, x (10,)
+        and u (5,) float64 that nobody changes afterwards, mode "L" or "R" (Controller.step)."""
+        last, self._last = self._last, (t, x, u, mode)
         if last is None or last[3] != mode:
             return
-        dt = float(t) - last[0]
-        if not (DT_MIN < dt < DT_MAX) or not (np.isfinite(x).all() and np.isfinite(last[1]).all()
-                                                and np.isfinite(last[2]).all()):
+        dt = t - last[0]
+        if not (DT_MIN < dt < DT_MAX) or not (_finite(x) and _finite(last[1]) and _finite(last[2])):
             return
         self._count += 1
         if (self._count - 1) % self.every:
             return
-        x0 = last[1]
-        self._pend.append(((0.5 * (x0[:5] + x[:5]))[None], (0.5 * (x0[5:] + x[5:]))[None],
-                           ((x[5:] - x0[5:]) / dt)[None], last[2][None],
-                           np.array([1 if mode == "R" else 0], np.int8)))
-        if len(self._pend) >= self.tick_chunk:
-            self.flush()
+        i = self._nt
+        if i == self._rows[0].shape[0]:
+            self._rows = tuple(np.concatenate([r, r]) for r in self._rows)   # tick_chunk raised
+        x0, x1, u0, dts, md = self._rows
+        x0[i], x1[i], u0[i], dts[i], md[i] = last[1], x, last[2], dt, mode == "R"
+        self._nt = i + 1
+        if len(self._pend) + self._nt >= self.tick_chunk:
+            if self.spread:
+                self._start_job()
+            else:
+                self.flush()
+
+    @staticmethod
+    def _tick_rows(n):
+        return np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 5)), np.zeros(n), np.zeros(n, np.int8)
+
+    @staticmethod
+    def _block(rows, n) -> tuple:
+        """n raw sample rows as a pending block (q, v, a, u, mode index): the midpoint state and the
+        tick's mean acceleration, entry by entry the numbers of one row at a time."""
+        x0, x1, u, dt, md = rows
+        mid = 0.5 * (x0[:n] + x1[:n])
+        return mid[:, :5], mid[:, 5:], (x1[:n, 5:] - x0[:n, 5:]) / dt[:n, None], u[:n].copy(), md[:n].copy()
+
+    def _drain(self) -> None:
+        if self._nt:
+            self._pend.append(self._block(self._rows, self._nt))
+            self._nt = 0
 
     def add(self, t, x, u, mode) -> None:
         """Rows of measurements in time order: t (K,), x (K, 10), u (K, 5) applied from t[k] on, mode
         a string ("L"/"R") for all rows or (K,) of them. Pairs of consecutive rows in one mode, DT_MIN..
         DT_MAX apart, form samples (an impact's rows, at one time, do not)."""
+        self.finish()
+        self._drain()   # observe's samples first: the order they came in
         t = np.asarray(t, float).ravel()
         K = t.size
         if K == 0:
@@ -195,8 +245,54 @@ class Estimator:
 
     def flush(self) -> None:
         """Linearize the pending samples (and re-linearize `refresh` stored ones per new one)."""
+        self.finish()
+        self._drain()
+        slots = self._store()
+        if slots is not None:
+            for _ in self._linearize(slots):
+                pass
+
+    # ---- a linearization spread over ticks (spread) --------------------------------------------
+    def _start_job(self) -> None:
+        """observe's chunk is complete: its linearization becomes the job (the previous one finished
+        first, so the jobs keep their order); the rows it reads are set aside until it has read them."""
+        self.finish()
+        rows, n = self._rows, self._nt
+        self._rows, self._spare, self._nt = self._spare, rows, 0
+        self._job = self._flush_job(rows, n)
+
+    def _flush_job(self, rows, n):
+        self._pend.append(self._block(rows, n))
+        slots = self._store()
+        yield
+        yield from self._linearize(slots)
+
+    def work(self, budget: float) -> bool:
+        """Advance the linearization under way, stage by stage, until `budget` seconds have passed
+        (at least one stage). True when none is left."""
+        job = self._job
+        if job is None:
+            return True
+        end = time.perf_counter() + budget
+        for _ in job:
+            if time.perf_counter() >= end:
+                return False
+        self._job = None
+        return True
+
+    def finish(self) -> None:
+        """Complete the linearization under way (before anything reads or changes the sums)."""
+        job, self._job = self._job, None
+        if job is not None:
+            for _ in job:
+                pass
+
+    # ---- linearization -----------------------------------------------------------------------
+    def _store(self) -> Optional[np.ndarray]:
+        """The pending samples into the window; the slots to linearize (the new ones and the round
+        robin's), sorted, or None when nothing is pending."""
         if not self._pend:
-            return
+            return None
         q, v, a, u, md = (np.concatenate([p[j] for p in self._pend]) for j in range(5))
         self._pend = []
         S = q.shape[0]
@@ -207,40 +303,81 @@ class Estimator:
         self._q[slots], self._v[slots], self._a[slots], self._u[slots], self._md[slots] = q, v, a, u, md
         self._head = int((self._head + S) % W)
         self._n = min(self._n + S, W)
-        self.n_samples += S
+        self._n_samples += S
         # Round robin over the stored samples (a slot just written may come again: harmless).
         nre = min(self.refresh * len(slots), self._n)
         re = (self._rr + np.arange(nre)) % self._n
         self._rr = int((self._rr + nre) % self._n)
-        self._linearize(np.unique(np.concatenate([slots, re]).astype(int)))
+        return np.unique(np.concatenate([slots, re]).astype(int))
 
-    def _linearize(self, slots) -> None:
+    def _linearize(self, slots):
+        """Linearize the samples in `slots` at the current estimate: their contributions to the normal
+        equations replace the ones they had. A generator that pauses (yield) between stages: the
+        inverse dynamics EVAL_CHUNK samples at a time, then the Jacobians and the contributions of all
+        the samples at once, then the sums (mode L's samples, then R's). Each sample sees the same
+        operations whatever the grouping, so the numbers are those of one batch per mode
+        (tests/test_fast_paths.py)."""
         n = self.idx.size
-        p0 = self.params()
-        steps = FD_STEP * np.ones(n)
-        P = np.repeat(p0[None], n + 1, axis=0)
-        P[1 + np.arange(n), self.idx] += self.nominal[self.idx] * steps
-        for md, name in ((0, "inverse_dynamics_L"), (1, "inverse_dynamics_R")):
-            sl = slots[self._md[slots] == md]
-            S = sl.size
-            if S == 0:
-                continue
-            (uid, _) = self.m.batch(name, check=False, q=np.tile(self._q[sl], (n + 1, 1)),
-                                    v=np.tile(self._v[sl], (n + 1, 1)), u_hat=np.tile(self._a[sl], (n + 1, 1)),
-                                    p=np.repeat(P, S, axis=0))
-            uid = uid.reshape(n + 1, S, 5)
-            r0 = (uid[0] - self._u[sl]) / self.scale                       # (S, 5)
-            J = ((uid[1:] - uid[0][None]) / steps[:, None, None]).transpose(1, 2, 0) / self.scale  # (S, 5, n)
-            good = np.isfinite(r0).all(1) & np.isfinite(J).all((1, 2))
-            J = np.where(good[:, None, None], J, 0.0)
-            r0 = np.where(good[:, None], r0, 0.0)
-            # Linear model r(theta) = r0 + J (theta - theta0), in information form per sample.
-            Hn = np.matmul(J.transpose(0, 2, 1), J)
-            bn = np.matmul(J.transpose(0, 2, 1), (J @ self.theta - r0)[:, :, None])[:, :, 0]
-            self._H += Hn.sum(0) - self._Hi[sl].sum(0)
-            self._b += bn.sum(0) - self._bi[sl].sum(0)
-            self._Hi[sl], self._bi[sl] = Hn, bn
-            self._sqi[sl] = (r0**2).sum(1) * self.scale**2
+        P = self._perturbed()
+        kind = self._md[slots]
+        groups = [sl for sl in (slots[kind == 0], slots[kind == 1]) if sl.size]
+        uid = np.empty((n + 1, slots.size, 5))
+        o = 0
+        for sl in groups:
+            for k in range(0, sl.size, EVAL_CHUNK):
+                part = sl[k:k + EVAL_CHUNK]
+                uid[:, o:o + part.size] = self._inverse_dynamics(int(self._md[part[0]]), part, P)
+                o += part.size
+                yield
+        order = np.concatenate(groups)
+        r0 = (uid[0] - self._u[order]) / self.scale                                              # (S, 5)
+        J = ((uid[1:] - uid[0][None]) / self._steps[:, None, None]).transpose(1, 2, 0) / self.scale  # (S, 5, n)
+        good = np.isfinite(r0).all(1) & np.isfinite(J).all((1, 2))
+        J = np.where(good[:, None, None], J, 0.0)
+        r0 = np.where(good[:, None], r0, 0.0)
+        yield
+        # Linear model r(theta) = r0 + J (theta - theta0), in information form per sample.
+        Hn = np.matmul(J.transpose(0, 2, 1), J)
+        bn = np.matmul(J.transpose(0, 2, 1), (J @ self.theta - r0)[:, :, None])[:, :, 0]
+        yield
+        o = 0
+        for sl in groups:
+            e = slice(o, o + sl.size)
+            o += sl.size
+            self._H += Hn[e].sum(0) - self._Hi[sl].sum(0)
+            self._b += bn[e].sum(0) - self._bi[sl].sum(0)
+            self._Hi[sl], self._bi[sl] = Hn[e], bn[e]
+            self._sqi[sl] = (r0[e]**2).sum(1) * self.scale**2
 
+    def _perturbed(self) -> np.ndarray:
+        """The finite differences' parameter sets at the current estimate (row 0 the estimate itself,
+        row 1 + i entry idx[i] moved), built once per estimate."""
+        if self._P_theta is None or not np.array_equal(self._P_theta, self.theta):
+            n = self.idx.size
+            P = np.repeat(self.params()[None], n + 1, axis=0)
+            P[1 + np.arange(n), self.idx] += self.nominal[self.idx] * self._steps
+            self._P, self._P_theta = P, self.theta.copy()
+        return self._P
+
+    def _inverse_dynamics(self, md, part, P) -> np.ndarray:
+        """u_ID of the samples `part` (all in mode md) at the parameter sets P: (len(P), len(part), 5),
+        in one prebuilt batch call per mode and size (row i * len(part) + s: set i, sample s)."""
+        m, S = P.shape[0], part.size
+        bc = self._batches.get((md, S))
+        if bc is None:
+            bc = self._batches[(md, S)] = self.m.batch_call(("inverse_dynamics_L", "inverse_dynamics_R")[md],
+                                                            m * S, ("q", "v", "u_hat", "p"))
+        inp = bc.inputs
+        inp["q"].reshape(m, S, 5)[...] = self._q[part]
+        inp["v"].reshape(m, S, 5)[...] = self._v[part]
+        inp["u_hat"].reshape(m, S, 5)[...] = self._a[part]
+        inp["p"].reshape(m, S, -1)[...] = P[:, None]
+        return bc.run()[0].reshape(m, S, 5)
+
+
+def _finite(a) -> bool:
+    """All entries finite: one dot product (NaN and inf propagate), the exact test only when it
+    overflows."""
+    return a.dot(a) < np.inf or bool(np.isfinite(a).all())
 
 __all__ = ["Estimator", "estimated_names", "PRIOR"]
