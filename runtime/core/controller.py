@@ -56,6 +56,11 @@ LANDING_POSTURE_TOL = 0.01  # rad: and a prediction this close in posture (and L
 #                             to the landing waypoint is that waypoint's landing (no level-2 search)
 LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
 LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
+WORK_BUDGET = 6e-6  # s: a quiet step advances the estimator's linearization by stages for about this long
+                    # (docs/performance.md, "The controller's deadline")
+_MODES = frozenset(m.value for m in Mode)
+_F64 = np.dtype(np.float64)
+_SHAPE_X = (layouts.NX,)
 
 
 def _sole_fraction(value, name, default) -> float:
@@ -163,6 +168,25 @@ class ControllerConfig:
         kp, kd = (self.omega**2, 2 * self.omega) if tracked else (0.0, 0.0)
         return Feedback(replan=REPLAN_MIN if self.law == "replan" else 0.0, kp=kp, kd=kd, guard=self.guard,
                         late=LATE[self.late], clamp=self.clamp)
+
+
+def _check_time(t) -> None:
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
+        raise InputError(f"t must be a finite number of seconds, got {t!r}")
+
+
+def _checked_state(x) -> np.ndarray:
+    try:
+        x = np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"x must be {layouts.NX} real numbers [q; v], got {x!r}") from None
+    if x.shape != _SHAPE_X:
+        raise InputError(f"x must be {layouts.NX} numbers [q; v], got shape {x.shape}")
+    if not np.isfinite(x).all():
+        bad = np.flatnonzero(~np.isfinite(x)).tolist()
+        raise InputError(f"x must be finite; entries {bad} are {x[bad].tolist()} (x = [q; v], "
+                         "q = theta_body, hip_l, hip_r, knee_l, knee_r)")
+    return x
 
 
 class ControllerError(RuntimeError):
@@ -275,7 +299,7 @@ class Controller:
         self.fb = np.array(self.feedback.vector())
         self._last_t = -math.inf
         self.landing, self.landing_settle = config.landing, config.landing_settle
-        self._recent: list = []        # (t, x, planned acceleration) in the current mode, the last LANDING_LOOKBACK s
+        self._recent: list = []        # (t, x, segment) in the current mode, the last LANDING_LOOKBACK s
         self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
         self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
         self._absorbing: Optional[Segment] = None   # the edge from a predicted landing (no mid checks)
@@ -297,6 +321,10 @@ class Controller:
         # The law specialized to this feedback (contract.layouts.law_variant): the same numbers, only
         # the branches this feedback takes.
         self._law = {m: model.function("law_" + layouts.law_variant(self.feedback) + m) for m in Mode}
+        # step's law with its own buffers: the segment's inputs written when it begins (_bind_law)
+        self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
+        self._bound = (None, None, None, None)   # (segment, fb, params, hold) the held inputs are for
+        self._due = (None, None, None, None, None)   # step's anchor and check times (_due_times)
         self._traj = model.function("trajectory")
         self._H = {e: model.function("H_" + e) for e in ("LR", "RL")}
         self.level = config.level
@@ -313,6 +341,7 @@ class Controller:
         from .adaptation import make_estimator
         self.estimator = make_estimator(model, self.params, graphs.param_layout, config.estimate,
                                         default=self.level >= 2)
+        self.fast = True   # step's fast path (False: the general one, the same numbers; for comparison)
         self.correct_targets = config.targets if config.targets in ("swing", "all") else None
         self._nominal_params = self.params.copy()
         self.adapt_checks, self.adapt_law = bool(config.adapt_checks), bool(config.adapt_law)
@@ -514,23 +543,63 @@ class Controller:
         The first call starts at the nearest waypoint. A change of mode is taken as a landing; an
         ordinary target is reached when t passes the segment's end.
         """
-        if mode not in Mode._value2member_map_:
+        if not self.fast:
+            return self._step_general(t, x, mode)
+        if mode not in _MODES:
             raise InputError(f"mode must be 'L' or 'R', got {mode!r}")
-        if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not math.isfinite(t):
-            raise InputError(f"t must be a finite number of seconds, got {t!r}")
+        # The common case first (a float t, a float64 vector x), each check as cheap as it can be.
+        if not (type(t) is float or type(t) is np.float64) or not -math.inf < t < math.inf:
+            _check_time(t)
         if t < self._last_t:
             raise InputError(f"t = {t!r} s is earlier than the previous step's {self._last_t!r} s; "
                              "time must not go backwards (start a new Controller for a new run)")
-        try:
-            x = np.asarray(x, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise InputError(f"x must be {layouts.NX} real numbers [q; v], got {x!r}") from None
-        if x.shape != (layouts.NX,):
-            raise InputError(f"x must be {layouts.NX} numbers [q; v], got shape {x.shape}")
-        if not np.isfinite(x).all():
-            bad = np.flatnonzero(~np.isfinite(x)).tolist()
-            raise InputError(f"x must be finite; entries {bad} are {x[bad].tolist()} (x = [q; v], "
-                             "q = theta_body, hip_l, hip_r, knee_l, knee_r)")
+        if not (type(x) is np.ndarray and x.dtype is _F64 and x.shape == _SHAPE_X and x.dot(x) < math.inf):
+            x = _checked_state(x)
+        self._last_t = float(t)
+        seg, raw, quiet = self.segment, x, True
+        if seg is None:
+            seg, quiet = self.start(t, x, mode), False
+        elif mode != seg.mode:
+            seg, quiet = self._landing(t, x, mode), False
+        elif not seg.impact and t - seg.t0 >= seg.h - 1e-12:
+            x, quiet = self._settled(t, x), False
+            while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
+                seg = self.arrive(seg.t0 + seg.h, x)
+        x = raw if self._settle_from is None else self._settled(t, raw)
+        kept = self._remember(t, raw)
+        due = self._due
+        if due[0] is not seg or due[1] != self._next_check or due[2] is not self._absorbing:
+            due = self._due = self._due_times(seg)
+        # anchor_due(t) and check_due(t), from the times cached for this segment
+        if due[3] is not None and t >= due[3] - 1e-12:
+            seg, quiet = self.reanchor(t, x), False
+            due = self._due = self._due_times(seg)
+        if due[4] is not None and t >= due[4] - 1e-12:
+            seg, quiet = self.recheck(t, x), False
+        b = self._bound
+        if b[0] is not seg or b[1] is not self.fb or b[2] is not self.params or b[3] != self.hold:
+            self._bind_law(seg)
+        u = self._bound_law[mode].call(x, t - seg.t0)
+        est = self.estimator
+        if est is not None:
+            # its own copies (the caller may change x and u): the one _remember kept when x is it
+            est.spread = True
+            est.measure(self._last_t, kept if x is raw and kept is not None else x.copy(), u.copy(),
+                        mode if type(mode) is str else str(getattr(mode, "value", mode)))
+            if quiet:   # the linearization in stages, on steps that do nothing else
+                est.work(WORK_BUDGET)
+        return u
+
+    def _step_general(self, t, x, mode) -> np.ndarray:
+        """step without its fast path: every check in full, the law called with all its inputs, the
+        estimator's linearizations at once."""
+        if mode not in Mode._value2member_map_:
+            raise InputError(f"mode must be 'L' or 'R', got {mode!r}")
+        _check_time(t)
+        if t < self._last_t:
+            raise InputError(f"t = {t!r} s is earlier than the previous step's {self._last_t!r} s; "
+                             "time must not go backwards (start a new Controller for a new run)")
+        x = _checked_state(x)
         self._last_t = float(t)
         seg = self.segment
         raw = x
@@ -550,26 +619,42 @@ class Controller:
             seg = self.recheck(t, x)
         u = self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
         if self.estimator is not None:
+            self.estimator.spread = False
             self.estimator.observe(t, x, u, mode)
         return u
 
+    def _due_times(self, seg) -> tuple:
+        return seg, self._next_check, self._absorbing, self.anchor_time(), self.check_time()
+
+    def _bind_law(self, seg) -> None:
+        """Write the segment's inputs into both modes' laws (again whenever the segment, fb, params
+        or hold is replaced)."""
+        for law in self._bound_law.values():
+            law.set(xs=seg.xs, xf=seg.xf, h=seg.h, hold=self.hold, fb=self.fb, p=self.params)
+        self._bound = (seg, self.fb, self.params, self.hold)
+
     # ---- landings that take time (the `landing` option) ------------------------------------------
-    def _remember(self, t, x) -> None:
-        """Keep the measurement with the plan's acceleration at it (for pre_impact)."""
+    def _remember(self, t, x) -> Optional[np.ndarray]:
+        """Keep a copy of the measurement with the segment it came in (pre_impact evaluates the plan's
+        acceleration there, at a landing only); the copy, or None when the rule does not keep any."""
         if self.landing != "predict":
-            return
-        seg, rec = self.segment, self._recent
-        _, _, acc = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
-        rec.append((float(t), x.copy(), np.asarray(acc, dtype=np.float64).ravel()))
-        while rec and rec[0][0] < t - LANDING_LOOKBACK - 1e-12:
+            return None
+        rec, kept = self._recent, x.copy()
+        rec.append((float(t), kept, self.segment))
+        while rec[0][0] < t - LANDING_LOOKBACK - 1e-12:
             rec.pop(0)
+        return kept
+
+    def _planned_acceleration(self, t, seg) -> np.ndarray:
+        _, _, acc = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
+        return np.asarray(acc, dtype=np.float64).ravel()
 
     def pre_impact(self, t) -> Optional[tuple]:
         """(time, state, planned acceleration) of the last measurement before an impact under way
         began: the earliest tick in the recent measurements whose velocity changed by more than
         LANDING_JUMP from what the plan's acceleration explains, the one before it; with none the
         latest. None without measurements in the current mode."""
-        rec = self._recent
+        rec = [(tk, xk, self._planned_acceleration(tk, seg)) for tk, xk, seg in self._recent]
         if not rec:
             return None
         for i in range(1, len(rec)):
