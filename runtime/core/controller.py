@@ -445,8 +445,8 @@ class Controller:
         entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment)."""
         rp = self.replanner
         x = np.asarray(x, dtype=np.float64)
-        mg = rp.margins(mode, x, xf, h)
-        if rp.feasible(mg)[0]:
+        ok, mg = rp.check_margins(mode, x, xf, float(h))
+        if ok:
             return None
         allowed = None
         if self.scope in ("path", "prefer") and node is not None:

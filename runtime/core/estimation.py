@@ -29,7 +29,9 @@ samples are pending; `estimate` is a 10 x 10 solve.
 """
 from __future__ import annotations
 
+import math
 import time
+from collections import deque
 from typing import Optional
 
 import numpy as np
@@ -92,13 +94,17 @@ class Estimator:
         self.H0 = np.eye(n) / self.prior**2
         self.theta = np.zeros(n)
         W = self.window
-        self._q, self._v, self._a, self._u = (np.zeros((W, 5)) for _ in range(4))
+        self._qva = np.zeros((W, 15))   # q, v, a side by side: one gather for the batch inputs
+        self._q, self._v, self._a = self._qva[:, :5], self._qva[:, 5:10], self._qva[:, 10:]
+        self._u = np.zeros((W, 5))
         self._md = np.zeros(W, dtype=np.int8)          # 0: L, 1: R
-        self._Hi = np.zeros((W, n, n))
-        self._bi = np.zeros((W, n))
+        # Each stored sample's contribution [H_i | b_i] and their running sum [H | b], side by side so
+        # that one sum serves both.
+        self._HBi = np.zeros((W, n, n + 1))
+        self._Hi, self._bi = self._HBi[:, :, :n], self._HBi[:, :, n]
         self._sqi = np.zeros(W)
-        self._H = np.zeros((n, n))   # running sums of the stored samples' contributions
-        self._b = np.zeros(n)
+        self._HB = np.zeros((n, n + 1))
+        self._H, self._b = self._HB[:, :n], self._HB[:, n]
         self._n = 0           # samples stored (<= W)
         self._head = 0        # next slot to write
         self._rr = 0          # next stored sample to re-linearize (round robin)
@@ -107,11 +113,11 @@ class Estimator:
         self._count = 0
         self._pend = []       # new samples not yet linearized: (q, v, a, u, mode index)
         # observe's samples as raw rows (x0, x1, u, dt, mode) until their chunk is complete: one
-        # conversion for the chunk (_block); a spare set for while a spread job still reads the last one.
-        self._rows, self._spare = self._tick_rows(self.tick_chunk), self._tick_rows(self.tick_chunk)
+        # conversion for the chunk (_block); sets of rows a queued job has read come back to _free.
+        self._rows, self._free = self._tick_rows(self.tick_chunk), []
         self._nt = 0
         self.spread = False   # observe leaves its linearizations to work() (module doc)
-        self._job = None      # a linearization under way: a generator, one stage per next()
+        self._jobs = deque()  # linearizations queued, in order: generators, one stage per next()
         self._steps = FD_STEP * np.ones(n)
         self._P, self._P_theta = None, None   # the finite differences' parameter sets, for this theta
         self._batches = {}    # (mode index, samples): prebuilt inverse-dynamics batch calls
@@ -254,37 +260,46 @@ class Estimator:
 
     # ---- a linearization spread over ticks (spread) --------------------------------------------
     def _start_job(self) -> None:
-        """observe's chunk is complete: its linearization becomes the job (the previous one finished
-        first, so the jobs keep their order); the rows it reads are set aside until it has read them."""
-        self.finish()
+        """observe's chunk is complete: its linearization joins the queue (the jobs run in order, so
+        each sees the window as it would at once); the rows it reads are its own until it has read them."""
         rows, n = self._rows, self._nt
-        self._rows, self._spare, self._nt = self._spare, rows, 0
-        self._job = self._flush_job(rows, n)
+        self._rows = self._free.pop() if self._free else self._tick_rows(rows[0].shape[0])
+        self._nt = 0
+        pend, self._pend = self._pend, []   # what add left pending goes first, as in flush
+        self._jobs.append(self._flush_job(pend, rows, n))
 
-    def _flush_job(self, rows, n):
-        self._pend.append(self._block(rows, n))
-        slots = self._store()
+    def _flush_job(self, pend, rows, n):
+        if pend or self._head + n > self.window:
+            self._pend = pend + [self._block(rows, n)]
+            slots = self._store()
+        else:
+            slots = self._store_rows(rows, n)
+        self._free.append(rows)
         yield
         yield from self._linearize(slots)
 
     def work(self, budget: float) -> bool:
-        """Advance the linearization under way, stage by stage, until `budget` seconds have passed
-        (at least one stage). True when none is left."""
-        job = self._job
-        if job is None:
+        """Advance the queued linearizations, stage by stage, until `budget` seconds have passed (at
+        least one stage). True when none is left."""
+        jobs = self._jobs
+        if not jobs:
             return True
-        end = time.perf_counter() + budget
-        for _ in job:
-            if time.perf_counter() >= end:
-                return False
-        self._job = None
-        return True
+        clock = time.perf_counter
+        end = clock() + budget
+        while jobs:
+            for _ in jobs[0]:
+                if clock() >= end:
+                    return False
+            jobs.popleft()
+            if clock() >= end:
+                break
+        return not jobs
 
     def finish(self) -> None:
-        """Complete the linearization under way (before anything reads or changes the sums)."""
-        job, self._job = self._job, None
-        if job is not None:
-            for _ in job:
+        """Complete the queued linearizations (before anything reads or changes the sums)."""
+        jobs = self._jobs
+        while jobs:
+            for _ in jobs.popleft():
                 pass
 
     # ---- linearization -----------------------------------------------------------------------
@@ -293,22 +308,44 @@ class Estimator:
         robin's), sorted, or None when nothing is pending."""
         if not self._pend:
             return None
-        q, v, a, u, md = (np.concatenate([p[j] for p in self._pend]) for j in range(5))
-        self._pend = []
+        pend, self._pend = self._pend, []
+        q, v, a, u, md = pend[0] if len(pend) == 1 else (np.concatenate([p[j] for p in pend]) for j in range(5))
         S = q.shape[0]
+        W, h = self.window, self._head
+        if h + S <= W:   # the common case, in slices: the same slots
+            slots = range(h, h + S)
+            self._q[h:h + S], self._v[h:h + S], self._a[h:h + S], self._u[h:h + S], self._md[h:h + S] = q, v, a, u, md
+        else:
+            slots = (h + np.arange(S)) % W
+            if S > W:
+                q, v, a, u, md, slots = q[-W:], v[-W:], a[-W:], u[-W:], md[-W:], slots[-W:]
+            self._q[slots], self._v[slots], self._a[slots], self._u[slots], self._md[slots] = q, v, a, u, md
+        return self._advance(S, slots)
+
+    def _store_rows(self, rows, n) -> np.ndarray:
+        """_block and _store of n raw rows at once, straight into the window (nothing else pending,
+        the slots in one run): the same numbers in the same slots."""
+        x0, x1, u, dt, md = rows
+        h = self._head
+        self._qva[h:h + n, :10] = 0.5 * (x0[:n] + x1[:n])    # q and v at the midpoint
+        self._a[h:h + n] = (x1[:n, 5:] - x0[:n, 5:]) / dt[:n, None]
+        self._u[h:h + n], self._md[h:h + n] = u[:n], md[:n]
+        return self._advance(n, range(h, h + n))
+
+    def _advance(self, S, slots) -> np.ndarray:
+        """The window's counters after S samples went into `slots`; the slots to linearize."""
         W = self.window
-        slots = (self._head + np.arange(S)) % W
-        if S > W:
-            q, v, a, u, md, slots = q[-W:], v[-W:], a[-W:], u[-W:], md[-W:], slots[-W:]
-        self._q[slots], self._v[slots], self._a[slots], self._u[slots], self._md[slots] = q, v, a, u, md
         self._head = int((self._head + S) % W)
         self._n = min(self._n + S, W)
         self._n_samples += S
         # Round robin over the stored samples (a slot just written may come again: harmless).
         nre = min(self.refresh * len(slots), self._n)
-        re = (self._rr + np.arange(nre)) % self._n
-        self._rr = int((self._rr + nre) % self._n)
-        return np.unique(np.concatenate([slots, re]).astype(int))
+        rr, n = self._rr, self._n
+        self._rr = int((rr + nre) % n)
+        if len(slots) + nre <= 64:   # a tick's chunk: the sorted union in Python, the same integers
+            return np.array(sorted({*map(int, slots), *((rr + i) % n for i in range(nre))}), dtype=int)
+        re = (rr + np.arange(nre)) % n
+        return np.unique(np.concatenate([np.asarray(slots), re]).astype(int))
 
     def _linearize(self, slots):
         """Linearize the samples in `slots` at the current estimate: their contributions to the normal
@@ -329,51 +366,56 @@ class Estimator:
                 uid[:, o:o + part.size] = self._inverse_dynamics(int(self._md[part[0]]), part, P)
                 o += part.size
                 yield
-        order = np.concatenate(groups)
+        order = np.concatenate(groups) if len(groups) > 1 else groups[0]
         r0 = (uid[0] - self._u[order]) / self.scale                                              # (S, 5)
         J = ((uid[1:] - uid[0][None]) / self._steps[:, None, None]).transpose(1, 2, 0) / self.scale  # (S, 5, n)
-        good = np.isfinite(r0).all(1) & np.isfinite(J).all((1, 2))
-        J = np.where(good[:, None, None], J, 0.0)
-        r0 = np.where(good[:, None], r0, 0.0)
+        if not math.isfinite(r0.sum() + J.sum()):   # a finite sum: every entry finite, nothing to zero
+            good = np.isfinite(r0).all(1) & np.isfinite(J).all((1, 2))
+            J = np.where(good[:, None, None], J, 0.0)   # the same layout as J's
+            r0 = np.where(good[:, None], r0, 0.0)
         yield
         # Linear model r(theta) = r0 + J (theta - theta0), in information form per sample.
-        Hn = np.matmul(J.transpose(0, 2, 1), J)
-        bn = np.matmul(J.transpose(0, 2, 1), (J @ self.theta - r0)[:, :, None])[:, :, 0]
+        JT = J.transpose(0, 2, 1)
+        Hn = np.matmul(JT, J)
+        bn = np.matmul(JT, (J @ self.theta - r0)[:, :, None])
+        HBn = np.concatenate([Hn, bn], axis=2)   # [H_i | b_i]
+        old = self._HBi[order]                   # the contributions they replace
         yield
         o = 0
         for sl in groups:
             e = slice(o, o + sl.size)
             o += sl.size
-            self._H += Hn[e].sum(0) - self._Hi[sl].sum(0)
-            self._b += bn[e].sum(0) - self._bi[sl].sum(0)
-            self._Hi[sl], self._bi[sl] = Hn[e], bn[e]
-            self._sqi[sl] = (r0[e]**2).sum(1) * self.scale**2
+            self._HB += HBn[e].sum(0) - old[e].sum(0)
+        self._HBi[order] = HBn
+        self._sqi[order] = (r0**2).sum(1) * self.scale**2
 
     def _perturbed(self) -> np.ndarray:
         """The finite differences' parameter sets at the current estimate (row 0 the estimate itself,
         row 1 + i entry idx[i] moved), built once per estimate."""
-        if self._P_theta is None or not np.array_equal(self._P_theta, self.theta):
+        if self._P_theta is not self.theta:   # estimate() replaces theta, never changes it in place
             n = self.idx.size
             P = np.repeat(self.params()[None], n + 1, axis=0)
             P[1 + np.arange(n), self.idx] += self.nominal[self.idx] * self._steps
-            self._P, self._P_theta = P, self.theta.copy()
+            self._P, self._P_theta = P, self.theta
         return self._P
 
     def _inverse_dynamics(self, md, part, P) -> np.ndarray:
         """u_ID of the samples `part` (all in mode md) at the parameter sets P: (len(P), len(part), 5),
         in one prebuilt batch call per mode and size (row i * len(part) + s: set i, sample s)."""
         m, S = P.shape[0], part.size
-        bc = self._batches.get((md, S))
-        if bc is None:
-            bc = self._batches[(md, S)] = self.m.batch_call(("inverse_dynamics_L", "inverse_dynamics_R")[md],
-                                                            m * S, ("q", "v", "u_hat", "p"))
-        inp = bc.inputs
-        inp["q"].reshape(m, S, 5)[...] = self._q[part]
-        inp["v"].reshape(m, S, 5)[...] = self._v[part]
-        inp["u_hat"].reshape(m, S, 5)[...] = self._a[part]
-        inp["p"].reshape(m, S, -1)[...] = P[:, None]
+        entry = self._batches.get((md, S))
+        if entry is None:
+            bc = self.m.batch_call(("inverse_dynamics_L", "inverse_dynamics_R")[md], m * S, ("q", "v", "u_hat", "p"))
+            inp = bc.inputs
+            entry = self._batches[(md, S)] = [bc, inp["q"].reshape(m, S, 5), inp["v"].reshape(m, S, 5),
+                                              inp["u_hat"].reshape(m, S, 5), inp["p"].reshape(m, S, -1), None]
+        bc, q, v, a, p, p_of = entry
+        if p_of is not P:   # the parameter sets change with the estimate only
+            p[...] = P[:, None]
+            entry[5] = P
+        qva = self._qva[part]
+        q[...], v[...], a[...] = qva[:, :5], qva[:, 5:10], qva[:, 10:]
         return bc.run()[0].reshape(m, S, 5)
-
 
 def _finite(a) -> bool:
     """All entries finite: one dot product (NaN and inf propagate), the exact test only when it

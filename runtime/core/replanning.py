@@ -169,6 +169,13 @@ class Replanner:
         rb = self._check[mode]
         return self._ok(rb.call(x, xf, h, self.params))
 
+    def check_margins(self, mode, x, xf, h) -> tuple:
+        """check of one segment and the margins it decided on, (1, 4): margins(...) and
+        feasible(...)[0] in one bound call."""
+        self.stats["checks"] += 1
+        mg = self._check[mode].call(x, xf, h, self.params)
+        return self._ok(mg), mg[None]
+
     def _impact_ok(self, mode, xf) -> bool:
         ok, _ = fz.impact_ok(self.m, Mode.of(mode).event, xf[:5], xf[5:], self.params)
         return ok
