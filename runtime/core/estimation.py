@@ -110,6 +110,7 @@ class Estimator:
         self._rr = 0          # next stored sample to re-linearize (round robin)
         self._n_samples = 0   # samples ever taken
         self._last = None     # (t, x, u, mode) of the previous measurement
+        self._last_ok = False  # its x and u finite
         self._count = 0
         self._pend = []       # new samples not yet linearized: (q, v, a, u, mode index)
         # observe's samples as raw rows (x0, x1, u, dt, mode) until their chunk is complete: one
@@ -170,11 +171,13 @@ class Estimator:
     def measure(self, t: float, x: np.ndarray, u: np.ndarray, mode: str) -> None:
         """observe for a caller that hands over its own arrays, already in form: t a float, x (10,)
         and u (5,) float64 that nobody changes afterwards, mode "L" or "R" (Controller.step)."""
+        x_ok = _finite(x)
         last, self._last = self._last, (t, x, u, mode)
+        last_ok, self._last_ok = self._last_ok, x_ok and _finite(u)
         if last is None or last[3] != mode:
             return
         dt = t - last[0]
-        if not (DT_MIN < dt < DT_MAX) or not (_finite(x) and _finite(last[1]) and _finite(last[2])):
+        if not (DT_MIN < dt < DT_MAX) or not (x_ok and last_ok):
             return
         self._count += 1
         if (self._count - 1) % self.every:
@@ -229,6 +232,7 @@ class Estimator:
             t = np.concatenate([[lt], t]); x = np.vstack([lx, x]); u = np.vstack([lu, u])
             modes = np.concatenate([[lm], modes])
         self._last = (t[-1], x[-1].copy(), u[-1].copy(), str(modes[-1]))
+        self._last_ok = _finite(self._last[1]) and _finite(self._last[2])
         if t.size < 2:
             return
         dt = np.diff(t)
