@@ -1,6 +1,8 @@
 """The fast paths give the general paths' numbers: the specialized ticks and laws (contract.layouts
-LAW_VARIANTS), jstar_grid, the bound law of Controller.step, BatchCall, and the level-2/3 search that
-checks its candidates one at a time in rank order with an early exit (docs/performance.md)."""
+LAW_VARIANTS), jstar_grid, the bound law of Controller.step, BatchCall, the level-2/3 search that
+checks its candidates one at a time in rank order with an early exit, Controller.step's fast path
+against its general one, and the estimator's staged linearization against the batch it replaced
+(docs/performance.md)."""
 from __future__ import annotations
 
 import numpy as np
@@ -9,8 +11,11 @@ import pytest
 import runtime
 from contract import layouts
 from contract.layouts import LAW_VARIANTS, Feedback, LateRule, law_variant
+from runtime.core import controller as controller_module
+from runtime.core import estimation
 from runtime.core import feasibility as fz
 from runtime.core.controller import LAWS, ControllerConfig
+from runtime.core.estimation import Estimator
 from runtime.core.replanning import Replanner
 
 
@@ -233,3 +238,135 @@ def test_point_by_point_check_decides_as_the_region_margins(model, graphs, mode,
 def rp_mode(mode):
     from runtime.core.modes import Mode
     return Mode(mode)
+
+
+# ---- Controller.step's fast path and the estimator's staged linearization ------------------------
+def _replay(model, graphs, run, law, fast=True, **options):
+    """Controller.step over the states of a run: the torques (K, 5) and the controller."""
+    c = runtime.Controller(model, graphs, law=law, hold=run.settings["dt"], **options)
+    c.fast = fast
+    c.start(0.0, run.x[0], "L", run.segments[0].source)
+    switches = {p.start: p.graph for p in run.phases[1:]}
+    u = np.empty((len(run.t), 5))
+    for k in range(len(run.t)):
+        for s0 in [s0 for s0 in switches if s0 <= run.t[k]]:
+            c.set_graph(switches.pop(s0))
+        u[k] = c.step(run.t[k], run.x[k], run.mode[k])
+    return u, c
+
+
+@pytest.mark.parametrize("law,error", [("level1", 0.0), ("replan", 0.0), ("level2", 0.03), ("level3", 0.03)])
+def test_controller_step_fast_path_gives_the_general_paths_torques(model, graphs, law, error, monkeypatch):
+    """The same run replayed through step's fast path (bound law, cached times, the estimator's
+    linearization in stages on quiet steps, at two budgets) and its general path (every check, the
+    law with all inputs, linearizations at once): the same torques, history and estimate, bit for bit."""
+    run = runtime.simulate(model=model, graphs=graphs, law=law, model_error=error, seed=2)
+    ref, cref = _replay(model, graphs, run, law, fast=False)
+    for budget in (0.0, 1.0):   # one stage per quiet step; everything at once
+        monkeypatch.setattr(controller_module, "WORK_BUDGET", budget)
+        u, c = _replay(model, graphs, run, law)
+        np.testing.assert_array_equal(u, ref)
+        assert c.history == cref.history
+        np.testing.assert_array_equal(c.params, cref.params)
+        if c.estimator is not None:
+            for a, b in zip(c.estimator.information(), cref.estimator.information()):
+                np.testing.assert_array_equal(a, b)
+
+
+def _reference_linearize(est, slots):
+    """Estimator._linearize as it was: one Model.batch of the tiled samples per mode, at once."""
+    n = est.idx.size
+    p0 = est.params()
+    steps = estimation.FD_STEP * np.ones(n)
+    P = np.repeat(p0[None], n + 1, axis=0)
+    P[1 + np.arange(n), est.idx] += est.nominal[est.idx] * steps
+    for md, name in ((0, "inverse_dynamics_L"), (1, "inverse_dynamics_R")):
+        sl = slots[est._md[slots] == md]
+        S = sl.size
+        if S == 0:
+            continue
+        (uid, _) = est.m.batch(name, check=False, q=np.tile(est._q[sl], (n + 1, 1)),
+                               v=np.tile(est._v[sl], (n + 1, 1)), u_hat=np.tile(est._a[sl], (n + 1, 1)),
+                               p=np.repeat(P, S, axis=0))
+        uid = uid.reshape(n + 1, S, 5)
+        r0 = (uid[0] - est._u[sl]) / est.scale
+        J = ((uid[1:] - uid[0][None]) / steps[:, None, None]).transpose(1, 2, 0) / est.scale
+        good = np.isfinite(r0).all(1) & np.isfinite(J).all((1, 2))
+        J = np.where(good[:, None, None], J, 0.0)
+        r0 = np.where(good[:, None], r0, 0.0)
+        Hn = np.matmul(J.transpose(0, 2, 1), J)
+        bn = np.matmul(J.transpose(0, 2, 1), (J @ est.theta - r0)[:, :, None])[:, :, 0]
+        est._H += Hn.sum(0) - est._Hi[sl].sum(0)
+        est._b += bn.sum(0) - est._bi[sl].sum(0)
+        est._Hi[sl], est._bi[sl] = Hn, bn
+        est._sqi[sl] = (r0**2).sum(1) * est.scale**2
+
+
+@pytest.fixture(scope="module")
+def error_run(model, graphs):
+    return runtime.simulate(model=model, graphs=graphs, law="level2", model_error=0.05, seed=3)
+
+
+def test_staged_linearization_is_the_batch_it_replaced(model, graphs, error_run, make_rng):
+    """Both modes, more samples than one batch call takes, a sample that is not finite, a theta away
+    from zero: the contributions and their sums as the one-batch-per-mode code computed them."""
+    r, rng = error_run, make_rng(3)
+    a, b = Estimator(model, graphs.params), Estimator(model, graphs.params)
+    for est in (a, b):
+        est.add(r.t[:3000], r.x[:3000], r.u[:3000], r.mode[:3000])
+        est.estimate()
+    assert (a.theta != 0).any()
+    kinds = set()
+    for trial in range(6):
+        slots = np.unique(rng.choice(a._n, size=int(rng.integers(1, 3 * estimation.EVAL_CHUNK + 3)), replace=False))
+        if trial == 2:
+            for est in (a, b):
+                est._q[slots[0], 1] = np.nan
+        kinds |= set(a._md[slots].tolist())
+        for _ in a._linearize(slots):
+            pass
+        _reference_linearize(b, slots)
+        for name in ("_H", "_b", "_Hi", "_bi", "_sqi"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{name}, trial {trial}")
+    assert kinds == {0, 1}
+
+
+def test_spread_estimator_estimates_as_the_one_at_once(model, graphs, error_run, make_rng):
+    """observe with the linearizations queued and advanced by work() at random budgets (often none
+    at all between chunks), against observe linearizing at once: the same estimates, bit for bit."""
+    r, rng = error_run, make_rng(5)
+    spread, once = Estimator(model, graphs.params), Estimator(model, graphs.params)
+    spread.spread = True
+    queued = 0
+    for k in range(len(r.t)):
+        for est in (spread, once):
+            est.observe(r.t[k], r.x[k], r.u[k], r.mode[k])
+        queued = max(queued, len(spread._jobs))
+        if rng.random() < 0.5:
+            spread.work(float(rng.choice([0.0, 2e-5, 1.0])))
+        if k % 701 == 700:
+            np.testing.assert_array_equal(spread.estimate(), once.estimate())
+    assert queued > 1   # jobs did wait in the queue
+    for x, y in zip(spread.information(), once.information()):
+        np.testing.assert_array_equal(x, y)
+    assert spread.n_samples == once.n_samples and spread.residual_rms() == once.residual_rms()
+
+
+@pytest.mark.parametrize("mode", ["L", "R"])
+def test_check_margins_is_margins_and_feasible(model, graphs, mode, make_rng):
+    rp = Replanner(model, graphs, graphs.params)
+    rng = make_rng(11)
+    W = np.asarray(graphs.waypoints)
+    E, modes = graphs.edges, np.asarray(graphs.modes)
+    edges = np.flatnonzero(modes[np.asarray(E.source)] == mode)   # the graph's own: mostly feasible
+    seen = set()
+    for trial in range(30):
+        e = edges[rng.integers(edges.size)]
+        x = W[E.source[e]] + np.r_[rng.normal(0, 0.01, 5), rng.normal(0, 0.4 * (trial % 3), 5)]
+        xf, h = W[E.target[e]], float(E.duration[e])
+        ok, mg = rp.check_margins(mode, x, xf, h)
+        ref = rp.margins(mode, x, xf, h)
+        np.testing.assert_array_equal(mg, ref)
+        assert ok == rp.feasible(ref)[0]
+        seen.add(ok)
+    assert seen == {True, False}
