@@ -7,8 +7,8 @@ Rows, each beside a named alternative measured in the same run:
 - per tick: the chained C loop (runtime.sim.loop, one C call per segment) for the specialized ticks of
   level 1 and level 2 (contract.layouts.law_variant) and the general tick_L, against one Python call
   per tick of the same compiled tick, and against MuJoCo's mj_step (bench.mujoco_biped) when installed;
-- Controller.step per variant over its own nominal run (median, 99th percentile, max) beside the raw
-  compiled law, the same law evaluated by CasADi, and the level-2/3 pieces (one region check, the
+- Controller.step per variant over its own nominal run (median, 99th percentile, max), its fast path
+  beside its general path (Controller.fast = False), and beside the raw compiled law, the same law evaluated by CasADi, and the level-2/3 pieces (one region check, the
   ranking, one search), against the 1 ms budget of a 1 kHz loop;
 - the worst Controller.step over a 100-seed +-3 % model-error sweep per searching law (wall time and
   the thread's CPU time, which leaves out the time the OS gave other processes), against 500 us.
@@ -109,16 +109,23 @@ def _controller_costs(m, g, output):
     from runtime.core.controller import LAWS
     print(f"  controller per tick from Python (us), the paper's scenario: median / 99th percentile / max "
           f"({_load()})", file=output)
+    print("    (each law: step's fast path, then its general path, Controller.fast = False, in the same minute)",
+          file=output)
     x = np.array(g.waypoints[g.index("a1")])
     for law in LAWS:
         r = runtime.simulate(model=m, graphs=g, law=law)
-        ts, cpu, c = _replay(m, g, r, law)
-        us = ts * 1e6
-        extra = ""
-        if c.replanner is not None:
-            extra = f"  (level-2/3 searches {c.replanner.stats['level2'] + c.replanner.stats['level3']})"
-        print(f"    Controller.step {law:<9}        {np.median(us):7.2f} / {np.percentile(us, 99):7.2f} / "
-              f"{us.max():8.1f}  (max CPU {cpu.max() * 1e6:6.1f}){extra}", file=output)
+        medians = []
+        for fast in (True, False):
+            ts, cpu, c = _replay(m, g, r, law, fast=fast)
+            us = ts * 1e6
+            medians.append(np.median(us))
+            extra = ""
+            if c.replanner is not None:
+                extra = f"  (level-2/3 searches {c.replanner.stats['level2'] + c.replanner.stats['level3']})"
+            name = f"Controller.step {law}" if fast else "  general path"
+            ratio = "" if fast else f"  median {medians[1] / medians[0]:4.1f}x the fast path's"
+            print(f"    {name:<34} {np.median(us):7.2f} / {np.percentile(us, 99):7.2f} / "
+                  f"{us.max():8.1f}  (max CPU {cpu.max() * 1e6:6.1f}){extra}{ratio}", file=output)
     c = runtime.Controller(m, g, graph="low", hold=1e-3)
     c.start(0.0, x, "L", "a1")
     seg = c.segment
@@ -158,9 +165,11 @@ def _controller_costs(m, g, output):
     print("    (budget of a 1 kHz loop: 1000 us)", file=output)
 
 
-def _replay(m, g, r, law):
-    """Controller.step over the states of run r: wall and thread-CPU seconds per call."""
+def _replay(m, g, r, law, fast=True):
+    """Controller.step over the states of run r: wall and thread-CPU seconds per call (fast: step's
+    fast path, else its general one)."""
     c = runtime.Controller(m, g, law=law, hold=r.settings["dt"])
+    c.fast = fast
     c.start(0.0, r.x[0], "L", r.segments[0].source)
     switches = {p.start: p.graph for p in r.phases[1:]}
     wall, cpu = np.empty(len(r.t)), np.empty(len(r.t))
