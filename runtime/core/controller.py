@@ -551,8 +551,7 @@ class Controller:
         if not (type(t) is float or type(t) is np.float64) or not -math.inf < t < math.inf:
             _check_time(t)
         if t < self._last_t:
-            raise InputError(f"t = {t!r} s is earlier than the previous step's {self._last_t!r} s; "
-                             "time must not go backwards (start a new Controller for a new run)")
+            self._refuse_backwards(t)
         if not (type(x) is np.ndarray and x.dtype is _F64 and x.shape == _SHAPE_X and x.dot(x) < math.inf):
             x = _checked_state(x)
         self._last_t = float(t)
@@ -597,8 +596,7 @@ class Controller:
             raise InputError(f"mode must be 'L' or 'R', got {mode!r}")
         _check_time(t)
         if t < self._last_t:
-            raise InputError(f"t = {t!r} s is earlier than the previous step's {self._last_t!r} s; "
-                             "time must not go backwards (start a new Controller for a new run)")
+            self._refuse_backwards(t)
         x = _checked_state(x)
         self._last_t = float(t)
         seg = self.segment
@@ -622,6 +620,10 @@ class Controller:
             self.estimator.spread = False
             self.estimator.observe(t, x, u, mode)
         return u
+
+    def _refuse_backwards(self, t):
+        raise InputError(f"t = {t!r} s is earlier than the previous step's {self._last_t!r} s; "
+                         "time must not go backwards (start a new Controller for a new run)")
 
     def _due_times(self, seg) -> tuple:
         return seg, self._next_check, self._absorbing, self.anchor_time(), self.check_time()
