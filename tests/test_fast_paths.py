@@ -323,7 +323,7 @@ def test_staged_linearization_is_the_batch_it_replaced(model, graphs, error_run,
             for est in (a, b):
                 est._q[slots[0], 1] = np.nan
         kinds |= set(a._md[slots].tolist())
-        for _ in a._linearize(slots):
+        for _ in a._linearize(slots, chunk=[estimation.EVAL_CHUNK, 1, slots.size][trial % 3]):
             pass
         _reference_linearize(b, slots)
         for name in ("_H", "_b", "_Hi", "_bi", "_sqi"):

@@ -647,24 +647,33 @@ class Controller:
             rec.pop(0)
         return kept
 
-    def _planned_acceleration(self, t, seg) -> np.ndarray:
-        _, _, acc = self._traj(seg.xs, seg.xf, seg.h, min(max(t - seg.t0, 0.0), seg.h))
-        return np.asarray(acc, dtype=np.float64).ravel()
-
     def pre_impact(self, t) -> Optional[tuple]:
         """(time, state, planned acceleration) of the last measurement before an impact under way
         began: the earliest tick in the recent measurements whose velocity changed by more than
         LANDING_JUMP from what the plan's acceleration explains, the one before it; with none the
         latest. None without measurements in the current mode."""
-        rec = [(tk, xk, self._planned_acceleration(tk, seg)) for tk, xk, seg in self._recent]
+        rec = self._recent
         if not rec:
             return None
-        for i in range(1, len(rec)):
-            (ta, xa, aa), (tb, xb, ab) = rec[i - 1], rec[i]
-            dt = tb - ta
-            if dt > 0 and np.abs(xb[5:] - xa[5:] - 0.5 * dt * (aa + ab)).max() > LANDING_JUMP * dt:
-                return rec[i - 1]
-        return rec[-1]
+        ts = np.array([r[0] for r in rec])
+        X = np.array([r[1] for r in rec])
+        A = self._planned_accelerations(rec)
+        # every consecutive pair at once, the same comparisons as one pair at a time
+        dt = np.diff(ts)
+        jump = np.abs(X[1:, 5:] - X[:-1, 5:] - 0.5 * dt[:, None] * (A[:-1] + A[1:])).max(1, initial=-np.inf)
+        hit = np.flatnonzero((dt > 0) & (jump > LANDING_JUMP * dt))
+        i = int(hit[0]) if hit.size else len(rec) - 1
+        return rec[i][0], rec[i][1], A[i]
+
+    def _planned_accelerations(self, rec) -> np.ndarray:
+        """The plan's acceleration at each remembered (t, x, segment): the trajectory of its segment
+        at t (clamped to the segment), one batch call for all."""
+        segs = [r[2] for r in rec]
+        tau = [min(max(tk - seg.t0, 0.0), seg.h) for tk, _, seg in rec]
+        _, _, acc = self.model.batch("trajectory", check=False, xs=np.array([s.xs for s in segs]),
+                                     xf=np.array([s.xf for s in segs]), h=np.array([s.h for s in segs]),
+                                     t=np.array(tau))
+        return acc
 
     def _landing(self, t, x, mode) -> Segment:
         """step's landing: the `landing` rule (class doc), then land()."""

@@ -259,7 +259,7 @@ class Estimator:
         self._drain()
         slots = self._store()
         if slots is not None:
-            for _ in self._linearize(slots):
+            for _ in self._linearize(slots, chunk=slots.size):   # no pauses: one batch call per mode
                 pass
 
     # ---- a linearization spread over ticks (spread) --------------------------------------------
@@ -351,10 +351,10 @@ class Estimator:
         re = (rr + np.arange(nre)) % n
         return np.unique(np.concatenate([np.asarray(slots), re]).astype(int))
 
-    def _linearize(self, slots):
+    def _linearize(self, slots, chunk: int = EVAL_CHUNK):
         """Linearize the samples in `slots` at the current estimate: their contributions to the normal
         equations replace the ones they had. A generator that pauses (yield) between stages: the
-        inverse dynamics EVAL_CHUNK samples at a time, then the Jacobians and the contributions of all
+        inverse dynamics `chunk` samples at a time, then the Jacobians and the contributions of all
         the samples at once, then the sums (mode L's samples, then R's). Each sample sees the same
         operations whatever the grouping, so the numbers are those of one batch per mode
         (tests/test_fast_paths.py)."""
@@ -365,8 +365,8 @@ class Estimator:
         uid = np.empty((n + 1, slots.size, 5))
         o = 0
         for sl in groups:
-            for k in range(0, sl.size, EVAL_CHUNK):
-                part = sl[k:k + EVAL_CHUNK]
+            for k in range(0, sl.size, chunk):
+                part = sl[k:k + chunk]
                 uid[:, o:o + part.size] = self._inverse_dynamics(int(self._md[part[0]]), part, P)
                 o += part.size
                 yield
