@@ -321,8 +321,9 @@ class Controller:
         # The law specialized to this feedback (contract.layouts.law_variant): the same numbers, only
         # the branches this feedback takes.
         self._law = {m: model.function("law_" + layouts.law_variant(self.feedback) + m) for m in Mode}
-        # step's law with its own buffers: the segment's inputs written when it begins (_bind_law)
-        self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
+        # step's law with its own buffers, the segment's inputs written when it begins (_bind_law);
+        # made at the first step (a simulation never calls step)
+        self._bound_law = None
         self._bound = (None, None, None, None)   # (segment, fb, params, hold) the held inputs are for
         self._due = (None, None, None, None, None)   # step's anchor and check times (_due_times)
         self._traj = model.function("trajectory")
@@ -631,6 +632,8 @@ class Controller:
     def _bind_law(self, seg) -> None:
         """Write the segment's inputs into both modes' laws (again whenever the segment, fb, params
         or hold is replaced)."""
+        if self._bound_law is None:
+            self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
         for law in self._bound_law.values():
             law.set(xs=seg.xs, xf=seg.xf, h=seg.h, hold=self.hold, fb=self.fb, p=self.params)
         self._bound = (seg, self.fb, self.params, self.hold)
