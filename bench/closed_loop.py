@@ -67,7 +67,8 @@ def _tick_costs(m, g, output):
         ctrl = runtime.Controller(m, g, law=law)
         for var in dict.fromkeys((law_variant(ctrl.feedback), "")):
             loop = TickLoop(m, "L", variant=var)
-            loop.set_segment(xs=x0, xf=xf, h=0.19, fb=ctrl.fb, pc=p, pp=p)
+            loop.set_segment(xs=x0, xf=xf, h=0.19, fb=ctrl.fb, pc=p, pp=p,
+                             u_end=m.function("final_torque_L")(x0, xf, 0.19, p))
             loop.reserve(n)
             loop.per["t"][:n] = np.arange(n) * 1e-3
             loop.per["dt"][:n] = 1e-3
@@ -80,11 +81,12 @@ def _tick_costs(m, g, output):
     fb = runtime.Controller(m, g).fb   # the default variant's feedback selector
     tick = m.function("tick_L")
     w = np.zeros(5)
+    u_end = m.function("final_torque_L")(x0, xf, 0.19, p)
 
     def python_loop():
         x = x0
         for k in range(n):
-            x = tick(x, x0, xf, 0.19, k * 1e-3, 1e-3, 1e-3, w, fb, p, p)[0]
+            x = tick(x, x0, xf, 0.19, k * 1e-3, 1e-3, 1e-3, w, fb, p, p, u_end)[0]
     pyloop, _ = _median(python_loop, trials=51)
     py_us = pyloop / n * 1e6
     print(f"    one Python call per tick (tick_L)    {py_us:7.2f} us   {py_us / c_us:4.1f}x", file=output)
@@ -131,10 +133,11 @@ def _controller_costs(m, g, output):
     seg = c.segment
     n = 20000
     law = m.function("law_L")
+    u_end = c.final_torque(seg)
     raw = np.empty(n)
     for k in range(n):
         t0 = time.perf_counter()
-        law(x, seg.xs, seg.xf, seg.h, 0.05, 1e-3, c.fb, c.params)
+        law(x, seg.xs, seg.xf, seg.h, 0.05, 1e-3, c.fb, c.params, u_end)
         raw[k] = time.perf_counter() - t0
     print(f"    raw compiled law_L ({c.law})     {np.median(raw) * 1e6:7.2f} / {np.percentile(raw, 99) * 1e6:7.2f}",
           file=output)
@@ -144,7 +147,7 @@ def _controller_costs(m, g, output):
         cas = np.empty(2000)
         for k in range(cas.size):
             t0 = time.perf_counter()
-            f(x, seg.xs, seg.xf, seg.h, 0.05, 1e-3, c.fb, c.params)
+            f(x, seg.xs, seg.xf, seg.h, 0.05, 1e-3, c.fb, c.params, u_end)
             cas[k] = time.perf_counter() - t0
         print(f"    the same law in CasADi           {np.median(cas) * 1e6:7.2f} / {np.percentile(cas, 99) * 1e6:7.2f}",
               file=output)

@@ -156,7 +156,7 @@ def _ours_rows(repeats: int) -> list:
     level1 = np.array(Feedback().vector())   # the paper's level 1: every feedback term off
     p, x0 = m.params, np.r_[Q_STANCE, np.zeros(5)]
     loop = TickLoop(m, "L")
-    loop.set_segment(xs=x0, xf=x0, h=0.27, fb=level1, pc=p, pp=p)
+    loop.set_segment(xs=x0, xf=x0, h=0.27, fb=level1, pc=p, pp=p, u_end=m.function("final_torque_L")(x0, x0, 0.27, p))
     loop.reserve(TICKS)
     loop.per["t"][:TICKS] = np.arange(TICKS) * 1e-3
     loop.per["dt"][:TICKS] = 1e-3
@@ -172,7 +172,7 @@ def _ours_rows(repeats: int) -> list:
         from bench import model as bm
         with tempfile.TemporaryDirectory(prefix="gbmpc-bench-") as tmp:
             exe = bm._compile_c_loop(Path(tmp))
-            args = (x0, x0, x0, 0.27, 0.0, 1e-3, 1e-3, np.zeros(5), level1, p, p)
+            args = (x0, x0, x0, 0.27, 0.0, 1e-3, 1e-3, np.zeros(5), level1, p, p, m.function("final_torque_L")(x0, x0, 0.27, p))
             rows.append({"name": "ours tick_L, pure C",
                          "us_per_step": bm.c_cost_us(exe, m.build_dir, "tick_L", args, iterations=20_000)})
     except Exception as exc:  # noqa: BLE001 - the row is optional

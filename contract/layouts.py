@@ -186,7 +186,7 @@ SWEEP_FRICTION_LIMIT = 1.0
 # ---- the compiled functions -----------------------------------------------------------------------
 MODES = ("L", "R")
 EVENTS = ("LR", "RL")
-TICK_INPUTS = ("x", "xs", "xf", "h", "t", "dt", "hold", "w", "fb", "pc", "pp")
+TICK_INPUTS = ("x", "xs", "xf", "h", "t", "dt", "hold", "w", "fb", "pc", "pp", "u_end")
 TICK_OUTPUTS = ("x_next", "u", "lam", "margins", "clearance_next", "hip_height_next")
 REGION_GRID = 12   # interior points of the online region check (plus both ends)
 JSTAR_DURATIONS = 16   # durations per jstar_grid_<mode> call (the level-2 ranking: one target, all of T)
@@ -205,7 +205,7 @@ def signatures(n_p: int) -> dict:
         "trajectory": ((xs, xf, h, t), (("q", col(NQ)), ("v", col(NQ)), ("u_hat", col(NQ)))),
     }
     tick_in = dict((("x", col(NX)), xs, xf, h, t, ("dt", (1, 1)), ("hold", (1, 1)), ("w", col(NU)),
-                    ("fb", col(len(FEEDBACK))), ("pc", col(n_p)), ("pp", col(n_p))))
+                    ("fb", col(len(FEEDBACK))), ("pc", col(n_p)), ("pp", col(n_p)), ("u_end", col(NU))))
     tick_out = {"x_next": col(NX), "u": col(NU), "lam": col(NLAM), "margins": col(len(STANCE_MARGINS)),
                 "clearance_next": (1, 1), "hip_height_next": (1, 1)}
     for m in MODES:
@@ -222,8 +222,10 @@ def signatures(n_p: int) -> dict:
             "control_" + m: ((("x", col(NX)), xs, xf, h, t, p), (("u", col(NU)),)),
             "probe_" + m: ((xs, xf, h, ("s", (1, 1)), p),
                            (("u", col(NU)), lam, ("feet", (2, 2)), ("feet_velocity", (2, 2)))),
-            "law_" + m: (tuple((n, tick_in[n]) for n in ("x", "xs", "xf", "h", "t", "hold", "fb")) + (p,),
-                         (("u", col(NU)),)),
+            "law_" + m: (tuple((n, tick_in[n]) for n in ("x", "xs", "xf", "h", "t", "hold", "fb")) + (p,)
+                         + (("u_end", col(NU)),), (("u", col(NU)),)),
+            # the plan's final torque, once per segment: the law's and the tick's u_end
+            "final_torque_" + m: ((xs, xf, h, p), (("u_end", col(NU)),)),
             "tick_" + m: (tuple((n, tick_in[n]) for n in TICK_INPUTS),
                           tuple((n, tick_out[n]) for n in TICK_OUTPUTS)),
             "region_point_" + m: ((xs, xf, h, ("s", (1, 1)), p), (("point", col(len(REGION_POINT))),)),

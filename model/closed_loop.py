@@ -59,8 +59,9 @@ def _pick(fixed, cond, a, b):
     return a if fixed else b
 
 
-def control_law(x, xs, xf, h, t, hold, feedback, p, mode, variant=None):
-    """u_I of the selected law (module doc) on the measured state x at segment time t.
+def control_law(x, xs, xf, h, t, hold, feedback, p, mode, u_end, variant=None):
+    """u_I of the selected law (module doc) on the measured state x at segment time t; u_end: the
+    plan's final torque (plan_final_torque), which the late rule TORQUE holds past h.
 
     variant: None (every branch, selected by feedback), or a dict of contract.layouts.LAW_VARIANTS
     fixing which branches run (replan, guard, clamp: on or off; late: the rule); the feedback's values
@@ -100,7 +101,7 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode, variant=None):
     ident = _inverse_dynamics(mode)
     u1, lam1 = ident(q_mid, v_mid, uh, p)
     if V.get("guard") is False:
-        return _law_tail(u1, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V)
+        return _law_tail(u1, q_mid, v_mid, h, t, late, clamp, p, mode, u_end, V)
     # Contact guard: u_I and lambda are affine in u_hat, so along u_hat(a) = uh_l1 + a (uh - uh_l1)
     # every contact condition is a + b a >= 0; take the largest a in [0, 1] that keeps them all.
     u0, lam0 = ident(q_mid, v_mid, uh_l1, p)
@@ -116,26 +117,40 @@ def control_law(x, xs, xf, h, t, hold, feedback, p, mode, variant=None):
     for a, b in conds:
         alpha = ca.fmin(alpha, ca.if_else(b < -1e-12, ca.fmax(-a / ca.fmin(b, -1e-12), 0), 1))
     u = _pick(V.get("guard"), cop > 0, u0 + alpha * du, u1)
-    return _law_tail(u, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V)
+    return _law_tail(u, q_mid, v_mid, h, t, late, clamp, p, mode, u_end, V)
 
 
-def _law_tail(u, q_mid, v_mid, xs, xf, h, t, late, clamp, p, mode, ident, V):
+def _law_tail(u, q_mid, v_mid, h, t, late, clamp, p, mode, u_end, V):
     """The late rule and the ankle clamp, last (V: the variant's fixed choices, control_law)."""
     rule = V.get("late")
     if rule is None or rule == LateRule.FREE_ANKLE:
         free = ca.logic_and(_is_rule(late, LateRule.FREE_ANKLE), t >= h) if rule is None else t >= h
         u = ca.vertcat(u[:4], ca.if_else(free, 0, u[4]))
     if rule is None or rule == LateRule.TORQUE:
-        # Torque hold: past h, the plan's own torque at its end (at xf with u_hat(h)): the contact it
-        # made there changes little over the few ms a late foot needs.
-        _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
-        u_end, _ = ident(xf[:5], xf[5:], uh_end, p)
+        # Torque hold: past h, the plan's own torque at its end (u_end): the contact it made there
+        # changes little over the few ms a late foot needs.
         hold_end = ca.logic_and(_is_rule(late, LateRule.TORQUE), t >= h) if rule is None else t >= h
         u = ca.if_else(hold_end, u_end, u)
     if V.get("clamp") is False:
         return u
     clamped = _ankle_clamp(u, q_mid, v_mid, p, clamp, mode)
     return clamped if V.get("clamp") else ca.if_else(clamp > 0, clamped, u)
+
+
+def plan_final_torque(xs, xf, h, p, mode):
+    """The plan's own torque at its end: inverse dynamics at xf with u_hat(h). It depends on the
+    segment and the parameters only, so the caller computes it once per segment (final_torque_<mode>)
+    and hands it to the law and the tick as their input u_end."""
+    _, _, uh_end = waypoint.trajectory(xs, xf, h, h)
+    u_end, _ = _inverse_dynamics(mode)(xf[:5], xf[5:], uh_end, p)
+    return u_end
+
+
+def final_torque(mode: str) -> ca.Function:
+    """final_torque_<mode>(xs, xf, h, p) -> u_end: plan_final_torque, the law's and the tick's input."""
+    xs, xf, h, p = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h"), ca.SX.sym("p", NP)
+    return ca.Function("final_torque_" + mode, [xs, xf, h, p], ca.cse([plan_final_torque(xs, xf, h, p, mode)]),
+                       ["xs", "xf", "h", "p"], ["u_end"])
 
 
 def _ankle_clamp(u, q, v, p, frac, mode):
@@ -179,7 +194,7 @@ def _rhs(mode, solver):
 
 
 def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
-    """tick_<mode>(x, xs, xf, h, t, dt, hold, w, fb, pc, pp) -> x_next, u, lam, margins,
+    """tick_<mode>(x, xs, xf, h, t, dt, hold, w, fb, pc, pp, u_end) -> x_next, u, lam, margins,
     clearance_next, hip_height_next.
 
     The torque is the law's for a hold of `hold` seconds, integrated over dt: a caller locating an
@@ -192,8 +207,8 @@ def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
     h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", len(FEEDBACK))
     hold, w = ca.SX.sym("hold"), ca.SX.sym("w", 5)
-    pc, pp = ca.SX.sym("pc", NP), ca.SX.sym("pp", NP)
-    u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode, LAW_VARIANTS.get(variant))
+    pc, pp, u_end = ca.SX.sym("pc", NP), ca.SX.sym("pp", NP), ca.SX.sym("u_end", 5)
+    u_ctrl = control_law(x, xs, xf, h, t, hold, fbk, pc, mode, u_end, LAW_VARIANTS.get(variant))
     u = u_ctrl + ca.norm_2(u_ctrl) * w
     rhs = _rhs(mode, solver)
 
@@ -217,19 +232,19 @@ def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
     ft1 = fb.feet(x_next[:5], pp)
     outs = dict(x_next=x_next, u=u, lam=lam, margins=margins, clearance_next=ft1[1 - k, 1] - ft1[k, 1],
                 hip_height_next=-ft1[k, 1])
-    ins = dict(x=x, xs=xs, xf=xf, h=h, t=t, dt=dt, hold=hold, w=w, fb=fbk, pc=pc, pp=pp)
+    ins = dict(x=x, xs=xs, xf=xf, h=h, t=t, dt=dt, hold=hold, w=w, fb=fbk, pc=pc, pp=pp, u_end=u_end)
     return ca.Function("tick_" + variant + mode, [ins[n] for n in TICK_INPUTS],
                        ca.cse([outs[n] for n in TICK_OUTPUTS]), list(TICK_INPUTS), list(TICK_OUTPUTS))
 
 
 def law(mode: str, variant: str = "") -> ca.Function:
-    """law_<variant><mode>(x, xs, xf, h, t, hold, fb, p) -> u: the control law alone (Controller.step)."""
+    """law_<variant><mode>(x, xs, xf, h, t, hold, fb, p, u_end) -> u: the control law alone (Controller.step)."""
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
     h, t, hold, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("hold"), ca.SX.sym("fb", len(FEEDBACK))
-    p = ca.SX.sym("p", NP)
-    u = control_law(x, xs, xf, h, t, hold, fbk, p, mode, LAW_VARIANTS.get(variant))
-    return ca.Function("law_" + variant + mode, [x, xs, xf, h, t, hold, fbk, p], ca.cse([u]),
-                       ["x", "xs", "xf", "h", "t", "hold", "fb", "p"], ["u"])
+    p, u_end = ca.SX.sym("p", NP), ca.SX.sym("u_end", 5)
+    u = control_law(x, xs, xf, h, t, hold, fbk, p, mode, u_end, LAW_VARIANTS.get(variant))
+    return ca.Function("law_" + variant + mode, [x, xs, xf, h, t, hold, fbk, p, u_end], ca.cse([u]),
+                       ["x", "xs", "xf", "h", "t", "hold", "fb", "p", "u_end"], ["u"])
 
 
 def jstar_grid(mode: str) -> ca.Function:
@@ -331,7 +346,8 @@ def build(solver: str = "ldl") -> list[ca.Function]:
     out = []
     for mode in fb.MODES:
         tk = tick(mode, solver)
-        out += [law(mode), tk, push(mode, solver), region(mode), region_point(mode), jstar_grid(mode)]
+        out += [law(mode), tk, push(mode, solver), region(mode), region_point(mode), jstar_grid(mode),
+                final_torque(mode)]
         for var in LAW_VARIANTS:
             out += [law(mode, var), tick(mode, solver, var)]
     return out

@@ -67,7 +67,7 @@ def random_inputs(f, rng, p):
             x = p * (1 + rng.uniform(-0.03, 0.03, p.size))
         elif name in ("q", "v"):
             x = rng.uniform(-0.6, 0.6, 5)
-        elif name in ("u", "u_hat"):
+        elif name in ("u", "u_hat", "u_end"):
             x = rng.uniform(-60, 60, 5)
         elif name in ("x", "xs", "xf"):
             x = rng.uniform(-0.6, 0.6, 10)

@@ -37,15 +37,33 @@ def test_specialized_tick_and_law_equal_the_general_ones(model, graphs, law, mak
     for mode in ("L", "R"):
         gen, spec = model.function("tick_" + mode), model.function("tick_" + var + mode)
         lgen, lspec = model.function("law_" + mode), model.function("law_" + var + mode)
+        ue = model.function("final_torque_" + mode)(xs, xf, 0.19, pc)
         for k, x in enumerate(_states(graphs, rng)):
             t = 0.19 * k / 8          # past h = 0.19 too: the late rule's branch
             w = rng.uniform(-0.05, 0.05, 5)
-            a = gen(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp)
-            b = spec(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp)
+            a = gen(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp, ue)
+            b = spec(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp, ue)
             for name, u, v in zip(gen.out_names, a, b):
                 np.testing.assert_allclose(v, u, rtol=0, atol=1e-12, err_msg=f"{var}{mode} {name} t={t}")
-            np.testing.assert_allclose(lspec(x, xs, xf, 0.19, t, 1e-3, fb, pc), lgen(x, xs, xf, 0.19, t, 1e-3, fb, pc),
-                                       rtol=0, atol=1e-12)
+            np.testing.assert_allclose(lspec(x, xs, xf, 0.19, t, 1e-3, fb, pc, ue),
+                                       lgen(x, xs, xf, 0.19, t, 1e-3, fb, pc, ue), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["L", "R"])
+def test_the_final_torque_is_the_plans_torque_at_its_end_and_the_late_rule_holds_it(model, graphs, mode):
+    """final_torque_<mode> (the law's and the tick's input u_end, once per segment) is inverse
+    dynamics at xf with the plan's acceleration at h; past h the law with the late rule TORQUE and no
+    clamp returns it as it is, before h it does not."""
+    xs, xf = graphs.waypoints[graphs.index("b1")], graphs.waypoints[graphs.index("c1")]
+    p, h = model.params, 0.19
+    ue = model.function("final_torque_" + mode)(xs, xf, h, p)
+    _, _, uh = model.trajectory(xs, xf, h, h)
+    np.testing.assert_allclose(ue, model.inverse_dynamics(mode, xf[:5], xf[5:], uh), rtol=0, atol=1e-9)
+    fb = np.array(Feedback(kp=400, kd=40, guard=0.9, late=LateRule.TORQUE, clamp=0.0).vector())
+    law = model.function("law_" + mode)
+    x = xf + 1e-3
+    np.testing.assert_array_equal(law(x, xs, xf, h, h + 0.004, 1e-3, fb, p, ue), ue)
+    assert np.abs(law(x, xs, xf, h, h - 0.05, 1e-3, fb, p, ue) - ue).max() > 1e-3
 
 
 def test_law_variant_picks_a_specialized_law_only_for_the_feedback_it_serves():
@@ -158,7 +176,8 @@ def test_controller_step_is_the_law_on_the_segments_inputs(model, graphs, law, m
         seg = c.segment
         if seg.mode != "L":
             break
-        ref = law_fn(x, seg.xs, seg.xf, seg.h, t - seg.t0, c.hold, c.fb, c.params)
+        ref = law_fn(x, seg.xs, seg.xf, seg.h, t - seg.t0, c.hold, c.fb, c.params,
+                     model.function("final_torque_L")(seg.xs, seg.xf, seg.h, c.params))
         np.testing.assert_allclose(u, ref, rtol=0, atol=1e-12)
 
 

@@ -229,9 +229,10 @@ def test_a_landing_measured_mid_impact_starts_from_the_impact_maps_prediction(mo
     assert np.abs(new.xs[5:] - ringing[5:]).max() > 1.0
     # within the window the law runs on the plan's state: the plan's own torque, not the ringing's
     law = model.function("law_R")
-    u_plan = law(new.xs, new.xs, new.xf, new.h, 0.0, 1e-3, c.fb, c.params)
+    u_end = c.final_torque(new, "R")
+    u_plan = law(new.xs, new.xs, new.xf, new.h, 0.0, 1e-3, c.fb, c.params, u_end)
     np.testing.assert_allclose(u, u_plan, atol=1e-9)
-    u_meas = law(ringing, new.xs, new.xf, new.h, 0.0, 1e-3, c.fb, c.params)
+    u_meas = law(ringing, new.xs, new.xf, new.h, 0.0, 1e-3, c.fb, c.params, u_end)
     assert np.abs(u_meas - u_plan).max() > 1.0
     # the edge absorbs the landing: no mid-segment checks on it
     assert c.check_time() is None
@@ -240,7 +241,7 @@ def test_a_landing_measured_mid_impact_starts_from_the_impact_maps_prediction(mo
     q, v, _ = model.trajectory(new.xs, new.xf, new.h, tau)
     x_off = np.r_[q, v] + 1e-3
     u_after = c.step(t + tau, x_off, "R")
-    np.testing.assert_allclose(u_after, law(x_off, new.xs, new.xf, new.h, tau, 1e-3, c.fb, c.params),
+    np.testing.assert_allclose(u_after, law(x_off, new.xs, new.xf, new.h, tau, 1e-3, c.fb, c.params, u_end),
                                atol=1e-9)
 
 

@@ -16,7 +16,8 @@ from runtime.analysis.sweep import sweep
 
 
 def _law(model, mode, x, xs, xf, h, t, fb: Feedback, p):
-    return model.function("law_" + mode)(x, xs, xf, h, t, 0.0, np.asarray(fb.vector()), p)
+    u_end = model.function("final_torque_" + mode)(xs, xf, h, p)
+    return model.function("law_" + mode)(x, xs, xf, h, t, 0.0, np.asarray(fb.vector()), p, u_end)
 
 
 def _cop_use(model, mode, x, u, p):

@@ -326,6 +326,9 @@ class Controller:
         self._bound_law = None
         self._bound = (None, None, None, None)   # (segment, fb, params, hold) the held inputs are for
         self._due = (None, None, None, None, None)   # step's anchor and check times (_due_times)
+        # the plan's final torque per segment and parameters (the law's u_end; final_torque)
+        self._final = {m: model.function("final_torque_" + m) for m in Mode}
+        self._final_of = (None, None, None)   # (segment, params, {mode: u_end}) of the last final_torque
         self._traj = model.function("trajectory")
         self._H = {e: model.function("H_" + e) for e in ("LR", "RL")}
         self.level = config.level
@@ -616,7 +619,8 @@ class Controller:
             seg = self.reanchor(t, x)
         if self.check_due(t):
             seg = self.recheck(t, x)
-        u = self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params)
+        u = self._law[mode](x, seg.xs, seg.xf, seg.h, t - seg.t0, self.hold, self.fb, self.params,
+                            self.final_torque(seg, mode))
         if self.estimator is not None:
             self.estimator.spread = False
             self.estimator.observe(t, x, u, mode)
@@ -634,9 +638,24 @@ class Controller:
         or hold is replaced)."""
         if self._bound_law is None:
             self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
-        for law in self._bound_law.values():
-            law.set(xs=seg.xs, xf=seg.xf, h=seg.h, hold=self.hold, fb=self.fb, p=self.params)
+        for m, law in self._bound_law.items():
+            law.set(xs=seg.xs, xf=seg.xf, h=seg.h, hold=self.hold, fb=self.fb, p=self.params,
+                    u_end=self.final_torque(seg, m))
         self._bound = (seg, self.fb, self.params, self.hold)
+
+    def final_torque(self, seg: Optional[Segment] = None, mode: Optional[str] = None) -> np.ndarray:
+        """The plan's torque at the end of segment `seg` (default: the current one) for the stance
+        mode `mode` (default: the segment's) with the controller's parameters: what the law's late rule
+        TORQUE holds past the segment's end (its input u_end), computed once per segment and parameters."""
+        seg = self.segment if seg is None else seg
+        mode = seg.mode if mode is None else str(getattr(mode, "value", mode))
+        s, p, done = self._final_of
+        if s is not seg or p is not self.params:
+            done = {}
+            self._final_of = (seg, self.params, done)
+        if mode not in done:
+            done[mode] = np.asarray(self._final[mode](seg.xs, seg.xf, seg.h, self.params), dtype=np.float64).ravel()
+        return done[mode]
 
     # ---- landings that take time (the `landing` option) ------------------------------------------
     def _remember(self, t, x) -> Optional[np.ndarray]:

@@ -75,7 +75,7 @@ class TickLoop:
                 self._fixed[k][...] = v
 
     def set_segment(self, **fixed):
-        """The inputs that hold over the ticks (xs, xf, h, fb, pc, pp), by name."""
+        """The inputs that hold over the ticks (xs, xf, h, fb, pc, pp, u_end), by name."""
         if set(fixed) != set(self._fixed):
             raise EvaluationError(f"set_segment takes {', '.join(sorted(self._fixed))}, got {', '.join(sorted(fixed))}")
         for k, v in fixed.items():

@@ -371,7 +371,8 @@ class Simulator:
         else:
             w[:] = 0.0
         if self._loaded[self.mode] is not seg:
-            loop.set_segment(xs=seg.xs, xf=seg.xf, h=seg.h, fb=self.ctrl.fb, pc=self.ctrl.params, pp=self.pp)
+            loop.set_segment(xs=seg.xs, xf=seg.xf, h=seg.h, fb=self.ctrl.fb, pc=self.ctrl.params, pp=self.pp,
+                             u_end=self.ctrl.final_torque(seg, self.mode))
             self._loaded[self.mode] = seg
         loop.run(self.x, k)
         S, out = loop.S, loop.out
@@ -427,7 +428,8 @@ class Simulator:
     def _tick_at(self, seg, x0, tau, s, hold, w) -> dict:
         """One tick of the plant from x0 at segment time tau, integrated over s (<= hold); outputs by name."""
         f = self.tick[self.mode]
-        out = f(x0, seg.xs, seg.xf, seg.h, tau, s, hold, w, self.ctrl.fb, self.ctrl.params, self.pp)
+        out = f(x0, seg.xs, seg.xf, seg.h, tau, s, hold, w, self.ctrl.fb, self.ctrl.params, self.pp,
+                self.ctrl.final_torque(seg, self.mode))
         return dict(zip(f.out_names, out))
 
     def _locate(self, seg, x0, tau, dt, w, u):
