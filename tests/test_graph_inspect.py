@@ -342,3 +342,15 @@ def test_an_auto_gamma_without_a_band_fails_the_build_with_its_report(built, mod
     (line,) = build.outside_bands(r)
     assert line.startswith("twin: no gamma settles on its cycle") and 'it has gamma = "auto"' in line
     assert "make it a transition gait" in line
+
+
+def test_every_shipped_configuration_loads():
+    """configs/*.toml parse and validate (a key renamed in graphbuild/config.py would break them)."""
+    from pathlib import Path
+    folder = Path(__file__).resolve().parent.parent / "configs"
+    files = sorted(folder.glob("*.toml"))
+    assert {f.name for f in files} >= {"added-gait.toml", "auto-gammas.toml", "robust.toml", "polished.toml"}
+    for f in files:
+        cfg = config.load(f)
+        assert cfg.gaits and all(g.name for g in cfg.gaits)
+    assert config.load(folder / "polished.toml").optimizer.polish
