@@ -114,7 +114,7 @@ def _fmt_run(o) -> str:
     if not o["success"]:
         return f"falls {o['failure'][0]:.2f} s"
     sp = "/".join("-" if s is None else f"{s:.3f}" for s in o["speeds"])
-    return f"completes {sp}" + ("" if o["within_5pct"] else " (off)")
+    return f"completes {sp}" + ("" if o["on_command"] else " (off command)")
 
 
 def tables(runs: list, seeds: int) -> str:
@@ -153,7 +153,8 @@ def tables(runs: list, seeds: int) -> str:
             cells.append(_fmt_run(o) + td + f", slide {o['slide_max'] * 1e3:.0f} mm")
         out.append(f"| {fm:g} | " + " | ".join(cells) + " |")
     out.append(f"\n### Noise and model error over {seeds} seeds (foot 0.05 kg, contact 10 ms)\n")
-    out.append("| law | noise +-1 %: complete | within 5 % | model error +-3 %: complete | within 5 % |")
+    # on command: completed, every walking phase's last step within 5 % and on its gait's waypoints
+    out.append("| law | noise +-1 %: complete | on command | model error +-3 %: complete | on command |")
     out.append("|---|---|---|---|---|")
     for law in ("level1", "level2"):
         cells = []
@@ -163,7 +164,7 @@ def tables(runs: list, seeds: int) -> str:
             if not sel:
                 cells += ["-", "-"]
                 continue
-            cells += [f"{sum(o['success'] for o in sel)}/{len(sel)}", f"{sum(o['within_5pct'] for o in sel)}/{len(sel)}"]
+            cells += [f"{sum(o['success'] for o in sel)}/{len(sel)}", f"{sum(o['on_command'] for o in sel)}/{len(sel)}"]
         out.append(f"| {law} | " + " | ".join(cells) + " |")
     fails = [o for o in runs if not o["success"] and ("noise" in o["settings"] or "model_error" in o["settings"])
              and "push" not in o["settings"]]
