@@ -36,7 +36,8 @@ def cop_use(model, graphs, edge, params):
 
 def main(argv=None):
     import runtime
-    from runtime.sim.simulator import perturbed_params
+
+    from .per_robot import robot
     ap = argparse.ArgumentParser(prog="python -m bench.gait_sensitivity")
     ap.add_argument("--level", type=float, default=0.03)
     ap.add_argument("--legs", default="alike", choices=("alike", "apart"))
@@ -47,9 +48,7 @@ def main(argv=None):
     p0 = np.array(g.params, dtype=np.float64)
     edges = [e for name in ("low", "high") for e in dict.fromkeys(cycle_edges(g, name))]
     label = {e: f"{g.waypoint_names[g.edges.source[e]]}->{g.waypoint_names[g.edges.target[e]]}" for e in edges}
-    use = np.array([[cop_use(m, g, e, perturbed_params(p0, g.param_layout, a.level,
-                                                       np.random.default_rng([s, 1]), a.legs)) for e in edges]
-                    for s in range(a.seeds)])
+    use = np.array([[cop_use(m, g, e, robot(g, a.level, s, a.legs)) for e in edges] for s in range(a.seeds)])
     print(f"model error +-{a.level:g} ({a.legs}), {a.seeds} robots: CoP use of the cycle edges (fraction of the sole)")
     print("| edge | nominal | median | 90th pct | max | robots > 1 |\n|---|---|---|---|---|---|")
     for j, e in enumerate(edges):

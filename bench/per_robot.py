@@ -81,7 +81,6 @@ def rebuild(model, g0, level, seed, auto, folder):
 
 def redesign_cycle(model, g0, W, pp, gait, stored_postures):
     """Re-optimize one gait's cycle in the waypoint array W (in place) for parameters pp."""
-    from contract.layouts import IMPACT_MARGINS as IM
     from graphbuild import build, config, gaits
     from graphbuild import feasibility as gfz
     from runtime.core.targets import corrected_waypoints
@@ -99,17 +98,7 @@ def redesign_cycle(model, g0, W, pp, gait, stored_postures):
     s = gfz.grid(cfg.check_points)
 
     def cost(z):
-        if not stored_postures:
-            return gaits._evaluate(model, pp, cfg.R, lim, s, qb, qc, T, np.r_[z, T1])[0]
-        X = gaits.cycle_states(model, pp, qb, qc, z[:5], z[5:])
-        J = model.jstar("L", X["a"], X["b"], T1, cfg.R, pp) + model.jstar("L", X["b"], X["c"], T - T1, cfg.R, pp)
-        mg = gfz.edge_margins(model, "L", np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]),
-                              np.array([T1, T - T1]), s, pp, lim.clearance)
-        imp = model.impact_margins("LR", qc, z[5:], pp)
-        bad = gfz.violation(mg, lim).sum() + 100 * sum(
-            max(floor - imp[getattr(IM, n)], 0) for n, floor in
-            (("approach_speed", lim.lift_off), ("impulse_y", lim.impulse), ("lift_off_speed", lim.lift_off)))
-        return J + (gaits.PENALTY * (1 + bad) if bad > 0 else 0.0) if np.isfinite(J) else 10 * gaits.PENALTY
+        return gaits._evaluate(model, pp, cfg.R, lim, s, qb, qc, T, np.r_[z, T1], on_ground=not stored_postures)[0]
 
     before = cost(np.r_[vb, vc])
     best, *_ = gaits.minimize_restarts(cost, np.r_[vb, vc], lambda k, z: np.full(10, 0.2 if k == 0 else 0.05),

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
+from contract.layouts import IMPACT_MARGINS as IM
+
 from . import feasibility as fz
 from . import postures
 from .errors import GraphBuildError
@@ -54,7 +56,10 @@ def cycle_states(model, params, qb, qc, vb, vc):
     return {"a": xa, "b": xb, "c": xc, "d": mirror(xa), "e": mirror(xb), "f": xf}
 
 
-def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z):
+def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, on_ground=True):
+    """(J* plus the penalty, detail) at design variables z. on_ground=False: the heel strike's posture
+    need not put the swing ankle on the ground (a stored posture for other lengths, bench/per_robot.py);
+    its approach, impulse and lift-off still must hold."""
     vb, vc, T1 = z[:5], z[5:10], z[10]
     if not (0.05 * T < T1 < 0.95 * T):
         return PENALTY * (1 + abs(T1)), None
@@ -64,8 +69,11 @@ def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z):
                          np.array([T1, T - T1]), s_grid, params, limits.clearance)
     bad = fz.violation(mg, limits).sum()
     ok_imp, imp = fz.impact_ok(model, "LR", qc, vc, params)
+    at_strike = imp[[IM.approach_speed, IM.impulse_y, IM.lift_off_speed]]
+    if not on_ground:
+        ok_imp = bool((at_strike > 0).all())
     floor = np.array([limits.lift_off, limits.impulse, limits.lift_off])
-    bad += np.sum(np.maximum(floor - imp[1:], 0)) * 100
+    bad += np.sum(np.maximum(floor - at_strike, 0)) * 100
     if not np.isfinite(J):
         return PENALTY * 10, None
     return J + (PENALTY * (1 + bad) if (bad > 0 or not ok_imp) else 0.0), (X, J, mg, imp)
