@@ -634,13 +634,12 @@ class Controller:
         return seg, self._next_check, self._absorbing, self.anchor_time(), self.check_time()
 
     def _bind_law(self, seg) -> None:
-        """Write the segment's inputs into both modes' laws (again whenever the segment, fb, params
-        or hold is replaced)."""
+        """Write the segment's inputs into its mode's law (again whenever the segment, fb, params or
+        hold is replaced; a step in the other mode is a landing, which begins another segment)."""
         if self._bound_law is None:
             self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
-        for m, law in self._bound_law.items():
-            law.set(xs=seg.xs, xf=seg.xf, h=seg.h, hold=self.hold, fb=self.fb, p=self.params,
-                    u_end=self.final_torque(seg, m))
+        self._bound_law[seg.mode].set(xs=seg.xs, xf=seg.xf, h=seg.h, hold=self.hold, fb=self.fb, p=self.params,
+                                      u_end=self.final_torque(seg))
         self._bound = (seg, self.fb, self.params, self.hold)
 
     def final_torque(self, seg: Optional[Segment] = None, mode: Optional[str] = None) -> np.ndarray:
