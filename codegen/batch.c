@@ -22,6 +22,17 @@
  * plus the tolerance lim[3] > 0; a NaN point counts as within, as the margins' fmin/fmax skip it. ix: the point's entries
  * (lambda_y, cop_use, friction, clearance) by position. Returns -2 - k when call k fails.
  *
+ * gbmpc_normal_update is the online estimator's linearization (runtime/core/estimation.py). The first
+ * n_new of slots[0..n-1] receive new samples, each formed from its raw row (raw + 27 i: the measured
+ * states x0 and x1 at both ends of a tick, the torque applied over it, its length dt and the stance
+ * mode): q, v = (x0 + x1) / 2 and u_hat = (v1 - v0) / dt go to qva (15 per slot), the torque to u
+ * (5 per slot), the mode to md. Then, for every slot in order, it evaluates normal_rows_<mode> (f[0]
+ * for mode L, f[1] for R) with the inputs p, dp, theta and scale shared, and lets the sample's [H | b]
+ * (m estimated entries: m rows of m + 1, row-major) replace the contribution stored for the slot
+ * (store: m (m + 1) per slot; sq_store: the squared residual) in the running sum HB. A sample with
+ * an entry that is not finite contributes zero; a slot that comes twice adds nothing the second time.
+ * It returns 0, or 1 + i when evaluation i fails (the sums then hold the samples before it).
+ *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
 #include <limits.h>
@@ -61,6 +72,12 @@ casadi_int gbmpc_region_first(gbmpc_fn point, casadi_int start, casadi_int n, co
                               const casadi_real* xf, const casadi_real* h, const casadi_real* p,
                               const casadi_real* clr, const casadi_real* grid, casadi_int n_grid,
                               const casadi_real* lim, const casadi_int* ix, casadi_int* iw, casadi_real* w);
+
+int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* raw, casadi_int n,
+                        const casadi_int* slots, signed char* md, casadi_real* qva, casadi_real* u,
+                        const casadi_real* const* shared, casadi_int m, casadi_real* store,
+                        casadi_real* sq_store, casadi_real* HB, casadi_real* scratch, casadi_int* iw,
+                        casadi_real* w);
 
 int gbmpc_call(const gbmpc_call_t* c) { return c->f(c->arg, c->res, c->iw, c->w, c->mem); }
 
@@ -167,4 +184,56 @@ casadi_int gbmpc_region_first(gbmpc_fn point, casadi_int start, casadi_int n, co
     if (!out) return k;
   }
   return n;
+}
+
+int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* raw, casadi_int n,
+                        const casadi_int* slots, signed char* md, casadi_real* qva, casadi_real* u,
+                        const casadi_real* const* shared, casadi_int m, casadi_real* store,
+                        casadi_real* sq_store, casadi_real* HB, casadi_real* scratch, casadi_int* iw,
+                        casadi_real* w) {
+  /* normal_rows_<mode>: inputs q, v, u_hat, u, p, dp, theta, scale; outputs H (m x m, symmetric), b,
+   * sq. scratch: m (m + 1) + 1 + m (m + 1) entries. */
+  const casadi_real* a[8];
+  casadi_real* r[3];
+  casadi_real* nw = scratch + m * (m + 1) + 1;
+  casadi_int i, j, k, c = m + 1, size = m * (m + 1);
+  a[4] = shared[0];
+  a[5] = shared[1];
+  a[6] = shared[2];
+  a[7] = shared[3];
+  r[0] = scratch;
+  r[1] = scratch + m * m;
+  r[2] = scratch + m * (m + 1);
+  for (i = 0; i < n_new && i < n; ++i) {
+    const casadi_real* row = raw + 27 * i;
+    casadi_real* x = qva + 15 * slots[i];
+    for (j = 0; j < 10; ++j) x[j] = 0.5 * (row[j] + row[10 + j]);
+    for (j = 0; j < 5; ++j) x[10 + j] = (row[15 + j] - row[5 + j]) / row[25];
+    for (j = 0; j < 5; ++j) u[5 * slots[i] + j] = row[20 + j];
+    md[slots[i]] = (signed char)(row[26] != 0.0);
+  }
+  for (i = 0; i < n; ++i) {
+    casadi_int slot = slots[i];
+    const casadi_real* x = qva + 15 * slot;
+    casadi_real* old = store + slot * size;
+    int finite;
+    a[0] = x;
+    a[1] = x + 5;
+    a[2] = x + 10;
+    a[3] = u + 5 * slot;
+    if (f[md[slot] != 0](a, r, iw, w, 0)) return i < INT_MAX ? (int)(i + 1) : INT_MAX;
+    finite = isfinite(r[2][0]);
+    for (j = 0; j < m; ++j) {
+      for (k = 0; k < m; ++k) nw[j * c + k] = r[0][k * m + j];
+      nw[j * c + m] = r[1][j];
+    }
+    for (j = 0; j < size && finite; ++j) finite = isfinite(nw[j]);
+    for (j = 0; j < size; ++j) {
+      casadi_real v = finite ? nw[j] : 0.0;
+      HB[j] += v - old[j];
+      old[j] = v;
+    }
+    sq_store[slot] = finite ? r[2][0] : 0.0;
+  }
+  return 0;
 }

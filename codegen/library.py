@@ -63,10 +63,10 @@ def describe(functions) -> list[dict]:
     } for f in functions]
 
 
-def check_signatures(functions, n_p: int) -> None:
+def check_signatures(functions, param_layout) -> None:
     """Every generated function has exactly the inputs and outputs the contract defines
     (contract.layouts.signatures), by name, order and shape; the runtime reads them by those names."""
-    want = layouts.signatures(n_p)
+    want = layouts.signatures(param_layout)
     have = {e["name"]: (tuple((i["name"], tuple(i["shape"])) for i in e["inputs"]),
                         tuple((o["name"], tuple(o["shape"])) for o in e["outputs"])) for e in describe(functions)}
     missing, extra = sorted(set(want) - set(have)), sorted(set(have) - set(want))
@@ -143,7 +143,7 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
     try:
         t1 = time.perf_counter()
         functions = model_functions.build(solver)
-        check_signatures(functions, len(LAYOUT))
+        check_signatures(functions, LAYOUT)
         c_file = generate(functions, tmp)
         t2 = time.perf_counter()
         tmp_lib = tmp / mf.LIBRARY_NAME

@@ -192,9 +192,20 @@ REGION_GRID = 12   # interior points of the online region check (plus both ends)
 JSTAR_DURATIONS = 16   # durations per jstar_grid_<mode> call (the level-2 ranking: one target, all of T)
 
 
-def signatures(n_p: int) -> dict:
+# The parameters the online estimator fits (runtime/core/estimation.py): the masses and lengths. The
+# sole does not enter the dynamics and gravity is not the robot's: both stay as given.
+ESTIMATED_PREFIXES = ("m_", "l_")
+
+
+def estimated(param_layout) -> tuple:
+    """The estimated entries' names, in the parameter layout's order."""
+    return tuple(n for n in param_layout if n.startswith(ESTIMATED_PREFIXES))
+
+
+def signatures(param_layout) -> dict:
     """name -> (((input, (rows, cols)), ...), ((output, (rows, cols)), ...)) of every function the
-    library holds. n_p: the parameter vector's length (model/params.py's layout)."""
+    library holds. param_layout: the parameter vector's names (model/params.py's layout)."""
+    n_p, n_e = len(param_layout), len(estimated(param_layout))
     col = lambda n: (n, 1)
     q, v, u, p = ("q", col(NQ)), ("v", col(NQ)), ("u", col(NU)), ("p", col(n_p))
     xs, xf, h, t = ("xs", col(NX)), ("xf", col(NX)), ("h", (1, 1)), ("t", (1, 1))
@@ -222,6 +233,10 @@ def signatures(n_p: int) -> dict:
             "control_" + m: ((("x", col(NX)), xs, xf, h, t, p), (("u", col(NU)),)),
             "probe_" + m: ((xs, xf, h, ("s", (1, 1)), p),
                            (("u", col(NU)), lam, ("feet", (2, 2)), ("feet_velocity", (2, 2)))),
+            # the online estimator's normal equations of one sample (model/identification.py)
+            "normal_rows_" + m: ((q, v, ("u_hat", col(NQ)), u, p, ("dp", col(n_e)), ("theta", col(n_e)),
+                                  ("scale", (1, 1))),
+                                 (("H", (n_e, n_e)), ("b", col(n_e)), ("sq", (1, 1)))),
             "law_" + m: (tuple((n, tick_in[n]) for n in ("x", "xs", "xf", "h", "t", "hold", "fb")) + (p,)
                          + (("u_end", col(NU)),), (("u", col(NU)),)),
             # the plan's final torque, once per segment: the law's and the tick's u_end

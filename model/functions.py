@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 
 from . import floating as fb
-from . import closed_loop, regions, stance, waypoint
+from . import closed_loop, identification, regions, stance, waypoint
 from .params import LAYOUT
 
 NP = len(LAYOUT)
@@ -57,6 +57,10 @@ def build(solver: str = "ldl") -> list[ca.Function]:
         qs_, vs_, uhs_ = waypoint.trajectory(xs, xf, h, s * h)
         probe = ca.Function("probe", [q, v, uhat, p], [u_id, lam_id, fb.feet(q, p), fb.feet_velocity(q, v, p)])
         pu, pl, pf, pfv = probe(qs_, vs_, uhs_, p)
+        # The online estimator's per-sample normal equations (applied torque ua, column scales dp).
+        ne = len(identification.ESTIMATED)
+        ua, dp, th, sc = ca.SX.sym("u", 5), ca.SX.sym("dp", ne), ca.SX.sym("theta", ne), ca.SX.sym("scale")
+        nH, nb, nsq = identification.normal_rows(q, v, uhat, ua, p, dp, th, sc, mode)
         out += [
             F("F_" + mode, [q, p], [stance.F_only(q, p, mode, solver)], ["q", "p"], ["F"]),
             F("G_" + mode, [q, v, p], [Gm], ["q", "v", "p"], ["G"]),
@@ -73,6 +77,8 @@ def build(solver: str = "ldl") -> list[ca.Function]:
             F("control_" + mode, [x, xs, xf, h, t, p], [u_ctrl], ["x", "xs", "xf", "h", "t", "p"], ["u"]),
             F("probe_" + mode, [xs, xf, h, s, p], [pu, pl, pf, pfv],
               ["xs", "xf", "h", "s", "p"], ["u", "lam", "feet", "feet_velocity"]),
+            F("normal_rows_" + mode, [q, v, uhat, ua, p, dp, th, sc], [nH, nb, nsq],
+              ["q", "v", "u_hat", "u", "p", "dp", "theta", "scale"], ["H", "b", "sq"]),
         ]
     for event in EVENTS:
         vp, Lam = stance.impact(q, v, p, event, solver)

@@ -89,6 +89,12 @@ def random_inputs(f, rng, p):
             x = rng.uniform(-10, 10, 2)
         elif name == "s":
             x = rng.uniform(0, 1)
+        elif name == "dp":   # the estimator's column scales: the estimated entries' nominal values
+            x = rng.uniform(0.3, 20, n)
+        elif name == "theta":
+            x = rng.uniform(-0.05, 0.05, n)
+        elif name == "scale":
+            x = rng.uniform(1, 3)
         elif name == "R":
             a = rng.uniform(-1, 1, (5, 5))
             x = a @ a.T + np.eye(5)
@@ -271,7 +277,7 @@ def test_manifest_contents(lib):
     assert man["compiler_version"] and "-Werror" in man["flags"]
     assert man["layouts"] == layouts.manifest()
     # The manifest's functions are exactly the contract's signatures: the runtime reads them by name.
-    sig = layouts.signatures(len(LAYOUT))
+    sig = layouts.signatures(LAYOUT)
     assert {e["name"] for e in man["functions"]} == set(sig)
 
 
@@ -280,14 +286,14 @@ def test_codegen_refuses_a_function_off_the_contract():
     from codegen.errors import CodegenError
     from codegen.library import check_signatures
     fs = mfn.build("ldl")
-    check_signatures(fs, len(LAYOUT))
+    check_signatures(fs, LAYOUT)
     renamed = [f if f.name() != "feet" else ca.Function("feet", [ca.SX.sym("q", 5), ca.SX.sym("p", len(LAYOUT))],
                                                            [ca.SX.zeros(2, 2)], ["q_typo", "p"], ["feet"])
                for f in fs]
     with pytest.raises(CodegenError, match="function 'feet' has inputs/outputs.*contract"):
-        check_signatures(renamed, len(LAYOUT))
+        check_signatures(renamed, LAYOUT)
     with pytest.raises(CodegenError, match="missing \\['feet'\\]"):
-        check_signatures([f for f in fs if f.name() != "feet"], len(LAYOUT))
+        check_signatures([f for f in fs if f.name() != "feet"], LAYOUT)
 
 
 def test_source_hash_covers_sources(tmp_path):

@@ -292,33 +292,25 @@ def test_controller_step_fast_path_gives_the_general_paths_torques(model, graphs
                 np.testing.assert_array_equal(a, b)
 
 
-def _reference_linearize(est, slots):
-    """Estimator._linearize as it was: one Model.batch of the tiled samples per mode, at once."""
-    n = est.idx.size
-    p0 = est.params()
-    steps = estimation.FD_STEP * np.ones(n)
-    P = np.repeat(p0[None], n + 1, axis=0)
-    P[1 + np.arange(n), est.idx] += est.nominal[est.idx] * steps
-    for md, name in ((0, "inverse_dynamics_L"), (1, "inverse_dynamics_R")):
-        sl = slots[est._md[slots] == md]
-        S = sl.size
-        if S == 0:
-            continue
-        (uid, _) = est.m.batch(name, check=False, q=np.tile(est._q[sl], (n + 1, 1)),
-                               v=np.tile(est._v[sl], (n + 1, 1)), u_hat=np.tile(est._a[sl], (n + 1, 1)),
-                               p=np.repeat(P, S, axis=0))
-        uid = uid.reshape(n + 1, S, 5)
-        r0 = (uid[0] - est._u[sl]) / est.scale
-        J = ((uid[1:] - uid[0][None]) / steps[:, None, None]).transpose(1, 2, 0) / est.scale
-        good = np.isfinite(r0).all(1) & np.isfinite(J).all((1, 2))
-        J = np.where(good[:, None, None], J, 0.0)
-        r0 = np.where(good[:, None], r0, 0.0)
-        Hn = np.matmul(J.transpose(0, 2, 1), J)
-        bn = np.matmul(J.transpose(0, 2, 1), (J @ est.theta - r0)[:, :, None])[:, :, 0]
-        est._H += Hn.sum(0) - est._Hi[sl].sum(0)
-        est._b += bn.sum(0) - est._bi[sl].sum(0)
-        est._Hi[sl], est._bi[sl] = Hn, bn
-        est._sqi[sl] = (r0**2).sum(1) * est.scale**2
+def _reference_rows(est, slots, step=1e-6):
+    """Each sample's [H_i | b_i] and squared residual from central differences of the compiled
+    inverse dynamics (numpy): the Gauss-Newton normal equations of the residual in theta."""
+    n, p0 = est.idx.size, est.params()
+    HB, sq = np.zeros((slots.size, n, n + 1)), np.zeros(slots.size)
+    for i, s in enumerate(slots):
+        name = ("inverse_dynamics_L", "inverse_dynamics_R")[est._md[s]]
+        P = np.repeat(p0[None], 2 * n + 1, axis=0)
+        d = est.nominal[est.idx] * step
+        P[1 + np.arange(n), est.idx] += d
+        P[1 + n + np.arange(n), est.idx] -= d
+        (uid, _) = est.m.batch(name, check=False, q=est._q[s], v=est._v[s], u_hat=est._a[s], p=P)
+        J = ((uid[1:n + 1] - uid[n + 1:]) / (2 * step)).T / est.scale          # (5, n)
+        r0 = (uid[0] - est._u[s]) / est.scale
+        if not (np.isfinite(J).all() and np.isfinite(r0).all()):
+            continue   # a sample that is not finite weighs nothing
+        HB[i, :, :n], HB[i, :, n] = J.T @ J, J.T @ (J @ est.theta - r0)
+        sq[i] = ((uid[0] - est._u[s])**2).sum()
+    return HB, sq
 
 
 @pytest.fixture(scope="module")
@@ -326,27 +318,32 @@ def error_run(model, graphs):
     return runtime.simulate(model=model, graphs=graphs, law="level2", model_error=0.05, seed=3)
 
 
-def test_staged_linearization_is_the_batch_it_replaced(model, graphs, error_run, make_rng):
-    """Both modes, more samples than one batch call takes, a sample that is not finite, a theta away
-    from zero: the contributions and their sums as the one-batch-per-mode code computed them."""
+def test_compiled_normal_equations_are_those_of_inverse_dynamics(model, graphs, error_run, make_rng):
+    """The C linearization (normal_rows_<mode> through gbmpc_normal_update) against central differences
+    of the compiled inverse dynamics, both modes, a theta away from zero, a sample that is not finite,
+    a slot listed twice; the running sum stays the sum of the stored contributions."""
     r, rng = error_run, make_rng(3)
-    a, b = Estimator(model, graphs.params), Estimator(model, graphs.params)
-    for est in (a, b):
-        est.add(r.t[:3000], r.x[:3000], r.u[:3000], r.mode[:3000])
-        est.estimate()
-    assert (a.theta != 0).any()
+    est = Estimator(model, graphs.params)
+    est.add(r.t[:3000], r.x[:3000], r.u[:3000], r.mode[:3000])
+    est.estimate()
+    assert (est.theta != 0).any()
     kinds = set()
-    for trial in range(6):
-        slots = np.unique(rng.choice(a._n, size=int(rng.integers(1, 3 * estimation.EVAL_CHUNK + 3)), replace=False))
+    for trial in range(4):
+        slots = rng.choice(est._n, size=12, replace=False)
         if trial == 2:
-            for est in (a, b):
-                est._q[slots[0], 1] = np.nan
-        kinds |= set(a._md[slots].tolist())
-        for _ in a._linearize(slots, chunk=[estimation.EVAL_CHUNK, 1, slots.size][trial % 3]):
-            pass
-        _reference_linearize(b, slots)
-        for name in ("_H", "_b", "_Hi", "_bi", "_sqi"):
-            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{name}, trial {trial}")
+            est._q[slots[0], 1] = np.nan
+        if trial == 3:
+            slots = np.r_[slots, slots[:2]]
+        kinds |= set(est._md[slots].tolist())
+        est._slots[:slots.size] = slots
+        est._update(0, None, slots.size)
+        ref, sq = _reference_rows(est, slots)
+        scale = np.abs(ref).max()
+        np.testing.assert_allclose(est._HBi[slots], ref, rtol=0, atol=1e-6 * scale, err_msg=f"trial {trial}")
+        np.testing.assert_allclose(est._sqi[slots], sq, rtol=1e-12, atol=1e-12)
+        if trial == 2:
+            assert not est._HBi[slots[0]].any() and est._sqi[slots[0]] == 0
+        np.testing.assert_allclose(est._HB, est._HBi[:est._n].sum(0), rtol=0, atol=1e-9 * np.abs(est._HB).max())
     assert kinds == {0, 1}
 
 

@@ -10,49 +10,52 @@ the stance constraint inside) must reproduce the applied torque:
 
 u_ID is linear in the masses (a regressor) and smooth in the lengths. The estimate minimizes the sum of
 squared residuals plus a prior toward the nominal vector (relative standard deviation `prior`) by
-Gauss-Newton in information form: every sample is linearized once, at the estimate current when it
-arrives (its Jacobian by finite differences of the compiled function, one batch call for a chunk of
-samples), and its normal equations are accumulated; `estimate()` solves the 10 x 10 system. Exact in
-the masses; in the lengths each update re-linearizes around a better point, so a few steps converge.
+Gauss-Newton in information form: every sample is linearized at the estimate current when it
+arrives (the exact Jacobian of inverse dynamics in the estimated entries: the compiled
+normal_rows_<mode>, model/identification.py), and its normal equations are accumulated; `estimate()`
+solves the 10 x 10 system. Exact in the masses; in the lengths each update re-linearizes around a
+better point, so a few steps converge.
 
-Estimated: the five masses and five lengths (runtime's layout names starting m_ and l_). The sole
-(w_heel, w_toe) does not enter the dynamics and gravity is not the robot's: both stay nominal.
+Estimated: the five masses and five lengths (contract.layouts.estimated: the names starting m_ and
+l_). The sole (w_heel, w_toe) does not enter the dynamics and gravity is not the robot's: both stay
+nominal.
 
-Cost: `observe` per tick keeps the measurement and, every EVERY ticks, the pair's raw rows; every
-TICK_CHUNK samples a linearization of (TICK_CHUNK new + refresh x as many stored) samples x 11 inverse
-dynamics: one prebuilt batch call per EVAL_CHUNK samples, then a few array operations on all of them.
-By default observe runs it at once; with `spread` it is a job that `work()` advances between ticks
-(Controller.step calls it on its quiet ticks), finished at once whenever anything reads or changes
-the sums (flush, estimate, add, the next chunk): the same operations on the same numbers in the same
+Cost: `observe` per tick keeps the measurement and, every EVERY ticks, the pair as a raw row (RAW);
+every TICK_CHUNK samples one C call (codegen/batch.c gbmpc_normal_update) forms the samples from
+their rows into the window and linearizes them with `refresh` stored ones each, about 1.4 us a
+sample. By default observe runs it at once; with `spread` it is a job that `work()` runs between
+ticks (Controller.step calls it on its quiet ticks), run at once whenever anything reads or changes
+the sums (flush, estimate, add, the next chunk): the same C call on the same numbers in the same
 order, so the estimates are the same bit for bit. `add` (rows in bulk) linearizes once `chunk`
 samples are pending; `estimate` is a 10 x 10 solve.
 """
 from __future__ import annotations
 
-import math
+import ctypes
+import functools
 import time
 from collections import deque
-from typing import Optional
 
 import numpy as np
 
-from .errors import InputError
+from contract import layouts
+
+from .errors import EvaluationError, InputError
 
 PRIOR = 0.2         # relative standard deviation of the prior around the nominal parameters
 EVERY = 2           # use every EVERY-th tick's sample
-CHUNK = 4           # samples linearized per batch call (add)
-TICK_CHUNK = 4      # observe (one tick at a time): new samples linearized together (a batch call's
-                    # fixed cost, about 0.3 ms from Python, dominates: 1 at a time costs more ticks)
-FD_STEP = 1e-6      # relative finite-difference step for the Jacobian in the lengths
+CHUNK = 4           # samples linearized per call (add)
+TICK_CHUNK = 2      # observe (one tick at a time): new samples linearized together (docs/performance.md:
+                    # 2 gives Controller.step the lowest median and 99th percentile of 1, 2 and 4)
 DT_MIN, DT_MAX = 2e-4, 0.011   # s: a pair of measurements this far apart forms a sample
 SCALE = 2.0         # N m: residual scale (the information is J^T J / SCALE^2)
 WINDOW = 2000       # samples kept
 REFRESH = 2         # stored samples re-linearized per new sample
-EVAL_CHUNK = 4      # samples per batch call of a linearization (44 inverse dynamics: one short pause point)
 
 
 def estimated_names(layout) -> tuple:
-    return tuple(n for n in layout if n.startswith("m_") or n.startswith("l_"))
+    """The entries the estimator fits (contract.layouts.estimated: the compiled normal_rows' unknowns)."""
+    return layouts.estimated(layout)
 
 
 BOUND = 2.0   # an estimate stays within [nominal / BOUND, nominal * BOUND]
@@ -63,7 +66,7 @@ class Estimator:
 
     model: runtime Model; params: the nominal vector (the prior's centre and the start); layout: its
     names (default the model's). prior: relative standard deviation of the prior; every: use every
-    every-th tick; chunk: samples linearized per batch call; window: samples kept (the oldest leave);
+    every-th tick; chunk: samples linearized per call (add); window: samples kept (the oldest leave);
     refresh: stored samples re-linearized at the current estimate per new sample (round robin), so
     that the normal equations follow the estimate (the lengths enter nonlinearly).
     """
@@ -84,6 +87,9 @@ class Estimator:
                 raise InputError(f"{name} must be an integer >= 1, got {val!r}")
         if isinstance(refresh, bool) or int(refresh) != refresh or refresh < 0:
             raise InputError(f"refresh must be an integer >= 0, got {refresh!r}")
+        if self.layout != tuple(model.param_layout):
+            raise InputError(f"layout must be the model's parameter layout ({', '.join(model.param_layout)}): "
+                             "the compiled normal equations take that vector")
         self.names = estimated_names(self.layout)
         self.idx = np.array([self.layout.index(n) for n in self.names])
         self.prior, self.every, self.chunk, self.scale = float(prior), int(every), int(chunk), float(scale)
@@ -110,18 +116,19 @@ class Estimator:
         self._rr = 0          # next stored sample to re-linearize (round robin)
         self._n_samples = 0   # samples ever taken
         self._last = None     # (t, x, u, mode) of the previous measurement
-        self._last_ok = False  # its x and u finite
         self._count = 0
-        self._pend = []       # new samples not yet linearized: (q, v, a, u, mode index)
-        # observe's samples as raw rows (x0, x1, u, dt, mode) until their chunk is complete: one
-        # conversion for the chunk (_block); sets of rows a queued job has read come back to _free.
-        self._rows, self._free = self._tick_rows(self.tick_chunk), []
+        self._pend, self._pend_n = [], 0   # new samples not yet linearized: raw rows (RAW), their count
+        # observe's samples as raw rows until their chunk is complete; the rows of a queued job come
+        # back to _free once it has run.
+        self._rows, self._free = _Raw(np.zeros((self.tick_chunk, RAW.size))), []
         self._nt = 0
         self.spread = False   # observe leaves its linearizations to work() (module doc)
-        self._jobs = deque()  # linearizations queued, in order: generators, one stage per next()
-        self._steps = FD_STEP * np.ones(n)
-        self._P, self._P_theta = None, None   # the finite differences' parameter sets, for this theta
-        self._batches = {}    # (mode index, samples): prebuilt inverse-dynamics batch calls
+        self._jobs = deque()  # linearizations queued, in order: callables
+        self._calls = None    # the linearization's C call, bound to this estimate (_bind)
+        self._it = model.map_driver[1]
+        self._it_np = np.dtype(self._it)
+        self._slots = np.zeros(64, dtype=self._it_np)   # the slots of the next linearization
+        self._arange = np.arange(W, dtype=self._it_np)
 
     # ---- the current estimate -----------------------------------------------------------------
     def params(self, theta=None) -> np.ndarray:
@@ -170,46 +177,29 @@ class Estimator:
 
     def measure(self, t: float, x: np.ndarray, u: np.ndarray, mode: str) -> None:
         """observe for a caller that hands over its own arrays, already in form: t a float, x (10,)
-        and u (5,) float64 that nobody changes afterwards, mode "L" or "R" (Controller.step)."""
-        x_ok = _finite(x)
+        and u (5,) float64 that nobody changes afterwards, mode "L" or "R" (Controller.step). A sample
+        with an entry that is not finite is taken and weighs nothing (the C linearization)."""
         last, self._last = self._last, (t, x, u, mode)
-        last_ok, self._last_ok = self._last_ok, x_ok and _finite(u)
         if last is None or last[3] != mode:
             return
         dt = t - last[0]
-        if not (DT_MIN < dt < DT_MAX) or not (x_ok and last_ok):
+        if not DT_MIN < dt < DT_MAX:
             return
         self._count += 1
         if (self._count - 1) % self.every:
             return
-        i = self._nt
-        if i == self._rows[0].shape[0]:
-            self._rows = tuple(np.concatenate([r, r]) for r in self._rows)   # tick_chunk raised
-        x0, x1, u0, dts, md = self._rows
-        x0[i], x1[i], u0[i], dts[i], md[i] = last[1], x, last[2], dt, mode == "R"
+        i, buf = self._nt, self._rows
+        if i == buf.rows.shape[0]:
+            buf = self._rows = _Raw(np.concatenate([buf.rows, buf.rows]))   # tick_chunk raised
+        row = buf.rows[i]
+        row[RAW.x0], row[RAW.x1], row[RAW.u] = last[1], x, last[2]
+        row[RAW.dt], row[RAW.mode] = dt, mode == "R"
         self._nt = i + 1
-        if len(self._pend) + self._nt >= self.tick_chunk:
+        if self._pend_n + self._nt >= self.tick_chunk:
             if self.spread:
                 self._start_job()
             else:
                 self.flush()
-
-    @staticmethod
-    def _tick_rows(n):
-        return np.zeros((n, 10)), np.zeros((n, 10)), np.zeros((n, 5)), np.zeros(n), np.zeros(n, np.int8)
-
-    @staticmethod
-    def _block(rows, n) -> tuple:
-        """n raw sample rows as a pending block (q, v, a, u, mode index): the midpoint state and the
-        tick's mean acceleration, entry by entry the numbers of one row at a time."""
-        x0, x1, u, dt, md = rows
-        mid = 0.5 * (x0[:n] + x1[:n])
-        return mid[:, :5], mid[:, 5:], (x1[:n, 5:] - x0[:n, 5:]) / dt[:n, None], u[:n].copy(), md[:n].copy()
-
-    def _drain(self) -> None:
-        if self._nt:
-            self._pend.append(self._block(self._rows, self._nt))
-            self._nt = 0
 
     def add(self, t, x, u, mode) -> None:
         """Rows of measurements in time order: t (K,), x (K, 10), u (K, 5) applied from t[k] on, mode
@@ -223,207 +213,202 @@ class Estimator:
             return
         x = np.asarray(x, float).reshape(K, 10)
         u = np.asarray(u, float).reshape(K, 5)
-        if isinstance(mode, str):
-            modes = np.full(K, str(getattr(mode, "value", mode)))
+        last = self._last
+        if isinstance(mode, str):   # one mode for every row (the simulator's blocks): no per-row modes
+            md = str(getattr(mode, "value", mode))
+            self._last = (t[-1], x[-1].copy(), u[-1].copy(), md)
+            if last is not None and last[3] == md:
+                t, x, u = np.concatenate([[last[0]], t]), np.vstack([last[1], x]), np.vstack([last[2], u])
+            if t.size < 2:
+                return
+            dt = np.diff(t)
+            k = np.flatnonzero((dt > DT_MIN) & (dt < DT_MAX))
+            right = np.full(k.size, md == "R")
         else:
             modes = np.array([str(getattr(m, "value", m)) for m in np.ravel(mode)])
-        if self._last is not None:
-            lt, lx, lu, lm = self._last
-            t = np.concatenate([[lt], t]); x = np.vstack([lx, x]); u = np.vstack([lu, u])
-            modes = np.concatenate([[lm], modes])
-        self._last = (t[-1], x[-1].copy(), u[-1].copy(), str(modes[-1]))
-        self._last_ok = _finite(self._last[1]) and _finite(self._last[2])
-        if t.size < 2:
-            return
-        dt = np.diff(t)
-        fin = np.isfinite(x).all(1) & np.isfinite(u).all(1)
-        ok = (modes[1:] == modes[:-1]) & (dt > DT_MIN) & (dt < DT_MAX) & fin[1:] & fin[:-1]
-        k = np.flatnonzero(ok)
+            if last is not None:
+                t = np.concatenate([[last[0]], t]); x = np.vstack([last[1], x]); u = np.vstack([last[2], u])
+                modes = np.concatenate([[last[3]], modes])
+            self._last = (t[-1], x[-1].copy(), u[-1].copy(), str(modes[-1]))
+            if t.size < 2:
+                return
+            dt = np.diff(t)
+            k = np.flatnonzero((modes[1:] == modes[:-1]) & (dt > DT_MIN) & (dt < DT_MAX))
+            right = modes[k] == "R"
         if k.size == 0:
             return
-        pick = (self._count + np.arange(k.size)) % self.every == 0   # a running count across calls
-        self._count += k.size
-        k = k[pick]
+        if self.every > 1:
+            pick = (self._count + np.arange(k.size)) % self.every == 0   # a running count across calls
+            self._count += k.size
+            k, right = k[pick], right[pick]
+        else:
+            self._count += k.size
         if k.size == 0:
             return
-        q_mid = 0.5 * (x[k, :5] + x[k + 1, :5])
-        v_mid = 0.5 * (x[k, 5:] + x[k + 1, 5:])
-        acc = (x[k + 1, 5:] - x[k, 5:]) / dt[k][:, None]
-        self._pend.append((q_mid, v_mid, acc, u[k], (modes[k] == "R").astype(np.int8)))
-        if sum(p[0].shape[0] for p in self._pend) >= self.chunk:
+        rows = np.empty((k.size, RAW.size))
+        rows[:, RAW.x0], rows[:, RAW.x1], rows[:, RAW.u] = x[k], x[k + 1], u[k]
+        rows[:, RAW.dt], rows[:, RAW.mode] = dt[k], right
+        self._pend.append(rows)
+        self._pend_n += k.size
+        if self._pend_n >= self.chunk:
             self.flush()
 
     def flush(self) -> None:
         """Linearize the pending samples (and re-linearize `refresh` stored ones per new one)."""
         self.finish()
         self._drain()
-        slots = self._store()
-        if slots is not None:
-            for _ in self._linearize(slots, chunk=slots.size):   # no pauses: one batch call per mode
-                pass
+        self._store_and_linearize(self._take_pending())
 
-    # ---- a linearization spread over ticks (spread) --------------------------------------------
+    def _drain(self) -> None:
+        if self._nt:
+            self._pend.append(self._rows.rows[:self._nt].copy())
+            self._pend_n += self._nt
+            self._nt = 0
+
+    def _take_pending(self):
+        """The pending raw rows as one _Raw (None when nothing is pending)."""
+        pend, self._pend, self._pend_n = self._pend, [], 0
+        if not pend:
+            return None
+        return _Raw(pend[0] if len(pend) == 1 else np.concatenate(pend))
+
+    # ---- a linearization queued and run between ticks (spread) -----------------------------------
     def _start_job(self) -> None:
         """observe's chunk is complete: its linearization joins the queue (the jobs run in order, so
-        each sees the window as it would at once); the rows it reads are its own until it has read them."""
-        rows, n = self._rows, self._nt
-        self._rows = self._free.pop() if self._free else self._tick_rows(rows[0].shape[0])
+        each sees the window as it would at once); the rows it reads are its own until it has run."""
+        raw, n = self._rows, self._nt
+        self._rows = self._free.pop() if self._free else _Raw(np.zeros(raw.rows.shape))
         self._nt = 0
-        pend, self._pend = self._pend, []   # what add left pending goes first, as in flush
-        self._jobs.append(self._flush_job(pend, rows, n))
-
-    def _flush_job(self, pend, rows, n):
-        if pend or self._head + n > self.window:
-            self._pend = pend + [self._block(rows, n)]
-            slots = self._store()
+        if self._pend:   # what add left pending goes first, as in flush
+            self._pend.append(raw.rows[:n].copy())
+            self._pend_n += n
+            self._free.append(raw)
+            self._jobs.append(functools.partial(self._store_and_linearize, self._take_pending()))
         else:
-            slots = self._store_rows(rows, n)
-        self._free.append(rows)
-        yield
-        yield from self._linearize(slots)
+            self._jobs.append(functools.partial(self._rows_job, raw, n))
+
+    def _rows_job(self, raw, n):
+        self._store_and_linearize(raw, n)
+        self._free.append(raw)
 
     def work(self, budget: float) -> bool:
-        """Advance the queued linearizations, stage by stage, until `budget` seconds have passed (at
-        least one stage). True when none is left."""
+        """Run queued linearizations until `budget` seconds have passed (at least one). True when
+        none is left."""
         jobs = self._jobs
         if not jobs:
             return True
         clock = time.perf_counter
         end = clock() + budget
         while jobs:
-            for _ in jobs[0]:
-                if clock() >= end:
-                    return False
-            jobs.popleft()
+            job = jobs.popleft()
+            job()
             if clock() >= end:
                 break
         return not jobs
 
     def finish(self) -> None:
-        """Complete the queued linearizations (before anything reads or changes the sums)."""
+        """Run the queued linearizations (before anything reads or changes the sums)."""
         jobs = self._jobs
         while jobs:
-            for _ in jobs.popleft():
-                pass
+            jobs.popleft()()
 
-    # ---- linearization -----------------------------------------------------------------------
-    def _store(self) -> Optional[np.ndarray]:
-        """The pending samples into the window; the slots to linearize (the new ones and the round
-        robin's), sorted, or None when nothing is pending."""
-        if not self._pend:
-            return None
-        pend, self._pend = self._pend, []
-        q, v, a, u, md = pend[0] if len(pend) == 1 else (np.concatenate([p[j] for p in pend]) for j in range(5))
-        S = q.shape[0]
+    # ---- the window and the linearization --------------------------------------------------------
+    def _store_and_linearize(self, raw, n=None) -> None:
+        """The first n (default all) raw rows of `raw` as new samples into the window, then the new
+        samples and the round robin's linearized at the current estimate, in one C call
+        (codegen/batch.c gbmpc_normal_update: it forms each sample from its raw row)."""
+        if raw is None:
+            return
+        S = raw.rows.shape[0] if n is None else n
+        if S == 0:
+            return
         W, h = self.window, self._head
-        if h + S <= W:   # the common case, in slices: the same slots
-            slots = range(h, h + S)
-            self._q[h:h + S], self._v[h:h + S], self._a[h:h + S], self._u[h:h + S], self._md[h:h + S] = q, v, a, u, md
-        else:
-            slots = (h + np.arange(S)) % W
-            if S > W:
-                q, v, a, u, md, slots = q[-W:], v[-W:], a[-W:], u[-W:], md[-W:], slots[-W:]
-            self._q[slots], self._v[slots], self._a[slots], self._u[slots], self._md[slots] = q, v, a, u, md
-        return self._advance(S, slots)
+        first = 0
+        if S > W:   # only the last W fit
+            first, S = S - W, W
+        slots = range(h, h + S) if h + S <= W else (h + np.arange(S)) % W
+        count = self._advance(S, slots)
+        self._update(S, raw.ptr if first == 0 else ctypes.c_void_p(raw.rows[first:].ctypes.data), count)
 
-    def _store_rows(self, rows, n) -> np.ndarray:
-        """_block and _store of n raw rows at once, straight into the window (nothing else pending,
-        the slots in one run): the same numbers in the same slots."""
-        x0, x1, u, dt, md = rows
-        h = self._head
-        self._qva[h:h + n, :10] = 0.5 * (x0[:n] + x1[:n])    # q and v at the midpoint
-        self._a[h:h + n] = (x1[:n, 5:] - x0[:n, 5:]) / dt[:n, None]
-        self._u[h:h + n], self._md[h:h + n] = u[:n], md[:n]
-        return self._advance(n, range(h, h + n))
+    def _update(self, n_new, raw_ptr, count) -> None:
+        """The C call: the first n_new slots of the slot buffer receive the raw rows at raw_ptr, then
+        all `count` slots are linearized at the current estimate."""
+        c = self._calls
+        if c is None or c["theta"] is not self.theta:   # estimate() replaces theta, never changes it in place
+            c = self._bind()
+        it = self._it
+        rc = self.m.normal_update_driver(c["fn"], it(n_new), raw_ptr, it(count), *c["args"])
+        if rc:
+            raise EvaluationError(f"normal_rows: the evaluation of slot {int(self._slots[rc - 1])} failed")
 
-    def _advance(self, S, slots) -> np.ndarray:
-        """The window's counters after S samples went into `slots`; the slots to linearize."""
+    def _advance(self, S, slots) -> int:
+        """The window's counters after S samples went into `slots` (a range or an array of slots); the
+        slots to linearize (the new ones, then the round robin's) written to the slot buffer: their
+        count."""
         W = self.window
         self._head = int((self._head + S) % W)
         self._n = min(self._n + S, W)
         self._n_samples += S
         # Round robin over the stored samples (a slot just written may come again: harmless).
-        nre = min(self.refresh * len(slots), self._n)
+        nre = min(self.refresh * S, self._n)
         rr, n = self._rr, self._n
         self._rr = int((rr + nre) % n)
-        if len(slots) + nre <= 64:   # a tick's chunk: the sorted union in Python, the same integers
-            return np.array(sorted({*map(int, slots), *((rr + i) % n for i in range(nre))}), dtype=int)
-        re = (rr + np.arange(nre)) % n
-        return np.unique(np.concatenate([np.asarray(slots), re]).astype(int))
+        if S + nre > self._slots.size:
+            self._slots = np.zeros(2 * (S + nre), dtype=self._it_np)
+            self._calls = None   # the C call's pointer to the buffer
+        buf, ar = self._slots, self._arange
+        buf[:S] = ar[slots.start:slots.stop] if isinstance(slots, range) else slots
+        if rr + nre <= n:
+            buf[S:S + nre] = ar[rr:rr + nre]
+        else:
+            buf[S:S + n - rr] = ar[rr:n]
+            buf[S + n - rr:S + nre] = ar[:rr + nre - n]
+        return S + nre
 
-    def _linearize(self, slots, chunk: int = EVAL_CHUNK):
-        """Linearize the samples in `slots` at the current estimate: their contributions to the normal
-        equations replace the ones they had. A generator that pauses (yield) between stages: the
-        inverse dynamics `chunk` samples at a time, then the Jacobians and the contributions of all
-        the samples at once, then the sums (mode L's samples, then R's). Each sample sees the same
-        operations whatever the grouping, so the numbers are those of one batch per mode
-        (tests/test_fast_paths.py)."""
-        n = self.idx.size
-        P = self._perturbed()
-        kind = self._md[slots]
-        groups = [sl for sl in (slots[kind == 0], slots[kind == 1]) if sl.size]
-        uid = np.empty((n + 1, slots.size, 5))
-        o = 0
-        for sl in groups:
-            for k in range(0, sl.size, chunk):
-                part = sl[k:k + chunk]
-                uid[:, o:o + part.size] = self._inverse_dynamics(int(self._md[part[0]]), part, P)
-                o += part.size
-                yield
-        order = np.concatenate(groups) if len(groups) > 1 else groups[0]
-        r0 = (uid[0] - self._u[order]) / self.scale                                              # (S, 5)
-        J = ((uid[1:] - uid[0][None]) / self._steps[:, None, None]).transpose(1, 2, 0) / self.scale  # (S, 5, n)
-        if not math.isfinite(r0.sum() + J.sum()):   # a finite sum: every entry finite, nothing to zero
-            good = np.isfinite(r0).all(1) & np.isfinite(J).all((1, 2))
-            J = np.where(good[:, None, None], J, 0.0)   # the same layout as J's
-            r0 = np.where(good[:, None], r0, 0.0)
-        yield
-        # Linear model r(theta) = r0 + J (theta - theta0), in information form per sample.
-        JT = J.transpose(0, 2, 1)
-        Hn = np.matmul(JT, J)
-        bn = np.matmul(JT, (J @ self.theta - r0)[:, :, None])
-        HBn = np.concatenate([Hn, bn], axis=2)   # [H_i | b_i]
-        old = self._HBi[order]                   # the contributions they replace
-        yield
-        o = 0
-        for sl in groups:
-            e = slice(o, o + sl.size)
-            o += sl.size
-            self._HB += HBn[e].sum(0) - old[e].sum(0)
-        self._HBi[order] = HBn
-        self._sqi[order] = (r0**2).sum(1) * self.scale**2
+    def _bind(self) -> dict:
+        """The C call's arguments for the current estimate: the shared inputs (p, dp, theta, scale)
+        written once per estimate, pointers to the slots, the window and the sums (arrays that never
+        move; a larger slot buffer binds again)."""
+        c = self._calls
+        if c is None:
+            m, it, vp = self.m, self._it, ctypes.c_void_p
+            fns = [m.function(n) for n in ("normal_rows_L", "normal_rows_R")]
+            k = self.idx.size
+            shared = [np.zeros(self.nominal.size), np.zeros(k), np.zeros(k), np.full(1, self.scale)]
+            ptrs = (vp * 4)(*[a.ctypes.data for a in shared])
+            scratch = np.zeros(2 * k * (k + 1) + 1)
+            iw = np.zeros(max(max(f._sz_iw for f in fns), 1), dtype=self._it_np)
+            w = np.zeros(max(max(f._sz_w for f in fns), 1))
+            c = self._calls = dict(
+                fn=(vp * 2)(*[f.address for f in fns]), shared=shared, keep=(ptrs, scratch, iw, w),
+                args=(vp(self._slots.ctypes.data), vp(self._md.ctypes.data), vp(self._qva.ctypes.data),
+                      vp(self._u.ctypes.data), ptrs, it(k), vp(self._HBi.ctypes.data),
+                      vp(self._sqi.ctypes.data), vp(self._HB.ctypes.data), vp(scratch.ctypes.data),
+                      vp(iw.ctypes.data), vp(w.ctypes.data)),
+                theta=None)
+        p, dp, th, _ = c["shared"]
+        p[...], dp[...], th[...] = self.params(), self.nominal[self.idx], self.theta
+        c["theta"] = self.theta
+        return c
 
-    def _perturbed(self) -> np.ndarray:
-        """The finite differences' parameter sets at the current estimate (row 0 the estimate itself,
-        row 1 + i entry idx[i] moved), built once per estimate."""
-        if self._P_theta is not self.theta:   # estimate() replaces theta, never changes it in place
-            n = self.idx.size
-            P = np.repeat(self.params()[None], n + 1, axis=0)
-            P[1 + np.arange(n), self.idx] += self.nominal[self.idx] * self._steps
-            self._P, self._P_theta = P, self.theta
-        return self._P
 
-    def _inverse_dynamics(self, md, part, P) -> np.ndarray:
-        """u_ID of the samples `part` (all in mode md) at the parameter sets P: (len(P), len(part), 5),
-        in one prebuilt batch call per mode and size (row i * len(part) + s: set i, sample s)."""
-        m, S = P.shape[0], part.size
-        entry = self._batches.get((md, S))
-        if entry is None:
-            bc = self.m.batch_call(("inverse_dynamics_L", "inverse_dynamics_R")[md], m * S, ("q", "v", "u_hat", "p"))
-            inp = bc.inputs
-            entry = self._batches[(md, S)] = [bc, inp["q"].reshape(m, S, 5), inp["v"].reshape(m, S, 5),
-                                              inp["u_hat"].reshape(m, S, 5), inp["p"].reshape(m, S, -1), None]
-        bc, q, v, a, p, p_of = entry
-        if p_of is not P:   # the parameter sets change with the estimate only
-            p[...] = P[:, None]
-            entry[5] = P
-        qva = self._qva[part]
-        q[...], v[...], a[...] = qva[:, :5], qva[:, 5:10], qva[:, 10:]
-        return bc.run()[0].reshape(m, S, 5)
+class _RawLayout:
+    """A raw sample row (what codegen/batch.c gbmpc_normal_update reads): the measured states at both
+    ends of the tick, the torque applied over it, its length and the stance mode (0: L, 1: R)."""
+    x0, x1, u, dt, mode = slice(0, 10), slice(10, 20), slice(20, 25), 25, 26
+    size = 27
 
-def _finite(a) -> bool:
-    """All entries finite: one dot product (NaN and inf propagate), the exact test only when it
-    overflows."""
-    return a.dot(a) < np.inf or bool(np.isfinite(a).all())
+
+RAW = _RawLayout()
+
+
+class _Raw:
+    """Raw sample rows and the address the C call reads them at (taken once per buffer)."""
+    __slots__ = ("rows", "ptr")
+
+    def __init__(self, rows):
+        self.rows = np.ascontiguousarray(rows, dtype=np.float64)
+        self.ptr = ctypes.c_void_p(self.rows.ctypes.data)
+
 
 __all__ = ["Estimator", "estimated_names", "PRIOR"]

@@ -389,6 +389,11 @@ class Model:
         except AttributeError as exc:
             raise _mismatch(path, f"the library has no early-exit region check ({exc})") from None
         self.region_first_driver.restype, self.region_first_driver.argtypes = int_t, None
+        try:   # runtime.core.estimation's linearization
+            self.normal_update_driver = lib.gbmpc_normal_update
+        except AttributeError as exc:
+            raise _mismatch(path, f"the library has no estimator driver ({exc})") from None
+        self.normal_update_driver.restype, self.normal_update_driver.argtypes = ctypes.c_int, None
         self._map.restype = ctypes.c_int
         self._map.argtypes = None
         for w in WRAPPERS:
@@ -605,7 +610,7 @@ def _check_manifest(path: Path, data: dict) -> None:
     for e in data["functions"]:
         have[e["name"]] = (tuple((i["name"], tuple(i["shape"])) for i in e["inputs"]),
                            tuple((o["name"], tuple(o["shape"])) for o in e["outputs"]))
-    for name, sig in layouts.signatures(n_p).items():
+    for name, sig in layouts.signatures(data["param_layout"]).items():
         if name not in have:
             raise _mismatch(path, f"the library has no function {name!r}")
         if have[name] != sig:
