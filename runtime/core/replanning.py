@@ -96,6 +96,7 @@ class Replanner:
         # Per mode, what the ranking needs of the stored pairs, built on first use and again whenever
         # the stored targets, durations or weight change (_pairs_of).
         self._pairs = {}
+        self._feet_batches = {}   # _pair_feet: per mode (the pairs, a prebuilt feet batch over them)
         self._rank_memo = None
         self._search_id, self._searching = 0, False   # search(): one ranking for its level 2 and 3
         self._feet = model.function("feet")
@@ -191,21 +192,46 @@ class Replanner:
         have = self._pairs.get(mode)
         if have is not None and all(a.shape == b.shape and (a == b).all()
                                     for a, b in ((xt, have[0]), (T, have[1]), (R, have[2]))):
-            return have[3]
+            out = have[3]
+            if (out[5] == self.params).all():
+                return out
+            # Other parameters (an adopted estimate): only the swing-foot positions change; the J*
+            # batch takes p at every ranking.
+            tt, dd, _, jb, grid, _ = out
+            out = (tt, dd, self._pair_feet(mode, tt), jb, grid, self.params.copy())
+            self._pairs[mode] = have[:3] + (out,)
+            return out
         nh = layouts.JSTAR_DURATIONS
         grid = T.size <= nh
         tt, dd = np.repeat(tj, T.size), np.tile(np.arange(T.size), tj.size)
-        xf = self.wp[tt]
         if grid:
             jb = self.m.batch_call("jstar_grid_" + mode, tj.size, ("xf",))
             jb.set(xf=xt, h=np.concatenate([T, np.ones(nh - T.size)]), R=R)
         else:
             jb = self.m.batch_call("jstar_" + mode, tt.size, ("xf", "h"))
-            jb.set(xf=xf, h=T[dd], R=R)
-        ft = self.m.batch("feet", q=xf[:, :5], p=self.params)[0][:, mode.leg, 0] if tt.size else np.zeros(0)
-        out = (tt, dd, ft, jb, grid, self.params.copy())
+            jb.set(xf=self.wp[tt], h=T[dd], R=R)
+        out = (tt, dd, self._pair_feet(mode, tt), jb, grid, self.params.copy())
         self._pairs[mode] = (xt.copy(), T.copy(), R.copy(), out)
         return out
+
+    def _pair_feet(self, mode, tt) -> np.ndarray:
+        """The swing foot's x (relative to the hip) at each pair's target, for the current parameters
+        (a prebuilt feet batch over the pairs, kept while the pairs are)."""
+        if not tt.size:
+            return np.zeros(0)
+        fb = self._feet_batches.get(mode)
+        if fb is None or fb[0] is not tt:
+            bc = self.m.batch_call("feet", tt.size, ("q",))
+            bc.set(q=self.wp[tt][:, :5])
+            fb = self._feet_batches[mode] = (tt, bc)
+        fb[1].set(p=self.params)
+        return fb[1].run()[0][:, mode.leg, 0].copy()
+
+    def _among(self, tt, allowed) -> np.ndarray:
+        """tt's entries that are in `allowed` (waypoint indices), as a mask."""
+        mask = np.zeros(self.wp.shape[0], dtype=bool)
+        mask[list(allowed)] = True
+        return mask[tt]
 
     def ranked(self, graph_name, mode, x):
         """Stored (target, duration) pairs of the mode, cheapest first by the graph's values."""
@@ -216,10 +242,7 @@ class Replanner:
         memo = self._rank_memo
         if self._searching and memo is not None and memo[0] == key and memo[1] == self._search_id:
             return memo[2]
-        pairs = self._pairs_of(mode)
-        if not (pairs[5] == self.params).all():   # the swing-foot positions are of those parameters
-            self._pairs.pop(mode)
-            pairs = self._pairs_of(mode)
+        pairs = self._pairs_of(mode)   # the swing-foot positions of the current parameters
         if not np.isfinite(x).all():
             raise InputError(f"jstar_{mode}: input 'xs' must be finite")
         G = self.g.graphs[graph_name]
@@ -282,7 +305,7 @@ class Replanner:
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
         if allowed is not None:
-            keep = np.isin(tt, np.asarray(list(allowed), dtype=np.int64))
+            keep = self._among(tt, allowed)
             if no_later is not None:
                 keep &= (tt != no_later[0]) | (hh <= no_later[1] + 1e-9)
             tt, hh, cc = tt[keep], hh[keep], cc[keep]
@@ -307,7 +330,7 @@ class Replanner:
         t0 = time.perf_counter()
         tt, hh, cc = self.ranked(graph_name, mode, x)
         if allowed is not None:
-            keep = np.isin(tt, np.asarray(list(allowed), dtype=np.int64))
+            keep = self._among(tt, allowed)
             tt, hh, cc = tt[keep], hh[keep], cc[keep]
         tt, hh = tt[:n_best], hh[:n_best]
         x = np.asarray(x, dtype=np.float64)
