@@ -23,8 +23,9 @@
  * (lambda_y, cop_use, friction, clearance) by position. Returns -2 - k when call k fails.
  *
  * gbmpc_normal_update is the online estimator's linearization (runtime/core/estimation.py). The first
- * n_new of slots[0..n-1] receive new samples, each formed from its raw row (raw + 27 i: the measured
- * states x0 and x1 at both ends of a tick, the torque applied over it, its length dt and the stance
+ * n_new of slots[0..n-1] receive new samples, each formed from its raw row (contract.layouts.
+ * ESTIMATOR_ROW, at the offsets row[0..4] of x0, x1, the torque, dt and the mode, row[5] entries a row:
+ * the measured states at both ends of a tick, the torque applied over it, its length and the stance
  * mode): q, v = (x0 + x1) / 2 and u_hat = (v1 - v0) / dt go to qva (15 per slot), the torque to u
  * (5 per slot), the mode to md. Then, for every slot in order, it evaluates normal_rows_<mode> (f[0]
  * for mode L, f[1] for R) with the inputs p, dp, theta and scale shared, and lets the sample's [H | b]
@@ -74,7 +75,7 @@ casadi_int gbmpc_region_first(gbmpc_fn point, casadi_int start, casadi_int n, co
                               const casadi_real* lim, const casadi_int* ix, casadi_int* iw, casadi_real* w);
 
 int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* raw, casadi_int n,
-                        const casadi_int* slots, signed char* md, casadi_real* qva, casadi_real* u,
+                        const casadi_int* row, const casadi_int* slots, signed char* md, casadi_real* qva, casadi_real* u,
                         const casadi_real* const* shared, casadi_int m, casadi_real* store,
                         casadi_real* sq_store, casadi_real* HB, casadi_real* scratch, casadi_int* iw,
                         casadi_real* w);
@@ -187,7 +188,7 @@ casadi_int gbmpc_region_first(gbmpc_fn point, casadi_int start, casadi_int n, co
 }
 
 int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* raw, casadi_int n,
-                        const casadi_int* slots, signed char* md, casadi_real* qva, casadi_real* u,
+                        const casadi_int* row, const casadi_int* slots, signed char* md, casadi_real* qva, casadi_real* u,
                         const casadi_real* const* shared, casadi_int m, casadi_real* store,
                         casadi_real* sq_store, casadi_real* HB, casadi_real* scratch, casadi_int* iw,
                         casadi_real* w) {
@@ -205,12 +206,13 @@ int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* 
   r[1] = scratch + m * m;
   r[2] = scratch + m * (m + 1);
   for (i = 0; i < n_new && i < n; ++i) {
-    const casadi_real* row = raw + 27 * i;
+    const casadi_real* r0 = raw + row[5] * i;
+    const casadi_real *x0 = r0 + row[0], *x1 = r0 + row[1];
     casadi_real* x = qva + 15 * slots[i];
-    for (j = 0; j < 10; ++j) x[j] = 0.5 * (row[j] + row[10 + j]);
-    for (j = 0; j < 5; ++j) x[10 + j] = (row[15 + j] - row[5 + j]) / row[25];
-    for (j = 0; j < 5; ++j) u[5 * slots[i] + j] = row[20 + j];
-    md[slots[i]] = (signed char)(row[26] != 0.0);
+    for (j = 0; j < 10; ++j) x[j] = 0.5 * (x0[j] + x1[j]);
+    for (j = 0; j < 5; ++j) x[10 + j] = (x1[5 + j] - x0[5 + j]) / r0[row[3]];
+    for (j = 0; j < 5; ++j) u[5 * slots[i] + j] = r0[row[2] + j];
+    md[slots[i]] = (signed char)(r0[row[4]] != 0.0);
   }
   for (i = 0; i < n; ++i) {
     casadi_int slot = slots[i];

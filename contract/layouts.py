@@ -202,6 +202,21 @@ def estimated(param_layout) -> tuple:
     return tuple(n for n in param_layout if n.startswith(ESTIMATED_PREFIXES))
 
 
+# One raw sample of the estimator (runtime/core/estimation.py writes it, codegen/batch.c
+# gbmpc_normal_update reads it at the offsets it is given): the measured states at both ends of a
+# tick, the torque applied over it, the tick's length and the stance mode (0: L, 1: R).
+ESTIMATOR_ROW = (("x0", NX), ("x1", NX), ("u", NU), ("dt", 1), ("mode", 1))
+
+
+def estimator_row_offsets() -> dict:
+    """name -> offset of each field of ESTIMATOR_ROW, and "size": the row's length."""
+    out, k = {}, 0
+    for name, width in ESTIMATOR_ROW:
+        out[name], k = k, k + width
+    out["size"] = k
+    return out
+
+
 def signatures(param_layout) -> dict:
     """name -> (((input, (rows, cols)), ...), ((output, (rows, cols)), ...)) of every function the
     library holds. param_layout: the parameter vector's names (model/params.py's layout)."""

@@ -69,11 +69,30 @@ def test_a_nominal_plant_keeps_the_nominal_model(model, graphs):
     assert np.allclose(speeds, [0.5, 0.8, 0.5], atol=5e-5)
 
 
+def test_a_sample_is_formed_as_the_raw_row_says(model, graphs, open_loop_run):
+    """The window's sample (formed in C from the raw row, contract.layouts.ESTIMATOR_ROW): the
+    midpoint state and the tick's mean acceleration of the two measurements, the torque, the mode."""
+    r = open_loop_run
+    k = int(np.searchsorted(r.t, 1.0))
+    while r.mode[k] != r.mode[k + 1] or r.mode[k] != "R":
+        k += 1
+    est = Estimator(model, graphs.params, every=1)
+    est.add(r.t[k:k + 2], r.x[k:k + 2], r.u[k:k + 2], r.mode[k:k + 2])
+    est.flush()
+    dt = r.t[k + 1] - r.t[k]
+    np.testing.assert_array_equal(est._qva[0, :10], 0.5 * (r.x[k] + r.x[k + 1]))
+    np.testing.assert_array_equal(est._qva[0, 10:], (r.x[k + 1, 5:] - r.x[k, 5:]) / dt)
+    np.testing.assert_array_equal(est._u[0], r.u[k])
+    assert est._md[0] == 1 and est.n_samples == 1
+
+
 def test_bad_input(model, graphs):
     for kw in ({"prior": 0}, {"prior": float("nan")}, {"every": 0}, {"window": 0}, {"refresh": -1},
                {"chunk": 1.5}, {"params": np.zeros(3)}):
         with pytest.raises(InputError):
             Estimator(model, **kw)
+    with pytest.raises(InputError, match="the model's parameter layout"):
+        Estimator(model, layout=tuple(reversed(model.param_layout)))
     with pytest.raises(InputError):
         runtime.Controller(model, graphs, estimate="yes")
     with pytest.raises(InputError):

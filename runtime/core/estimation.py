@@ -377,11 +377,12 @@ class Estimator:
             shared = [np.zeros(self.nominal.size), np.zeros(k), np.zeros(k), np.full(1, self.scale)]
             ptrs = (vp * 4)(*[a.ctypes.data for a in shared])
             scratch = np.zeros(2 * k * (k + 1) + 1)
+            row = np.ascontiguousarray(RAW.offsets, dtype=self._it_np)
             iw = np.zeros(max(max(f._sz_iw for f in fns), 1), dtype=self._it_np)
             w = np.zeros(max(max(f._sz_w for f in fns), 1))
             c = self._calls = dict(
-                fn=(vp * 2)(*[f.address for f in fns]), shared=shared, keep=(ptrs, scratch, iw, w),
-                args=(vp(self._slots.ctypes.data), vp(self._md.ctypes.data), vp(self._qva.ctypes.data),
+                fn=(vp * 2)(*[f.address for f in fns]), shared=shared, keep=(ptrs, scratch, iw, w, row),
+                args=(vp(row.ctypes.data), vp(self._slots.ctypes.data), vp(self._md.ctypes.data), vp(self._qva.ctypes.data),
                       vp(self._u.ctypes.data), ptrs, it(k), vp(self._HBi.ctypes.data),
                       vp(self._sqi.ctypes.data), vp(self._HB.ctypes.data), vp(scratch.ctypes.data),
                       vp(iw.ctypes.data), vp(w.ctypes.data)),
@@ -393,10 +394,15 @@ class Estimator:
 
 
 class _RawLayout:
-    """A raw sample row (what codegen/batch.c gbmpc_normal_update reads): the measured states at both
-    ends of the tick, the torque applied over it, its length and the stance mode (0: L, 1: R)."""
-    x0, x1, u, dt, mode = slice(0, 10), slice(10, 20), slice(20, 25), 25, 26
-    size = 27
+    """A raw sample row (contract.layouts.ESTIMATOR_ROW) as slices and offsets by name."""
+
+    def __init__(self):
+        off = layouts.estimator_row_offsets()
+        width = dict(layouts.ESTIMATOR_ROW)
+        for name in width:
+            setattr(self, name, off[name] if width[name] == 1 else slice(off[name], off[name] + width[name]))
+        self.size = off["size"]
+        self.offsets = np.array([off[n] for n in width] + [off["size"]])
 
 
 RAW = _RawLayout()
