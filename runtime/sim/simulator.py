@@ -240,7 +240,7 @@ class _Log:
         if not self.n:
             return _Rows(np.zeros(0), np.zeros((0, 10)), np.zeros(0, "<U1"), np.zeros((0, len(TORQUES))),
                          np.zeros((0, 2)), np.zeros((0, len(SM))), np.zeros(0))
-        rows = _Rows(*(a[:self.n].copy() for a in self._cols))
+        rows = _Rows(*(a[:self.n] for a in self._cols))   # views: the log is done when a result is made
         return rows._replace(mode=self._MODES[rows.mode].astype("<U1"))
 
 
