@@ -34,6 +34,12 @@
  * an entry that is not finite contributes zero; a slot that comes twice adds nothing the second time.
  * It returns 0, or 1 + i when evaluation i fails (the sums then hold the samples before it).
  *
+ * gbmpc_raw_pairs forms the estimator's raw rows (the row layout as above) from K measurements of
+ * one stance mode (t, x: 10, u: 5 per row), preceded by `last` (t, x, u of the measurement before,
+ * 16 entries) unless it is null: every consecutive pair dt_min < dt < dt_max apart counts, and
+ * the counted ones whose running count (*count, updated) is a multiple of `every` become rows (mode
+ * `right`: 0 L, 1 R) in out. It returns the number of rows written.
+ *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
 #include <limits.h>
@@ -79,6 +85,10 @@ int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* 
                         const casadi_real* const* shared, casadi_int m, casadi_real* store,
                         casadi_real* sq_store, casadi_real* HB, casadi_real* scratch, casadi_int* iw,
                         casadi_real* w);
+
+casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real* x, const casadi_real* u,
+                           const casadi_real* last, casadi_real right, casadi_real dt_min, casadi_real dt_max,
+                           casadi_int every, casadi_int* count, const casadi_int* row, casadi_real* out);
 
 int gbmpc_call(const gbmpc_call_t* c) { return c->f(c->arg, c->res, c->iw, c->w, c->mem); }
 
@@ -238,4 +248,26 @@ int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* 
     sq_store[slot] = finite ? r[2][0] : 0.0;
   }
   return 0;
+}
+
+casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real* x, const casadi_real* u,
+                           const casadi_real* last, casadi_real right, casadi_real dt_min, casadi_real dt_max,
+                           casadi_int every, casadi_int* count, const casadi_int* row, casadi_real* out) {
+  casadi_int i, j, n = 0;
+  for (i = last ? -1 : 0; i + 1 < K; ++i) {
+    /* the pair (i, i + 1); row -1 is `last` */
+    casadi_real t0 = i < 0 ? last[0] : t[i], dt = t[i + 1] - t0;
+    const casadi_real* x0 = i < 0 ? last + 1 : x + 10 * i;
+    const casadi_real* u0 = i < 0 ? last + 11 : u + 5 * i;
+    casadi_real* r;
+    if (!(dt > dt_min && dt < dt_max)) continue;
+    if ((*count)++ % every) continue;
+    r = out + row[5] * n++;
+    for (j = 0; j < 10; ++j) r[row[0] + j] = x0[j];
+    for (j = 0; j < 10; ++j) r[row[1] + j] = x[10 * (i + 1) + j];
+    for (j = 0; j < 5; ++j) r[row[2] + j] = u0[j];
+    r[row[3]] = dt;
+    r[row[4]] = right;
+  }
+  return n;
 }

@@ -69,6 +69,23 @@ def test_a_nominal_plant_keeps_the_nominal_model(model, graphs):
     assert np.allclose(speeds, [0.5, 0.8, 0.5], atol=5e-5)
 
 
+def test_blocks_of_one_mode_give_the_samples_of_per_row_modes(model, graphs, open_loop_run):
+    """add with one mode string per block (the pairs formed in C) and add with a mode per row (numpy):
+    the same samples, so the same normal equations bit for bit, across blocks, impacts and mode changes."""
+    r = open_loop_run
+    a, b = Estimator(model, graphs.params), Estimator(model, graphs.params)
+    K = int(np.searchsorted(r.t, 2.5))
+    cuts = np.flatnonzero(r.mode[1:K] != r.mode[:K - 1]) + 1       # where the mode changes
+    edges = np.unique(np.r_[0, cuts, np.arange(0, K, 37), K])       # blocks of one mode, of many sizes
+    for i, j in zip(edges[:-1], edges[1:]):
+        a.add(r.t[i:j], r.x[i:j], r.u[i:j], str(r.mode[i]))
+        b.add(r.t[i:j], r.x[i:j], r.u[i:j], r.mode[i:j])
+    assert len(cuts) >= 2 and a.n_samples == b.n_samples > 500
+    for x, y in zip(a.information(), b.information()):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.estimate(), b.estimate())
+
+
 def test_a_sample_is_formed_as_the_raw_row_says(model, graphs, open_loop_run):
     """The window's sample (formed in C from the raw row, contract.layouts.ESTIMATOR_ROW): the
     midpoint state and the tick's mean acceleration of the two measurements, the torque, the mode."""

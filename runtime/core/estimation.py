@@ -128,6 +128,8 @@ class Estimator:
         self._it = model.map_driver[1]
         self._it_np = np.dtype(self._it)
         self._slots = np.zeros(64, dtype=self._it_np)   # the slots of the next linearization
+        self._row_offsets = np.ascontiguousarray(RAW.offsets, dtype=self._it_np)
+        self._pairs_call = None   # _add_block's buffers and their addresses
         self._arange = np.arange(W, dtype=self._it_np)
 
     # ---- the current estimate -----------------------------------------------------------------
@@ -214,42 +216,58 @@ class Estimator:
         x = np.asarray(x, float).reshape(K, 10)
         u = np.asarray(u, float).reshape(K, 5)
         last = self._last
-        if isinstance(mode, str):   # one mode for every row (the simulator's blocks): no per-row modes
+        if isinstance(mode, str):   # one mode for every row (the simulator's blocks): the pairs in C
             md = str(getattr(mode, "value", mode))
             self._last = (t[-1], x[-1].copy(), u[-1].copy(), md)
-            if last is not None and last[3] == md:
-                t, x, u = np.concatenate([[last[0]], t]), np.vstack([last[1], x]), np.vstack([last[2], u])
-            if t.size < 2:
-                return
-            dt = np.diff(t)
-            k = np.flatnonzero((dt > DT_MIN) & (dt < DT_MAX))
-            right = np.full(k.size, md == "R")
-        else:
-            modes = np.array([str(getattr(m, "value", m)) for m in np.ravel(mode)])
-            if last is not None:
-                t = np.concatenate([[last[0]], t]); x = np.vstack([last[1], x]); u = np.vstack([last[2], u])
-                modes = np.concatenate([[last[3]], modes])
-            self._last = (t[-1], x[-1].copy(), u[-1].copy(), str(modes[-1]))
-            if t.size < 2:
-                return
-            dt = np.diff(t)
-            k = np.flatnonzero((modes[1:] == modes[:-1]) & (dt > DT_MIN) & (dt < DT_MAX))
-            right = modes[k] == "R"
+            self._add_block(t, x, u, md, last if last is not None and last[3] == md else None)
+            return
+        modes = np.array([str(getattr(m, "value", m)) for m in np.ravel(mode)])
+        if last is not None:
+            t = np.concatenate([[last[0]], t]); x = np.vstack([last[1], x]); u = np.vstack([last[2], u])
+            modes = np.concatenate([[last[3]], modes])
+        self._last = (t[-1], x[-1].copy(), u[-1].copy(), str(modes[-1]))
+        if t.size < 2:
+            return
+        dt = np.diff(t)
+        k = np.flatnonzero((modes[1:] == modes[:-1]) & (dt > DT_MIN) & (dt < DT_MAX))
         if k.size == 0:
             return
-        if self.every > 1:
-            pick = (self._count + np.arange(k.size)) % self.every == 0   # a running count across calls
-            self._count += k.size
-            k, right = k[pick], right[pick]
-        else:
-            self._count += k.size
+        pick = (self._count + np.arange(k.size)) % self.every == 0   # a running count across calls
+        self._count += k.size
+        k = k[pick]
         if k.size == 0:
             return
         rows = np.empty((k.size, RAW.size))
         rows[:, RAW.x0], rows[:, RAW.x1], rows[:, RAW.u] = x[k], x[k + 1], u[k]
-        rows[:, RAW.dt], rows[:, RAW.mode] = dt[k], right
+        rows[:, RAW.dt], rows[:, RAW.mode] = dt[k], modes[k] == "R"
+        self._pend_rows(rows)
+
+    def _add_block(self, t, x, u, md, last) -> None:
+        """add's rows of one mode (`last`: the measurement before, in that mode, or None): the pairs
+        formed in one C call (codegen/batch.c gbmpc_raw_pairs), the same rows as add's other path."""
+        t, x, u = (np.ascontiguousarray(a, dtype=np.float64) for a in (t, x, u))
+        K = t.size
+        c = self._pairs_call
+        if c is None or c[0].shape[0] < K:
+            rows, prev = np.empty((max(K, 64), RAW.size)), np.empty(16)
+            vp = ctypes.c_void_p
+            c = self._pairs_call = (rows, prev, vp(rows.ctypes.data), vp(prev.ctypes.data),
+                                    vp(self._row_offsets.ctypes.data))
+        rows, prev, rows_p, prev_p, row_p = c
+        if last is not None:
+            prev[0], prev[1:11], prev[11:] = last[0], last[1], last[2]
+        it, vp, f64 = self._it, ctypes.c_void_p, ctypes.c_double
+        count = it(self._count)
+        n = self.m.raw_pairs_driver(it(K), vp(t.ctypes.data), vp(x.ctypes.data), vp(u.ctypes.data),
+                                    prev_p if last is not None else vp(None), f64(1.0 if md == "R" else 0.0),
+                                    f64(DT_MIN), f64(DT_MAX), it(self.every), ctypes.byref(count), row_p, rows_p)
+        self._count = int(count.value)
+        if n:
+            self._pend_rows(rows[:n].copy())
+
+    def _pend_rows(self, rows) -> None:
         self._pend.append(rows)
-        self._pend_n += k.size
+        self._pend_n += rows.shape[0]
         if self._pend_n >= self.chunk:
             self.flush()
 
@@ -377,7 +395,7 @@ class Estimator:
             shared = [np.zeros(self.nominal.size), np.zeros(k), np.zeros(k), np.full(1, self.scale)]
             ptrs = (vp * 4)(*[a.ctypes.data for a in shared])
             scratch = np.zeros(2 * k * (k + 1) + 1)
-            row = np.ascontiguousarray(RAW.offsets, dtype=self._it_np)
+            row = self._row_offsets
             iw = np.zeros(max(max(f._sz_iw for f in fns), 1), dtype=self._it_np)
             w = np.zeros(max(max(f._sz_w for f in fns), 1))
             c = self._calls = dict(

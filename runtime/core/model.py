@@ -390,10 +390,11 @@ class Model:
             raise _mismatch(path, f"the library has no early-exit region check ({exc})") from None
         self.region_first_driver.restype, self.region_first_driver.argtypes = int_t, None
         try:   # runtime.core.estimation's linearization
-            self.normal_update_driver = lib.gbmpc_normal_update
+            self.normal_update_driver, self.raw_pairs_driver = lib.gbmpc_normal_update, lib.gbmpc_raw_pairs
         except AttributeError as exc:
             raise _mismatch(path, f"the library has no estimator driver ({exc})") from None
         self.normal_update_driver.restype, self.normal_update_driver.argtypes = ctypes.c_int, None
+        self.raw_pairs_driver.restype, self.raw_pairs_driver.argtypes = int_t, None
         self._map.restype = ctypes.c_int
         self._map.argtypes = None
         for w in WRAPPERS:
