@@ -93,7 +93,7 @@ def _design_one(model, cfg, params, g):
                           period=g.period, clearance=g.clearance, hip_height=hip_height,
                           hip_height_swing=g.extension_swing * leg, restarts=o.restarts, max_evals=o.max_evals,
                           xatol=o.xatol, fatol=o.fatol, seed=o.seed)
-    if o.polish:   # SLSQP from the Nelder-Mead optimum (graphbuild/polish.py)
+    if o.polish if g.polish is None else g.polish:   # SLSQP from the Nelder-Mead optimum (graphbuild/polish.py)
         from .polish import polish
         result = polish(model, params, cfg.R, lim, fz.grid(cfg.check_points), result)
     return result

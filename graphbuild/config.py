@@ -35,6 +35,7 @@ class Gait:
     extension: float = 0.95      # hip-to-ankle distance / leg length, stance leg at heel strike
     extension_swing: float = 0.97  # same for the stance leg at mid-swing
     label: str = ""         # waypoint suffix ("1" gives a1..f1); defaults to the gait's position
+    polish: bool | None = None   # SLSQP after Nelder-Mead for this gait; None: [optimizer] polish
 
 
 @dataclass(frozen=True)
@@ -279,6 +280,9 @@ def validate(cfg: BuildConfig) -> BuildConfig:
                               f"(at most {2 * g.extension * leg:.3f} m with extension {g.extension})")
         if g.clearance >= g.extension_swing * leg:
             raise ConfigError(f"{where}: clearance {g.clearance} m is above the leg length")
+        if g.polish is not None and not isinstance(g.polish, bool):
+            raise ConfigError(f"{where}: polish must be true or false (or left out: [optimizer] polish), "
+                              f"got {g.polish!r}")
     s = cfg.stand
     for fname in ("extension", "lift", "duration"):
         _positive(getattr(s, fname), "[stand]", fname)

@@ -146,6 +146,30 @@ def test_the_default_gaits_converge(default_build):
     assert diagnose.gait_warnings(default_build[0], config.default()) == []
 
 
+def test_a_gaits_own_polish_key_overrides_the_optimizers(model, monkeypatch):
+    """[[gait]] polish = true/false decides for that gait; left out, [optimizer] polish does; a value
+    that is not a bool is refused; the key survives the configuration's TOML (stored in graph files)."""
+    from graphbuild import build, gaits
+    from graphbuild import polish as polish_module
+    polished = []
+    monkeypatch.setattr(gaits, "design", lambda *a, name, **k: name)
+    monkeypatch.setattr(polish_module, "polish", lambda *a: polished.append(a[-1]) or a[-1])
+    for opt in (False, True):
+        cfg = config.from_mapping({"optimizer": {"polish": opt}})
+        polished.clear()
+        for own in (True, False, None):
+            g = config.Gait(f"g{own}", stride=0.3, period=0.45, clearance=0.04, polish=own)
+            assert build._design_one(model, cfg, model.params, g) == g.name
+        assert polished == (["gTrue", "gNone"] if opt else ["gTrue"])
+    with pytest.raises(config.ConfigError, match="polish must be true or false"):
+        config.from_mapping({"gaits": "extend", "gait": [{"name": "brisk", "stride": 0.3, "period": 0.45,
+                                                          "clearance": 0.04, "polish": "yes"}]})
+    cfg = config.from_mapping({"gaits": "extend", "gait": [{"name": "brisk", "stride": 0.3, "period": 0.45,
+                                                            "clearance": 0.04, "polish": True}]})
+    assert "polish = true" in config.to_toml(cfg)
+    assert config.load(REPO / "configs" / "polished-walking.toml").gaits[0].polish is True
+
+
 @pytest.mark.slow
 def test_a_polished_gait_design_is_stable_to_small_changes_of_stride(model):
     """At 0.65 m/s, strides 0.300 and 0.305 m gave J* 5513 and 6496 (Nelder-Mead alone, stalled on the
