@@ -69,21 +69,30 @@ def test_a_nominal_plant_keeps_the_nominal_model(model, graphs):
     assert np.allclose(speeds, [0.5, 0.8, 0.5], atol=5e-5)
 
 
-def test_blocks_of_one_mode_give_the_samples_of_per_row_modes(model, graphs, open_loop_run):
-    """add with one mode string per block (the pairs formed in C) and add with a mode per row (numpy):
-    the same samples, so the same normal equations bit for bit, across blocks, impacts and mode changes."""
+def test_samples_are_the_pairs_of_one_mode_in_time_order(model, graphs, open_loop_run):
+    """add's samples (pairs formed in C) against the pairs written out here: consecutive rows in one
+    mode, DT_MIN..DT_MAX apart (an impact's two rows at one time are not), every `every`-th of them
+    by a count that runs across calls; the same rows whether the blocks carry one mode string or a
+    mode per row, and whatever the blocks' boundaries."""
+    from runtime.core import estimation
+    from runtime.core.estimation import RAW
     r = open_loop_run
-    a, b = Estimator(model, graphs.params), Estimator(model, graphs.params)
     K = int(np.searchsorted(r.t, 2.5))
-    cuts = np.flatnonzero(r.mode[1:K] != r.mode[:K - 1]) + 1       # where the mode changes
-    edges = np.unique(np.r_[0, cuts, np.arange(0, K, 37), K])       # blocks of one mode, of many sizes
-    for i, j in zip(edges[:-1], edges[1:]):
-        a.add(r.t[i:j], r.x[i:j], r.u[i:j], str(r.mode[i]))
-        b.add(r.t[i:j], r.x[i:j], r.u[i:j], r.mode[i:j])
-    assert len(cuts) >= 2 and a.n_samples == b.n_samples > 500
-    for x, y in zip(a.information(), b.information()):
-        np.testing.assert_array_equal(x, y)
-    np.testing.assert_array_equal(a.estimate(), b.estimate())
+    t, x, u, md = r.t[:K], r.x[:K], r.u[:K], r.mode[:K]
+    dt = np.diff(t)
+    ok = np.flatnonzero((md[1:] == md[:-1]) & (dt > estimation.DT_MIN) & (dt < estimation.DT_MAX))
+    k = ok[::2]
+    want = np.zeros((k.size, RAW.size))
+    want[:, RAW.x0], want[:, RAW.x1], want[:, RAW.u] = x[k], x[k + 1], u[k]
+    want[:, RAW.dt], want[:, RAW.mode] = dt[k], md[k] == "R"
+    cuts = np.flatnonzero(md[1:] != md[:-1]) + 1
+    assert len(cuts) >= 2 and (dt[cuts - 1] == 0).any()   # impacts: mode changes, rows at one time
+    one = np.unique(np.r_[0, cuts, np.arange(0, K, 37), K])    # blocks of one mode
+    for edges, per_row in ((one, False), (np.r_[np.arange(0, K, 53), K], True)):
+        est = Estimator(model, graphs.params, every=2, chunk=10**9)   # nothing linearized yet
+        for i, j in zip(edges[:-1], edges[1:]):
+            est.add(t[i:j], x[i:j], u[i:j], md[i:j] if per_row else str(md[i]))
+        np.testing.assert_array_equal(np.concatenate(est._pend), want)
 
 
 def test_a_sample_is_formed_as_the_raw_row_says(model, graphs, open_loop_run):

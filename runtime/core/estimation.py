@@ -215,36 +215,22 @@ class Estimator:
             return
         x = np.asarray(x, float).reshape(K, 10)
         u = np.asarray(u, float).reshape(K, 5)
-        last = self._last
-        if isinstance(mode, str):   # one mode for every row (the simulator's blocks): the pairs in C
-            md = str(getattr(mode, "value", mode))
-            self._last = (t[-1], x[-1].copy(), u[-1].copy(), md)
-            self._add_block(t, x, u, md, last if last is not None and last[3] == md else None)
-            return
-        modes = np.array([str(getattr(m, "value", m)) for m in np.ravel(mode)])
-        if last is not None:
-            t = np.concatenate([[last[0]], t]); x = np.vstack([last[1], x]); u = np.vstack([last[2], u])
-            modes = np.concatenate([[last[3]], modes])
-        self._last = (t[-1], x[-1].copy(), u[-1].copy(), str(modes[-1]))
-        if t.size < 2:
-            return
-        dt = np.diff(t)
-        k = np.flatnonzero((modes[1:] == modes[:-1]) & (dt > DT_MIN) & (dt < DT_MAX))
-        if k.size == 0:
-            return
-        pick = (self._count + np.arange(k.size)) % self.every == 0   # a running count across calls
-        self._count += k.size
-        k = k[pick]
-        if k.size == 0:
-            return
-        rows = np.empty((k.size, RAW.size))
-        rows[:, RAW.x0], rows[:, RAW.x1], rows[:, RAW.u] = x[k], x[k + 1], u[k]
-        rows[:, RAW.dt], rows[:, RAW.mode] = dt[k], modes[k] == "R"
-        self._pend_rows(rows)
+        if isinstance(mode, str):   # one mode for every row (the simulator's blocks)
+            runs = [(0, K, str(getattr(mode, "value", mode)))]
+        else:   # runs of one mode: a pair across a change of mode is no sample
+            modes = [str(getattr(m, "value", m)) for m in np.ravel(mode)]
+            cuts = [i for i in range(1, K) if modes[i] != modes[i - 1]]
+            runs = [(i, j, modes[i]) for i, j in zip([0, *cuts], [*cuts, K])]
+        for i, j, md in runs:
+            last = self._last
+            self._last = (t[j - 1], x[j - 1].copy(), u[j - 1].copy(), md)
+            self._add_block(t[i:j], x[i:j], u[i:j], md, last if last is not None and last[3] == md else None)
+        if self._pend_n >= self.chunk:
+            self.flush()
 
     def _add_block(self, t, x, u, md, last) -> None:
-        """add's rows of one mode (`last`: the measurement before, in that mode, or None): the pairs
-        formed in one C call (codegen/batch.c gbmpc_raw_pairs), the same rows as add's other path."""
+        """add's rows of one mode (`last`: the measurement before, in that mode, or None): their
+        samples' raw rows formed in one C call (codegen/batch.c gbmpc_raw_pairs), pending."""
         t, x, u = (np.ascontiguousarray(a, dtype=np.float64) for a in (t, x, u))
         K = t.size
         c = self._pairs_call
@@ -263,13 +249,8 @@ class Estimator:
                                     f64(DT_MIN), f64(DT_MAX), it(self.every), ctypes.byref(count), row_p, rows_p)
         self._count = int(count.value)
         if n:
-            self._pend_rows(rows[:n].copy())
-
-    def _pend_rows(self, rows) -> None:
-        self._pend.append(rows)
-        self._pend_n += rows.shape[0]
-        if self._pend_n >= self.chunk:
-            self.flush()
+            self._pend.append(rows[:n].copy())
+            self._pend_n += n
 
     def flush(self) -> None:
         """Linearize the pending samples (and re-linearize `refresh` stored ones per new one)."""
