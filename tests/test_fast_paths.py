@@ -1,7 +1,7 @@
 """The fast paths give the general paths' numbers: the specialized ticks and laws (contract.layouts
 LAW_VARIANTS), jstar_grid, the bound law of Controller.step, BatchCall, the level-2/3 search that
 checks its candidates one at a time in rank order with an early exit, Controller.step's fast path
-against its general one, and the estimator's staged linearization against the batch it replaced
+against its general one, and the estimator's compiled linearization against the normal equations it computes
 (docs/performance.md)."""
 from __future__ import annotations
 
@@ -259,7 +259,7 @@ def rp_mode(mode):
     return Mode(mode)
 
 
-# ---- Controller.step's fast path and the estimator's staged linearization ------------------------
+# ---- Controller.step's fast path and the estimator's compiled linearization ----------------------
 def _replay(model, graphs, run, law, fast=True, **options):
     """Controller.step over the states of a run: the torques (K, 5) and the controller."""
     c = runtime.Controller(model, graphs, law=law, hold=run.settings["dt"], **options)
@@ -277,11 +277,11 @@ def _replay(model, graphs, run, law, fast=True, **options):
 @pytest.mark.parametrize("law,error", [("level1", 0.0), ("replan", 0.0), ("level2", 0.03), ("level3", 0.03)])
 def test_controller_step_fast_path_gives_the_general_paths_torques(model, graphs, law, error, monkeypatch):
     """The same run replayed through step's fast path (bound law, cached times, the estimator's
-    linearization in stages on quiet steps, at two budgets) and its general path (every check, the
+    linearizations queued and run on quiet steps, at two budgets) and its general path (every check, the
     law with all inputs, linearizations at once): the same torques, history and estimate, bit for bit."""
     run = runtime.simulate(model=model, graphs=graphs, law=law, model_error=error, seed=2)
     ref, cref = _replay(model, graphs, run, law, fast=False)
-    for budget in (0.0, 1.0):   # one stage per quiet step; everything at once
+    for budget in (0.0, 1.0):   # one job per quiet step; everything at once
         monkeypatch.setattr(controller_module, "WORK_BUDGET", budget)
         u, c = _replay(model, graphs, run, law)
         np.testing.assert_array_equal(u, ref)

@@ -56,7 +56,7 @@ LANDING_POSTURE_TOL = 0.01  # rad: and a prediction this close in posture (and L
 #                             to the landing waypoint is that waypoint's landing (no level-2 search)
 LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
 LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
-WORK_BUDGET = 6e-6  # s: a quiet step advances the estimator's linearization by stages for about this long
+WORK_BUDGET = 6e-6  # s: a quiet step runs the estimator's queued linearizations (at least one) for about this long
                     # (docs/performance.md, "The controller's deadline")
 _MODES = frozenset(m.value for m in Mode)
 _F64 = np.dtype(np.float64)
@@ -589,7 +589,7 @@ class Controller:
             est.spread = True
             est.measure(self._last_t, kept if x is raw and kept is not None else x.copy(), u.copy(),
                         mode if type(mode) is str else str(getattr(mode, "value", mode)))
-            if quiet:   # the linearization in stages, on steps that do nothing else
+            if quiet:   # the queued linearizations, on steps that do nothing else
                 est.work(WORK_BUDGET)
         return u
 

@@ -380,7 +380,7 @@ class Estimator:
             iw = np.zeros(max(max(f._sz_iw for f in fns), 1), dtype=self._it_np)
             w = np.zeros(max(max(f._sz_w for f in fns), 1))
             c = self._calls = dict(
-                fn=(vp * 2)(*[f.address for f in fns]), shared=shared, keep=(ptrs, scratch, iw, w, row),
+                fn=(vp * 2)(*[f.address for f in fns]), shared=shared, keep=(ptrs, scratch, iw, w),
                 args=(vp(row.ctypes.data), vp(self._slots.ctypes.data), vp(self._md.ctypes.data), vp(self._qva.ctypes.data),
                       vp(self._u.ctypes.data), ptrs, it(k), vp(self._HBi.ctypes.data),
                       vp(self._sqi.ctypes.data), vp(self._HB.ctypes.data), vp(scratch.ctypes.data),

@@ -358,11 +358,16 @@ class Model:
         self._lib = lib
         self._int_t = int_t
         path = build_dir / mf.LIBRARY_NAME
-        try:
-            trampoline = lib.gbmpc_call
-        except AttributeError as exc:
-            raise _mismatch(path, f"the library has no call trampoline ({exc})") from None
-        trampoline.restype, trampoline.argtypes = ctypes.c_int, None
+        def driver(name, restype, what):
+            """A hand-written C function of codegen/batch.c (arguments prebuilt as ctypes objects)."""
+            try:
+                f = getattr(lib, name)
+            except AttributeError as exc:
+                raise _mismatch(path, f"the library has no {what} ({exc})") from None
+            f.restype, f.argtypes = restype, None
+            return f
+
+        trampoline = driver("gbmpc_call", ctypes.c_int, "call trampoline")
         self._fns = {e["name"]: CFunction(lib, e, int_t, path, trampoline) for e in manifest["functions"]}
         self._pairs = {}
         for name in self.param_layout:
@@ -372,31 +377,15 @@ class Model:
         self._eye5 = np.eye(5)
         self._plans = {}   # batch(): per function, what does not change between calls
         self._batches = {}  # batch(): prebuilt BatchCalls by (function, n, which inputs are stacked)
-        try:
-            self._map = lib.gbmpc_map
-            max_arg = lib.gbmpc_map_max_arg
-        except AttributeError as exc:
-            raise _mismatch(path, f"the library has no batch driver ({exc})") from None
-        max_arg.restype, max_arg.argtypes = ctypes.c_int, []
+        self._map = driver("gbmpc_map", ctypes.c_int, "batch driver")
+        max_arg = driver("gbmpc_map_max_arg", ctypes.c_int, "batch driver")
+        max_arg.argtypes = []
         self._map_max = max_arg()
-        try:
-            self._map_until = lib.gbmpc_map_until
-        except AttributeError as exc:
-            raise _mismatch(path, f"the library has no batch driver with an early exit ({exc})") from None
-        self._map_until.restype, self._map_until.argtypes = int_t, None
-        try:
-            self.region_first_driver = lib.gbmpc_region_first   # runtime.core.replanning's early-exit check
-        except AttributeError as exc:
-            raise _mismatch(path, f"the library has no early-exit region check ({exc})") from None
-        self.region_first_driver.restype, self.region_first_driver.argtypes = int_t, None
-        try:   # runtime.core.estimation's linearization
-            self.normal_update_driver, self.raw_pairs_driver = lib.gbmpc_normal_update, lib.gbmpc_raw_pairs
-        except AttributeError as exc:
-            raise _mismatch(path, f"the library has no estimator driver ({exc})") from None
-        self.normal_update_driver.restype, self.normal_update_driver.argtypes = ctypes.c_int, None
-        self.raw_pairs_driver.restype, self.raw_pairs_driver.argtypes = int_t, None
-        self._map.restype = ctypes.c_int
-        self._map.argtypes = None
+        self._map_until = driver("gbmpc_map_until", int_t, "batch driver with an early exit")
+        # runtime.core.replanning's early-exit check; runtime.core.estimation's linearization
+        self.region_first_driver = driver("gbmpc_region_first", int_t, "early-exit region check")
+        self.normal_update_driver = driver("gbmpc_normal_update", ctypes.c_int, "estimator driver")
+        self.raw_pairs_driver = driver("gbmpc_raw_pairs", int_t, "estimator driver")
         for w in WRAPPERS:
             setattr(self, w.method, self._wrap(w))
 
