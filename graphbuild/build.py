@@ -95,8 +95,21 @@ def _design_one(model, cfg, params, g):
                           xatol=o.xatol, fatol=o.fatol, seed=o.seed)
     if o.polish if g.polish is None else g.polish:   # SLSQP from the Nelder-Mead optimum (graphbuild/polish.py)
         from .polish import polish
-        result = polish(model, params, cfg.R, lim, fz.grid(cfg.check_points), result)
+        result = polish(model, params, cfg.R, lim, fz.grid(cfg.check_points), result,
+                        *(robust_samples(cfg, params, layout) if o.robust > 0 else ()))
     return result
+
+
+def robust_samples(cfg, params, layout):
+    """The robust design's sample robots and their limits ([optimizer] robust): the model-error
+    sweep's draw, seeded apart from the sweep's robots."""
+    from runtime.sim.simulator import perturbed_params
+    from .polish import SampleLimits
+    o, m = cfg.optimizer, cfg.margins
+    rng = np.random.default_rng([o.seed, 7])
+    samples = np.array([perturbed_params(params, layout, o.robust, rng, o.robust_legs) for _ in range(o.robust_samples)])
+    weight = np.array([fz.body_weight(p, layout) for p in samples])
+    return samples, SampleLimits(lambda_y_min=m.lambda_y * weight, cop_fraction=o.robust_cop, friction_max=m.friction)
 
 
 _worker_model = None
@@ -225,6 +238,13 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
                 & (gait_of[ed["source"]] == gait_of[ed["target"]]))
     rule[ed["feasible"] & internal] = edges.TRANSITION
     ed["feasible"] &= ~internal
+    # A walking gait's own steps (a->b, b->c, d->e, e->f) keep the gait's durations only. The DP takes,
+    # per pair of waypoints, the duration of least J* (the travel is the pair's); a gait designed at
+    # a fixed period need not be that one for each of its two parts, and another gait's duration a few
+    # ms away would then set the cycle's period in place of the gait's (docs/graph-build.md).
+    other = gait_duration_mismatch(cfg, X, results, durations, ed)
+    rule[ed["feasible"] & other] = edges.GAIT_DURATION
+    ed["feasible"] &= ~other
     n_candidates = ed["source"].size
     keep = ed.pop("feasible")
     refused = edges.refusals(model, X, durations, lim, cfg.check_points, params, ed, ~keep, rule)
@@ -257,6 +277,23 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
         write(out, model, cfg, result)
     result.timings["total"] = time.perf_counter() - t0
     return result
+
+
+def gait_duration_mismatch(cfg, X, results, durations, ed):
+    """(C,) bool: candidates between a walking gait's consecutive waypoints whose duration is not the
+    gait's own for that part of its step."""
+    index = {nm: i for i, nm in enumerate(X.names)}
+    out = np.zeros(ed["source"].size, bool)
+    walking = {g.name for g in cfg.gaits if g.gamma is not None}
+    for r in results:
+        if r.name not in walking:
+            continue
+        pairs = cycle_pairs(X, r.name)
+        own = [r.T1, r.T - r.T1, r.T1, r.T - r.T1]    # a->b, b->c, d->e, e->f
+        for (a, b), h in zip(pairs, own):
+            d = int(np.argmin(np.abs(durations - h)))
+            out |= (ed["source"] == index[a]) & (ed["target"] == index[b]) & (ed["duration"] != d)
+    return out
 
 
 def solve_gamma(cfg, X, ed, dest, gamma):

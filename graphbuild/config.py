@@ -84,6 +84,14 @@ class Optimizer:
     # stable to small changes of a gait's numbers. Off by default: the default gaits polished sit on
     # their limits and lose the transition edges between them (docs/config.md).
     polish: bool = False
+    # A robust design (graphbuild/polish.py, docs/config.md): a polished gait's cycle edges keep the
+    # CoP within robust_cop of the sole, and the friction and lambda_y margins, for robust_samples
+    # robots each parameter off by a factor uniform in [1 - robust, 1 + robust]; robust_legs "alike":
+    # a right leg's factor is its left counterpart's, "apart": every entry on its own. 0: off.
+    robust: float = 0.0
+    robust_samples: int = 96
+    robust_cop: float = 0.9
+    robust_legs: str = "alike"
 
 
 @dataclass(frozen=True)
@@ -175,6 +183,7 @@ MAX_N_STEPS = 10_000
 MAX_CHECK_POINTS = 1_000
 MAX_EVALS = 1_000_000
 MAX_RESTARTS = 100
+MAX_ROBUST_SAMPLES = 1_000
 
 
 def _combine_gaits(mode, given, where):
@@ -320,6 +329,15 @@ def validate(cfg: BuildConfig) -> BuildConfig:
     _positive(o.spread_limit, "[optimizer]", "spread_limit")
     if not isinstance(o.polish, bool):
         raise ConfigError(f"[optimizer]: polish must be true or false, got {o.polish!r}")
+    if not (isinstance(o.robust, (int, float)) and not isinstance(o.robust, bool) and 0 <= o.robust < 0.5):
+        raise ConfigError(f"[optimizer]: robust is the sample robots' relative parameter spread, from 0 (off) "
+                          f"to below 0.5, got {o.robust!r}")
+    _positive(o.robust_samples, "[optimizer]", "robust_samples", integer=True, most=MAX_ROBUST_SAMPLES)
+    _positive(o.robust_cop, "[optimizer]", "robust_cop")
+    if o.robust_legs not in ("alike", "apart"):
+        raise ConfigError(f"[optimizer]: robust_legs must be \"alike\" or \"apart\", got {o.robust_legs!r}")
+    if o.robust_cop > 1:
+        raise ConfigError(f"[optimizer]: robust_cop is a fraction of the sole and must be <= 1, got {o.robust_cop}")
     if not (isinstance(o.restarts, int) and not isinstance(o.restarts, bool) and 0 <= o.restarts <= MAX_RESTARTS):
         raise ConfigError(f"[optimizer]: restarts must be an integer from 0 to {MAX_RESTARTS}, got {o.restarts!r}")
     labels = [g.label or str(i + 1) for i, g in enumerate(cfg.gaits)]

@@ -8,6 +8,12 @@ bounds as inequalities linear in the ankle torque and the ground force; the clea
 profile; the impact's speeds and impulse), SLSQP moves along the limits to the constrained optimum,
 a little inside them (MARGIN). The polished point is kept only if the design's own check accepts it
 and its J* is lower; otherwise the Nelder-Mead result stands.
+
+With sample robots ([optimizer] robust, docs/config.md "A robust design"), the cycle's two edges,
+planned between the gait's own waypoints, must also keep the CoP, the friction ratio and lambda_y
+within limits when the robot's parameters are each sample's: what the controller asks of a plant that
+is not its model. The nominal J* then rises a little, and the polished point is kept when the design's
+check accepts it, whatever its J* against Nelder-Mead's (which ignores the samples).
 """
 from __future__ import annotations
 
@@ -59,9 +65,46 @@ def constraints(model, params, limits, s_grid, qb, qc, T, z) -> np.ndarray:
     ])
 
 
-def polish(model, params, R, limits, s_grid, g: gaits.GaitResult) -> gaits.GaitResult:
+def _probe_samples(model, samples, s_grid, xs, xf, h):
+    """(ankle torque, lambda_x, lambda_y, heel, toe) at every check point and both ends of edges
+    xs -> xf for every sample robot, robot by robot."""
+    s_grid = np.concatenate([s_grid, [0.0, 1.0]])
+    n, k = s_grid.size, samples.shape[0]
+    e = xs.shape[0]
+    u, lam, _, _ = model.batch("probe_L", xs=np.tile(np.repeat(xs, n, 0), (k, 1)),
+                               xf=np.tile(np.repeat(xf, n, 0), (k, 1)), h=np.tile(np.repeat(h, n), k),
+                               s=np.tile(s_grid, e * k), p=np.repeat(samples, e * n, 0))
+    lay = list(model.param_layout)
+    sole = lambda name: np.repeat(samples[:, lay.index(name)], e * n)
+    return u[:, TORQUES.ankle], lam[:, 0], lam[:, 1], sole("w_heel"), sole("w_toe")
+
+
+def sample_constraints(model, samples, limits, s_grid, qb, qc, T, z, nominal) -> np.ndarray:
+    """The CoP, friction and lambda_y limits of the cycle's two edges for every sample robot (rows of
+    `samples`; `limits` a SampleLimits), >= 0 where they hold. The waypoints are the nominal robot's
+    (`nominal` parameters): the graph stores those."""
+    _, xs, xf, h = _segments(model, nominal, qb, qc, T, z)
+    ua, lx, ly, w_heel, w_toe = _probe_samples(model, samples, s_grid, xs, xf, h)
+    ly_min = np.repeat(limits.lambda_y_min, ua.size // samples.shape[0])
+    c = limits.cop_fraction
+    return np.concatenate([ly - ly_min, c * w_toe * ly - ua, ua + c * w_heel * ly,
+                           limits.friction_max * ly - lx, limits.friction_max * ly + lx])
+
+
+@dataclasses.dataclass(frozen=True)
+class SampleLimits:
+    """What the sample robots must keep: lambda_y_min per robot (N, from its own weight), the CoP as a
+    fraction of its own sole, the friction ratio."""
+    lambda_y_min: np.ndarray
+    cop_fraction: float
+    friction_max: float
+
+
+def polish(model, params, R, limits, s_grid, g: gaits.GaitResult, samples=None,
+           sample_limits: SampleLimits | None = None) -> gaits.GaitResult:
     """Gait g (a Nelder-Mead result) moved to the constrained optimum near it, or g itself
-    (info["polished"] says which)."""
+    (info["polished"] says which). samples: (k, parameters) robots whose limits (sample_limits) the
+    cycle's edges keep too (a robust design); info["sample_cop_use"] is their largest CoP use."""
     qb, qc, T = g.states["b"][:5], g.states["c"][:5], g.T
     z0 = np.r_[g.states["b"][5:], g.states["c"][5:], g.T1]
     scale = max(abs(g.jstar), 1.0)    # J* of order one: SLSQP's tolerances are absolute
@@ -70,13 +113,18 @@ def polish(model, params, R, limits, s_grid, g: gaits.GaitResult) -> gaits.GaitR
         _, xs, xf, h = _segments(model, params, qb, qc, T, z)
         return (model.jstar("L", xs[0], xf[0], h[0], R, params) + model.jstar("L", xs[1], xf[1], h[1], R, params)) / scale
 
+    cons = [dict(type="ineq", fun=lambda z: constraints(model, params, limits, s_grid, qb, qc, T, z) - MARGIN)]
+    robust = samples is not None and len(samples) > 0
+    if robust:
+        samples = np.asarray(samples, dtype=np.float64)
+        cons.append(dict(type="ineq", fun=lambda z: sample_constraints(model, samples, sample_limits, s_grid,
+                                                                       qb, qc, T, z, params)))
     with np.errstate(all="ignore"):
         res = minimize(cost, z0, method="SLSQP", options=dict(maxiter=MAX_ITER, ftol=1e-12, eps=FD_STEP),
-                       constraints=[dict(type="ineq", fun=lambda z: constraints(model, params, limits, s_grid,
-                                                                                qb, qc, T, z) - MARGIN)])
+                       constraints=cons)
     value, detail = (gaits._evaluate(model, params, R, limits, s_grid, qb, qc, T, res.x)
                      if np.all(np.isfinite(res.x)) else (np.inf, None))
-    if detail is None or value >= gaits.PENALTY or value >= g.jstar:
+    if detail is None or value >= gaits.PENALTY or (value >= g.jstar and not robust):
         return dataclasses.replace(g, info=dict(g.info, polished=False, polish_message=str(res.message)))
     X, J, mg, imp = detail
     T1 = float(res.x[10])
@@ -84,4 +132,13 @@ def polish(model, params, R, limits, s_grid, g: gaits.GaitResult) -> gaits.GaitR
           + gaits.torque_cost(model, "L", X["b"], X["c"], T - T1, R, params))
     return dataclasses.replace(g, states=X, T1=T1, jstar=float(J), torque_cost=tc, margins=mg, impact_margins=imp,
                                evaluations=g.evaluations + int(res.nfev),
-                               info=dict(g.info, polished=True, nelder_mead_jstar=g.jstar))
+                               info=dict(g.info, polished=True, nelder_mead_jstar=g.jstar,
+                                         **({"sample_cop_use": sample_cop_use(model, samples, s_grid, X, T1, T)}
+                                            if robust else {})))
+
+
+def sample_cop_use(model, samples, s_grid, X, T1, T) -> float:
+    """The largest CoP use (fraction of each robot's own sole) of the cycle's edges over the samples."""
+    ua, _, ly, w_heel, w_toe = _probe_samples(model, samples, s_grid, np.stack([X["a"], X["b"]]),
+                                              np.stack([X["b"], X["c"]]), np.array([T1, T - T1]))
+    return float(np.max(np.abs(ua) / (np.where(ua > 0, w_toe, w_heel) * np.maximum(ly, 1e-9))))

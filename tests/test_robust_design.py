@@ -1,0 +1,91 @@
+"""The robust gait design ([optimizer] robust, graphbuild/polish.py) and the build rule that keeps a
+walking gait's steps at the gait's own durations."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from graphbuild import build, config, polish
+from graphbuild import feasibility as fz
+
+
+def _cycle_cop_use(model, g, params, s_grid):
+    """The largest CoP use of the gait's two cycle edges for a robot with `params`, by the runtime's
+    edge check (another path than polish's constraint vector)."""
+    xs, xf = np.stack([g.states["a"], g.states["b"]]), np.stack([g.states["b"], g.states["c"]])
+    mg = fz.edge_margins(model, "L", xs, xf, np.array([g.T1, g.T - g.T1]), s_grid, params)
+    return float(mg[:, fz.M.cop_use_max].max())
+
+
+@pytest.mark.slow
+def test_a_robust_gait_keeps_its_sample_robots_on_the_sole(model):
+    """Nelder-Mead's high gait asks some +-5 % robots for more than 0.9 of the sole; the robust design's
+    gait keeps every sample robot within it, by the runtime's own edge check, and stays feasible for
+    the nominal robot."""
+    cfg = config.from_mapping({"optimizer": {"robust": 0.05, "robust_samples": 12, "robust_cop": 0.9}})
+    gait = next(g for g in cfg.gaits if g.name == "high")
+    params = np.array(cfg.robot.vector())
+    layout = list(model.param_layout)
+    s_grid = fz.grid(cfg.check_points)
+    samples, limits = build.robust_samples(cfg, params, layout)
+    assert samples.shape == (12, len(layout)) and not np.allclose(samples, params)
+    nm = build._design_one(model, dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, robust=0.0)),
+                           params, dataclasses.replace(gait, polish=False))
+    before = [_cycle_cop_use(model, nm, p, s_grid) for p in samples]
+    assert max(before) > 0.95, before           # the test can fail: the samples do ask for more
+    rob = build._design_one(model, cfg, params, dataclasses.replace(gait, polish=True))
+    assert rob.info["polished"]
+    after = [_cycle_cop_use(model, rob, p, s_grid) for p in samples]
+    assert max(after) <= 0.9 + 1e-6, after
+    assert rob.info["sample_cop_use"] == pytest.approx(max(after), abs=1e-9)
+    lim = build.design_limits(build.limits_of(cfg, params, layout), cfg.margins.design_slack)
+    assert fz.violation(rob.margins, lim).sum() == 0
+    assert _cycle_cop_use(model, rob, params, s_grid) < 0.76
+
+
+def test_the_robust_keys_are_checked():
+    for bad, match in (({"robust": 0.6}, "robust is the sample robots"), ({"robust": "yes"}, "robust is"),
+                       ({"robust_samples": 0}, "robust_samples must be a positive integer"),
+                       ({"robust_cop": 1.5}, "robust_cop is a fraction"),
+                       ({"robust_legs": "left"}, "robust_legs must be")):
+        with pytest.raises(config.ConfigError, match=match):
+            config.from_mapping({"optimizer": bad})
+    cfg = config.from_mapping({"optimizer": {"robust": 0.03, "robust_legs": "apart"}})
+    assert 'robust_legs = "apart"' in config.to_toml(cfg)
+
+
+def test_sample_robots_are_drawn_around_the_robot_and_repeatably(model):
+    cfg = config.from_mapping({"optimizer": {"robust": 0.05, "robust_samples": 20, "robust_legs": "alike"}})
+    params = np.array(cfg.robot.vector())
+    layout = list(model.param_layout)
+    a, lim = build.robust_samples(cfg, params, layout)
+    b, _ = build.robust_samples(cfg, params, layout)
+    assert np.array_equal(a, b)
+    ratio = a / params
+    assert np.all(np.abs(ratio - 1) <= 0.05 + 1e-12) and np.all(ratio[:, layout.index("g")] == 1)
+    assert np.array_equal(ratio[:, layout.index("l_thigh_l")], ratio[:, layout.index("l_thigh_r")])
+    weights = np.array([fz.body_weight(p, layout) for p in a])
+    assert np.allclose(lim.lambda_y_min, cfg.margins.lambda_y * weights)
+
+
+def test_a_walking_gaits_steps_keep_its_durations(default_build):
+    """Every stored edge between consecutive waypoints of a walking gait has that gait's duration for
+    that part of the step; the others are refused by the build rule, and the graph's cycle takes the
+    gait's period."""
+    from graphbuild import edges
+    r, _ = default_build
+    X, ed = r.waypoints, r.edges
+    index = {nm: i for i, nm in enumerate(X.names)}
+    cfg = config.default()
+    walking = [g for g in r.gaits if any(c.name == g.name and c.gamma is not None for c in cfg.gaits)]
+    assert walking
+    refused = np.asarray(r.refused["constraint"], dtype=object) == edges.GAIT_DURATION
+    assert refused.any()
+    for g in walking:
+        for (a, b), h in zip(build.cycle_pairs(X, g.name), (g.T1, g.T - g.T1) * 2):
+            sel = (ed["source"] == index[a]) & (ed["target"] == index[b])
+            assert sel.sum() == 1 and r.durations[ed["duration"][sel][0]] == pytest.approx(h, abs=1e-12)
+            gone = refused & (r.refused["source"] == index[a]) & (r.refused["target"] == index[b])
+            assert not np.any(r.durations[r.refused["duration"][gone]] == h)
