@@ -44,7 +44,7 @@ class Stand:
 
     extension: float = 0.97  # hip-to-ankle distance / leg length of the stance leg
     lift: float = 0.03       # m, swing ankle height
-    duration: float = 0.27   # s, the self-loop's duration
+    duration: float = 0.23   # s, the self-loop's duration (docs/config.md: why 0.23)
     gamma: float = 0.0
     # The designed stop (graphbuild/stop.py): one more waypoint between a gait's landing and x_a0,
     # found with the swing ankle `stop_clearance` clear. "slowest": from the slowest gait with a
@@ -81,17 +81,18 @@ class Optimizer:
     # the build warns, naming the gait (docs/config.md).
     spread_limit: float = 1e-2
     # SLSQP from the Nelder-Mead optimum with the limits as smooth constraints (graphbuild/polish.py):
-    # stable to small changes of a gait's numbers. Off by default: the default gaits polished sit on
-    # their limits and lose the transition edges between them (docs/config.md).
-    polish: bool = False
+    # stable to small changes of a gait's numbers. A gait's own `polish` key overrides it: the default
+    # braking gaits say false (polished, they sit on their limits and the graphs lose the edges that
+    # slow the robot down, docs/config.md).
+    polish: bool = True
     # A robust design (graphbuild/polish.py, docs/config.md): a polished gait's cycle edges keep the
     # CoP within robust_cop of the sole, and the friction and lambda_y margins, for robust_samples
     # robots each parameter off by a factor uniform in [1 - robust, 1 + robust]; robust_legs "alike":
     # a right leg's factor is its left counterpart's, "apart": every entry on its own. 0: off.
-    robust: float = 0.0
+    robust: float = 0.05
     robust_samples: int = 96
     robust_cop: float = 0.9
-    robust_legs: str = "alike"
+    robust_legs: str = "apart"
 
 
 @dataclass(frozen=True)
@@ -122,15 +123,16 @@ class BuildConfig:
 
 
 # Paper Table 2 and 3, plus intermediate gaits the graph needs to slow down and stop
-# (docs/graph-build.md gives the evidence).
+# (docs/graph-build.md gives the evidence). The walking gaits are robust designs ([optimizer] polish
+# and robust) and take gamma = "auto": the band of gamma moves with the design (docs/config.md).
 DEFAULT_GAITS = (
-    Gait("low", stride=0.20, period=0.40, clearance=0.03, gamma=6000.0, label="1"),
-    Gait("high", stride=0.40, period=0.50, clearance=0.05, gamma=12000.0, label="2"),
+    Gait("low", stride=0.20, period=0.40, clearance=0.03, gamma="auto", label="1"),
+    Gait("high", stride=0.40, period=0.50, clearance=0.05, gamma="auto", label="2"),
     # Braking between high and low speed: no edge from a high-speed waypoint reaches a low-speed
     # one within the CoP limit, so the robot could never slow down. Transition gaits (gamma None):
     # their waypoints are stepping stones from faster to slower gaits, never a cycle of their own.
-    Gait("mid", stride=0.30, period=0.45, clearance=0.04, gamma=None, label="3"),
-    Gait("midlow", stride=0.25, period=0.42, clearance=0.035, gamma=None, label="4"),
+    Gait("mid", stride=0.30, period=0.45, clearance=0.04, gamma=None, label="3", polish=False),
+    Gait("midlow", stride=0.25, period=0.42, clearance=0.035, gamma=None, label="4", polish=False),
 )
 
 

@@ -135,8 +135,17 @@ def gait_warnings(r, cfg) -> list:
     lim = cfg.optimizer.spread_limit
     for g in r.gaits:
         why = []
-        if g.info.get("polished"):
-            continue   # the constrained optimum: the simplex no longer describes it
+        if "polish_message" in g.info:   # polished: the simplex no longer describes the result
+            if not g.info["polished"]:
+                out.append(f"WARNING: gait {g.name!r}: its polish was not kept (SLSQP: {g.info['polish_message']}), "
+                           "so it is Nelder-Mead's design, not the constrained optimum (nor robust to the "
+                           "sample robots); move stride or period a little, or loosen [optimizer] robust_cop "
+                           "(docs/config.md)")
+            elif not g.info.get("polish_converged", True):
+                out.append(f"WARNING: gait {g.name!r}: the polish stopped before it converged (SLSQP: "
+                           f"{g.info['polish_message']}): its J* {g.jstar:.1f} and waypoints may change with a "
+                           "small change of its numbers; move stride or period a little (docs/config.md)")
+            continue
         if g.simplex_spread > lim:
             why.append(f"its final simplex spread {g.simplex_spread:.1e} is above spread_limit {lim:g}")
         if not g.info.get("found_again", True):

@@ -33,6 +33,8 @@ from . import gaits
 MARGIN = 0.01
 FD_STEP = 1e-7      # finite-difference step on the design variables (rad/s, s)
 MAX_ITER = 500
+RESTARTS = 2         # SLSQP runs from an unconverged point before the result counts as unconverged
+SAME_OPTIMUM = 1e-6  # relative J* within which a restart finds the same optimum
 
 
 def _segments(model, params, qb, qc, T, z):
@@ -81,14 +83,17 @@ def _probe_samples(model, samples, s_grid, xs, xf, h):
 
 def sample_constraints(model, samples, limits, s_grid, qb, qc, T, z, nominal) -> np.ndarray:
     """The CoP, friction and lambda_y limits of the cycle's two edges for every sample robot (rows of
-    `samples`; `limits` a SampleLimits), >= 0 where they hold. The waypoints are the nominal robot's
+    `samples`; `limits` a SampleLimits), each the least over the edge's check points, >= 0 where they hold. The waypoints are the nominal robot's
     (`nominal` parameters): the graph stores those."""
     _, xs, xf, h = _segments(model, nominal, qb, qc, T, z)
     ua, lx, ly, w_heel, w_toe = _probe_samples(model, samples, s_grid, xs, xf, h)
     ly_min = np.repeat(limits.lambda_y_min, ua.size // samples.shape[0])
     c = limits.cop_fraction
-    return np.concatenate([ly - ly_min, c * w_toe * ly - ua, ua + c * w_heel * ly,
-                           limits.friction_max * ly - lx, limits.friction_max * ly + lx])
+    out = np.stack([ly - ly_min, c * w_toe * ly - ua, ua + c * w_heel * ly,
+                    limits.friction_max * ly - lx, limits.friction_max * ly + lx])
+    # The least of each limit per robot and edge: 20 constraints per robot instead of 840 keep SLSQP's
+    # subproblems small (the same optimum, measured on the default gaits, in less time).
+    return out.reshape(5, samples.shape[0] * 2, -1).min(axis=2).ravel()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,17 +127,31 @@ def polish(model, params, R, limits, s_grid, g: gaits.GaitResult, samples=None,
     with np.errstate(all="ignore"):
         res = minimize(cost, z0, method="SLSQP", options=dict(maxiter=MAX_ITER, ftol=1e-12, eps=FD_STEP),
                        constraints=cons)
+        converged, nfev = bool(res.success), int(res.nfev)
+        # SLSQP on finite differences often ends on a failed line search at the optimum itself: a
+        # restart from its point that finds the same J* again confirms it (as Nelder-Mead's restarts do).
+        for _ in range(RESTARTS if not converged and np.all(np.isfinite(res.x)) else 0):
+            again = minimize(cost, res.x, method="SLSQP", options=dict(maxiter=MAX_ITER, ftol=1e-12, eps=FD_STEP),
+                             constraints=cons)
+            nfev += int(again.nfev)
+            if abs(again.fun - res.fun) <= SAME_OPTIMUM * max(1.0, abs(res.fun)):
+                converged = True
+                break
+            if again.fun < res.fun and np.all(np.isfinite(again.x)):
+                res = again
     value, detail = (gaits._evaluate(model, params, R, limits, s_grid, qb, qc, T, res.x)
                      if np.all(np.isfinite(res.x)) else (np.inf, None))
     if detail is None or value >= gaits.PENALTY or (value >= g.jstar and not robust):
-        return dataclasses.replace(g, info=dict(g.info, polished=False, polish_message=str(res.message)))
+        return dataclasses.replace(g, info=dict(g.info, polished=False, polish_message=str(res.message),
+                                                polish_converged=converged))
     X, J, mg, imp = detail
     T1 = float(res.x[10])
     tc = (gaits.torque_cost(model, "L", X["a"], X["b"], T1, R, params)
           + gaits.torque_cost(model, "L", X["b"], X["c"], T - T1, R, params))
     return dataclasses.replace(g, states=X, T1=T1, jstar=float(J), torque_cost=tc, margins=mg, impact_margins=imp,
-                               evaluations=g.evaluations + int(res.nfev),
+                               evaluations=g.evaluations + nfev,
                                info=dict(g.info, polished=True, nelder_mead_jstar=g.jstar,
+                                         polish_message=str(res.message), polish_converged=converged,
                                          **({"sample_cop_use": sample_cop_use(model, samples, s_grid, X, T1, T)}
                                             if robust else {})))
 

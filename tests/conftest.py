@@ -64,3 +64,19 @@ def default_build(model, tmp_path_factory):
 def graphs(model, default_build):
     import runtime
     return runtime.load_graphs(default_build[1], model=model)
+
+
+@pytest.fixture(scope="session")
+def nelder_mead_graphs(model, tmp_path_factory):
+    """The graphs of configs/nelder-mead.toml (the default build before the robust design), once per
+    session: the cases the controller's rules were made for happen on them."""
+    from pathlib import Path
+
+    import runtime
+    from graphbuild import build, config
+    out = tmp_path_factory.mktemp("nelder-mead") / "graphs.h5"
+    cfg = config.load(Path(__file__).resolve().parent.parent / "configs" / "nelder-mead.toml")
+    r = build.run(model, cfg, out=None, progress=False)
+    assert r.ok
+    build.write(out, model, cfg, r)
+    return runtime.load_graphs(out, model=model)

@@ -74,8 +74,10 @@ def test_a_failed_run_is_not_on_command(nominal, graphs):
     assert not oc.ok and "planted" in oc.reason
 
 
-def test_a_real_limp_is_caught(model, graphs):
-    """The issue's seed 1 at +-3 % with the controller as it was (nominal model, any alternative)."""
+def test_a_real_limp_is_caught(model, nelder_mead_graphs):
+    """Seed 1 at +-3 % with the controller as it was (nominal model, any alternative) on the
+    Nelder-Mead gaits (configs/nelder-mead.toml): it limps through the stop's waypoint."""
+    graphs = nelder_mead_graphs
     r = runtime.simulate(model=model, graphs=graphs, model_error=0.03, seed=1,
                          controller_options={"estimate": False, "scope": "all"})
     assert r.success

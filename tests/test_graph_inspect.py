@@ -244,7 +244,7 @@ def test_projection_is_the_left_to_right_ankle_vector(built, model):
 def test_default_bands_hold_the_papers_gammas_and_their_edges_are_where_the_dp_flips(built):
     r, _ = built
     cfg = config.default()
-    for name, gamma in cfg.graph_gammas().items():
+    for name, gamma in r.gammas.items():
         b = r.bands[name]
         assert b.exists and b.contains(gamma), (name, b)
     dest = runtime.load_graphs  # noqa: F841  (keep the import used)
@@ -297,16 +297,15 @@ def test_auto_gamma_is_accepted_and_refused_values_name_the_choice(tmp_path):
         config.load(p)
 
 
-def test_a_gait_added_with_auto_gets_its_graph_and_the_others_keep_their_gammas(built, model, monkeypatch):
-    """configs/added-gait.toml: a fifth gait with gamma = "auto", low and high at the paper's gammas.
-    The four default gaits and the stop are reused from the default build (same configuration, same
-    seeded designs); only the new gait is designed here."""
+def test_a_gait_added_with_auto_gets_its_graph_and_the_others_keep_their_gaits(built, model, monkeypatch):
+    """configs/added-gait.toml: a fifth gait (0.88 m/s) with gamma = "auto" added to the defaults. The four default
+    gaits and the stop are reused from the default build (same configuration, same seeded designs);
+    only the new gait is designed here, as the default walking gaits are (polished over samples)."""
     from pathlib import Path
     r0, _ = built
     cfg = config.load(Path(__file__).resolve().parent.parent / "configs" / "added-gait.toml")
     new = [g for g in cfg.gaits if g.name not in {x.name for x in r0.gaits}]
-    assert [g.gamma for g in new] == ["auto"]
-    assert [g.gamma for g in cfg.gaits[:2]] == [6000.0, 12000.0]
+    assert [g.gamma for g in new] == ["auto"] and [g.name for g in cfg.gaits[:4]] == [g.name for g in r0.gaits]
 
     def design_gaits(model_, cfg_, params, progress=True, log=print, workers=None):
         return r0.waypoints.states[0], list(r0.gaits) + [build._design_one(model_, cfg_, params, new[0])]
@@ -315,14 +314,16 @@ def test_a_gait_added_with_auto_gets_its_graph_and_the_others_keep_their_gammas(
     monkeypatch.setattr(build, "design_stop", lambda *a, **k: r0.stop)
     r = build.run(model, cfg, out=None, progress=False)
     assert r.ok, [(s.name, s.cycle) for s in r.summaries]
+    assert r.gaits[-1].info["polished"] and "sample_cop_use" in r.gaits[-1].info
     name = new[0].name
     b = r.bands[name]
     assert b.exists and r.gammas[name] == round(b.auto) and b.lo < r.gammas[name] < b.hi
-    assert r.gammas["low"] == 6000.0 and r.gammas["high"] == 12000.0
+    for g in ("low", "high"):
+        assert r.bands[g].contains(r.gammas[g])
     label = new[0].label
     assert sorted(next(s for s in r.summaries if s.name == name).cycle) == sorted(c + label for c in "abde")
-    # its band lies between the paper's gammas, inside the others' bands' gap
-    assert r.bands["low"].hi < b.lo and b.hi < r.bands["high"].lo
+    # faster than high: its band lies above high's, which now ends
+    assert r.bands["high"].hi < b.lo and math.isinf(b.hi) and math.isfinite(r.bands["high"].hi)
 
 
 def test_an_auto_gamma_without_a_band_fails_the_build_with_its_report(built, model, monkeypatch):
@@ -338,8 +339,7 @@ def test_an_auto_gamma_without_a_band_fails_the_build_with_its_report(built, mod
     monkeypatch.setattr(build, "design_stop", lambda *a, **k: r0.stop)
     r = build.run(model, cfg, out=None, progress=False)
     assert not r.ok and not r.bands["twin"].exists and "twin" in r.gammas
-    assert r.gammas["low"] == 6000.0 and r.bands["low"].exists
-    (line,) = build.outside_bands(r)
+    (line,) = [x for x in build.outside_bands(r) if x.startswith("twin:")]
     assert line.startswith("twin: no gamma settles on its cycle") and 'it has gamma = "auto"' in line
     assert "make it a transition gait" in line
 
@@ -349,7 +349,7 @@ def test_every_shipped_configuration_loads():
     from pathlib import Path
     folder = Path(__file__).resolve().parent.parent / "configs"
     files = sorted(folder.glob("*.toml"))
-    assert {f.name for f in files} >= {"added-gait.toml", "auto-gammas.toml", "robust.toml", "polished.toml"}
+    assert {f.name for f in files} >= {"added-gait.toml", "nelder-mead.toml", "robust.toml", "polished.toml"}
     for f in files:
         cfg = config.load(f)
         assert cfg.gaits and all(g.name for g in cfg.gaits)

@@ -1,12 +1,16 @@
 """The offline graph build on the compiled model: feasibility checks, gaits, the default graphs."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import runtime
 from graphbuild import build, config, edges, feasibility as fz, gaits
 from graphbuild.config import ConfigError
+
+REPO = Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
@@ -57,7 +61,10 @@ def test_stored_edges_match_runtime(built, model):
         J = model.jstar(mode, gs.waypoints[s], gs.waypoints[t], gs.edges.duration[e], R=gs.R)
         assert gs.edges.jstar[e] == pytest.approx(J, rel=1e-12)
     np.testing.assert_array_equal(gs.R, config.default().R)
-    assert [gs.graphs[n].gamma for n in ("stand", "low", "high")] == [0.0, 6000.0, 12000.0]
+    # the default walking gaits take gamma = "auto": the middle of each graph's band, as built
+    assert [gs.graphs[n].gamma for n in ("stand", "low", "high")] == [0.0, r.gammas["low"], r.gammas["high"]]
+    for n in ("low", "high"):
+        assert r.bands[n].contains(gs.graphs[n].gamma) and gs.graphs[n].gamma == round(r.bands[n].auto)
 
 
 def test_same_configuration_gives_identical_arrays(built, model):
@@ -125,12 +132,14 @@ def test_config_round_trips_through_toml(tmp_path):
 
 
 def test_command_refuses_a_graph_that_misses_its_gait(tmp_path):
-    """R ten times larger moves the low/high boundary far above gamma 12000: the high graph then
-    settles on the low gait, and the command must say so, exit non-zero and write nothing."""
+    """R five times larger, with the paper's fixed gammas (configs/nelder-mead.toml), moves the low/high
+    boundary far above gamma 12000: the high graph then settles on the low gait, and the command must
+    say so, exit non-zero and write nothing."""
     import subprocess
     import sys
     out = tmp_path / "g.h5"
     proc = subprocess.run([sys.executable, "-m", "graphbuild", "--no-progress", "--out", str(out),
+                           "--config", str(REPO / "configs" / "nelder-mead.toml"),
                            "--set", "R_scale=20.0"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "MISSES ITS GAIT" in proc.stdout and "high" in proc.stdout
@@ -143,13 +152,14 @@ def test_command_refuses_a_graph_that_misses_its_gait(tmp_path):
 
 @pytest.mark.slow
 def test_a_robot_that_cannot_brake_is_named_as_such(tmp_path):
-    """Longer shanks (0.45 m): every graph's cycle is on its gait, but nothing leaves the high gait. The
-    command must say the robot could not stop or slow down from the high waypoints (not that all three
-    graphs miss their gaits) and write a report with the gait-to-gait edge counts."""
+    """Longer shanks (0.45 m) with the Nelder-Mead gaits (configs/nelder-mead.toml; the default robust
+    design builds for this robot): every graph's cycle is on its gait, but nothing leaves the high
+    gait. The command must say the robot could not stop or slow down from the high waypoints (not that
+    all three graphs miss their gaits) and write a report with the gait-to-gait edge counts."""
     import subprocess
     import sys
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[robot]\nl_shank = 0.45\n")
+    cfg.write_text((REPO / "configs" / "nelder-mead.toml").read_text() + "\n[robot]\nl_shank = 0.45\n")
     out = tmp_path / "g.h5"
     proc = subprocess.run([sys.executable, "-m", "graphbuild", "--no-progress", "--config", str(cfg), "--out", str(out)],
                           capture_output=True, text=True, timeout=900)

@@ -127,7 +127,7 @@ def test_gait_design_warns_naming_the_gait_when_it_has_not_converged(model):
     from graphbuild import build, diagnose
     base = config.default()
     cfg = dataclasses.replace(base, gaits=base.gaits[:1],
-                              optimizer=dataclasses.replace(base.optimizer, restarts=0))
+                              optimizer=dataclasses.replace(base.optimizer, restarts=0, polish=False))
     _, results = build.design_gaits(model, cfg, model.params, progress=False, workers=1)
     r = build.BuildResult(None, None, None, results, {}, 0, {}, [])
     (w,) = diagnose.gait_warnings(r, cfg)
@@ -139,6 +139,23 @@ def test_gait_design_warns_naming_the_gait_when_it_has_not_converged(model):
     build.report(dataclasses.replace(r, waypoints=type("W", (), {"names": []})(), durations=[],
                                      edges={"source": np.zeros(0)}), out=lines.append, cfg=cfg)
     assert any(x.startswith("WARNING: gait 'low'") for x in lines)
+
+
+def test_a_polish_that_stops_early_or_is_not_kept_warns_naming_the_gait(model, monkeypatch):
+    """SLSQP cut off after two iterations: either its point is kept though it has not converged, or
+    the gait falls back to Nelder-Mead's; both warn, naming the gait."""
+    import dataclasses
+    from graphbuild import build, diagnose
+    from graphbuild import polish as polish_module
+    monkeypatch.setattr(polish_module, "MAX_ITER", 2)
+    base = config.default()
+    cfg = dataclasses.replace(base, gaits=base.gaits[:1],
+                              optimizer=dataclasses.replace(base.optimizer, robust_samples=8))
+    _, results = build.design_gaits(model, cfg, model.params, progress=False, workers=1)
+    assert not results[0].info["polish_converged"]
+    (w,) = diagnose.gait_warnings(build.BuildResult(None, None, None, results, {}, 0, {}, []), cfg)
+    assert w.startswith("WARNING: gait 'low': ") and ("stopped before it converged" in w
+                                                      or "polish was not kept" in w)
 
 
 def test_the_default_gaits_converge(default_build):
@@ -153,7 +170,12 @@ def test_a_gaits_own_polish_key_overrides_the_optimizers(model, monkeypatch):
     from graphbuild import polish as polish_module
     polished = []
     monkeypatch.setattr(gaits, "design", lambda *a, name, **k: name)
-    monkeypatch.setattr(polish_module, "polish", lambda *a: polished.append(a[-1]) or a[-1])
+
+    def fake_polish(model_, params, R, limits, s_grid, g, *samples):
+        polished.append(g)
+        return g
+
+    monkeypatch.setattr(polish_module, "polish", fake_polish)
     for opt in (False, True):
         cfg = config.from_mapping({"optimizer": {"polish": opt}})
         polished.clear()
@@ -171,15 +193,21 @@ def test_a_gaits_own_polish_key_overrides_the_optimizers(model, monkeypatch):
 
 
 @pytest.mark.slow
-def test_a_polished_gait_design_is_stable_to_small_changes_of_stride(model):
-    """At 0.65 m/s, strides 0.300 and 0.305 m gave J* 5513 and 6496 (Nelder-Mead alone, stalled on the
-    penalty's cliff); with [optimizer] polish the constrained optimum is found from either."""
+def test_the_default_gait_design_is_stable_to_small_changes_of_stride(model):
+    """At 0.65 m/s, strides 0.300 and 0.305 m give J* 5513 and 6496 with Nelder-Mead alone (stalled on
+    the penalty's cliff); the default design (polished over the sample robots) follows the stride
+    smoothly."""
+    import dataclasses
     from graphbuild import build
-    cfg = config.from_mapping({"optimizer": {"polish": True}})
-    out = {}
+    cfg = config.default()
+    nm = dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, polish=False))
+    out, out_nm = {}, {}
     for stride in (0.300, 0.305):
         g = config.Gait("brisk", stride=stride, period=stride / 0.65, clearance=0.04, gamma=9000.0)
         r = build._design_one(model, cfg, model.params, g)
-        assert r.info["polished"] and r.jstar < r.info["nelder_mead_jstar"]
+        assert r.info["polished"] and r.info["polish_converged"]
+        assert r.info["sample_cop_use"] <= cfg.optimizer.robust_cop + 1e-6
         out[stride] = r.jstar
+        out_nm[stride] = build._design_one(model, nm, model.params, g).jstar
+    assert abs(out_nm[0.305] / out_nm[0.300] - 1) > 0.1, out_nm    # what the polish removes
     assert abs(out[0.305] / out[0.300] - 1) < 0.01, out

@@ -98,10 +98,12 @@ def _broken_state(graphs):
     return x
 
 
-def test_the_clamp_is_what_carries_a_landing_far_off_its_waypoint(model, graphs):
-    """Model error +-3 %, seed 7 (docs/robustness.md): a landing far off its waypoint, no stored
-    continuation, the plan's first tick tips the foot. Without the clamp that is a fall there; with
-    it the run completes and the plant's CoP stays on its sole at every tick."""
+def test_the_clamp_is_what_carries_a_landing_far_off_its_waypoint(model, nelder_mead_graphs):
+    """Model error +-3 %, seed 7, on the Nelder-Mead gaits (configs/nelder-mead.toml; docs/robustness.md):
+    a landing far off its waypoint, no stored continuation, the plan's first tick tips the foot.
+    Without the clamp that is a fall there; with it the run completes and the plant's CoP stays on
+    its sole at every tick."""
+    graphs = nelder_mead_graphs
     kw = dict(model_error=0.03, seed=7, model=model, graphs=graphs, law="level2")
     # Level 2 as it was (nominal model, any stored alternative): the case the clamp was made for.
     old = {"estimate": False, "scope": "all", "replanner_options": {"clearance_tol": 0.0}}
