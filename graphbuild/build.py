@@ -83,21 +83,39 @@ def design_limits(lim: fz.Limits, slack: float = 0.05):
                      clearance_ramp=lim.clearance_ramp, lift_off=lim.lift_off, impulse=lim.impulse)
 
 
+# A polished gait's Nelder-Mead is only the polish's starting point: one run of this many evaluations
+# (the default gaits polish to the same optimum from it as from 3 restarts of 4000, in 60-70 % of the
+# time, docs/performance.md). A start that fails, or whose polish is not kept or not confirmed, is
+# designed again with the full [optimizer] settings.
+POLISH_START_EVALS = 1500
+
+
 def _design_one(model, cfg, params, g):
     layout = list(model.param_layout)
     leg = min(postures.leg_lengths(model, params))
     lim = design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack)
     o = cfg.optimizer
     hip_height = float(np.sqrt((g.extension * leg) ** 2 - (g.stride / 2) ** 2))
-    result = gaits.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), name=g.name, stride=g.stride,
-                          period=g.period, clearance=g.clearance, hip_height=hip_height,
-                          hip_height_swing=g.extension_swing * leg, restarts=o.restarts, max_evals=o.max_evals,
-                          xatol=o.xatol, fatol=o.fatol, seed=o.seed)
-    if o.polish if g.polish is None else g.polish:   # SLSQP from the Nelder-Mead optimum (graphbuild/polish.py)
-        from .polish import polish
-        result = polish(model, params, cfg.R, lim, fz.grid(cfg.check_points), result,
-                        *(robust_samples(cfg, params, layout) if o.robust > 0 else ()))
-    return result
+
+    def nelder_mead(restarts, max_evals):
+        return gaits.design(model, params, cfg.R, lim, fz.grid(cfg.check_points), name=g.name, stride=g.stride,
+                            period=g.period, clearance=g.clearance, hip_height=hip_height,
+                            hip_height_swing=g.extension_swing * leg, restarts=restarts, max_evals=max_evals,
+                            xatol=o.xatol, fatol=o.fatol, seed=o.seed)
+
+    if not (o.polish if g.polish is None else g.polish):
+        return nelder_mead(o.restarts, o.max_evals)
+    from .polish import polish   # SLSQP from the Nelder-Mead point (graphbuild/polish.py)
+    samples = robust_samples(cfg, params, layout) if o.robust > 0 else ()
+    s_grid = fz.grid(cfg.check_points)
+    try:
+        result = polish(model, params, cfg.R, lim, s_grid, nelder_mead(0, min(o.max_evals, POLISH_START_EVALS)),
+                        *samples)
+        if result.info["polished"] and result.info["polish_converged"]:
+            return result
+    except GraphBuildError:
+        pass
+    return polish(model, params, cfg.R, lim, s_grid, nelder_mead(o.restarts, o.max_evals), *samples)
 
 
 def robust_samples(cfg, params, layout):

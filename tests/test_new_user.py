@@ -166,6 +166,7 @@ def test_the_default_gaits_converge(default_build):
 def test_a_gaits_own_polish_key_overrides_the_optimizers(model, monkeypatch):
     """[[gait]] polish = true/false decides for that gait; left out, [optimizer] polish does; a value
     that is not a bool is refused; the key survives the configuration's TOML (stored in graph files)."""
+    import types
     from graphbuild import build, gaits
     from graphbuild import polish as polish_module
     polished = []
@@ -173,7 +174,7 @@ def test_a_gaits_own_polish_key_overrides_the_optimizers(model, monkeypatch):
 
     def fake_polish(model_, params, R, limits, s_grid, g, *samples):
         polished.append(g)
-        return g
+        return types.SimpleNamespace(name=g, info={"polished": True, "polish_converged": True})
 
     monkeypatch.setattr(polish_module, "polish", fake_polish)
     for opt in (False, True):
@@ -181,7 +182,8 @@ def test_a_gaits_own_polish_key_overrides_the_optimizers(model, monkeypatch):
         polished.clear()
         for own in (True, False, None):
             g = config.Gait(f"g{own}", stride=0.3, period=0.45, clearance=0.04, polish=own)
-            assert build._design_one(model, cfg, model.params, g) == g.name
+            r = build._design_one(model, cfg, model.params, g)
+            assert getattr(r, "name", r) == g.name
         assert polished == (["gTrue", "gNone"] if opt else ["gTrue"])
     with pytest.raises(config.ConfigError, match="polish must be true or false"):
         config.from_mapping({"gaits": "extend", "gait": [{"name": "brisk", "stride": 0.3, "period": 0.45,
