@@ -24,7 +24,7 @@ from scipy.optimize import minimize
 
 from contract.layouts import IMPACT_MARGINS as IM
 from contract.layouts import TORQUES
-from runtime.core.feasibility import clearance_profile
+from runtime.core.feasibility import M, clearance_profile, edge_margins
 
 from . import gaits
 
@@ -157,7 +157,7 @@ def polish(model, params, R, limits, s_grid, g: gaits.GaitResult, samples=None,
 
 
 def sample_cop_use(model, samples, s_grid, X, T1, T) -> float:
-    """The largest CoP use (fraction of each robot's own sole) of the cycle's edges over the samples."""
-    ua, _, ly, w_heel, w_toe = _probe_samples(model, samples, s_grid, np.stack([X["a"], X["b"]]),
-                                              np.stack([X["b"], X["c"]]), np.array([T1, T - T1]))
-    return float(np.max(np.abs(ua) / (np.where(ua > 0, w_toe, w_heel) * np.maximum(ly, 1e-9))))
+    """The largest CoP use (fraction of each robot's own sole) of the cycle's edges over the samples,
+    by the edge check's own margins."""
+    xs, xf, h = np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]), np.array([T1, T - T1])
+    return max(float(edge_margins(model, "L", xs, xf, h, s_grid, p)[:, M.cop_use_max].max()) for p in samples)
