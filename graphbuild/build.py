@@ -106,7 +106,8 @@ def _design_one(model, cfg, params, g):
     if not (o.polish if g.polish is None else g.polish):
         return nelder_mead(o.restarts, o.max_evals)
     from .polish import polish   # SLSQP from the Nelder-Mead point (graphbuild/polish.py)
-    samples = robust_samples(cfg, params, layout) if o.robust > 0 else ()
+    level = o.robust if g.robust is None else g.robust
+    samples = robust_samples(cfg, params, layout, level) if level > 0 else ()
     s_grid = fz.grid(cfg.check_points)
     try:
         result = polish(model, params, cfg.R, lim, s_grid, nelder_mead(0, min(o.max_evals, POLISH_START_EVALS)),
@@ -118,14 +119,15 @@ def _design_one(model, cfg, params, g):
     return polish(model, params, cfg.R, lim, s_grid, nelder_mead(o.restarts, o.max_evals), *samples)
 
 
-def robust_samples(cfg, params, layout):
-    """The robust design's sample robots and their limits ([optimizer] robust): the model-error
-    sweep's draw, seeded apart from the sweep's robots."""
+def robust_samples(cfg, params, layout, level=None):
+    """The robust design's sample robots and their limits ([optimizer] robust, or `level`): the
+    model-error sweep's draw, seeded apart from the sweep's robots."""
     from runtime.sim.simulator import perturbed_params
     from .polish import SampleLimits
     o, m = cfg.optimizer, cfg.margins
     rng = np.random.default_rng([o.seed, 7])
-    samples = np.array([perturbed_params(params, layout, o.robust, rng, o.robust_legs) for _ in range(o.robust_samples)])
+    level = o.robust if level is None else level
+    samples = np.array([perturbed_params(params, layout, level, rng, o.robust_legs) for _ in range(o.robust_samples)])
     weight = np.array([fz.body_weight(p, layout) for p in samples])
     return samples, SampleLimits(lambda_y_min=m.lambda_y * weight, cop_fraction=o.robust_cop, friction_max=m.friction)
 
@@ -256,11 +258,12 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
                 & (gait_of[ed["source"]] == gait_of[ed["target"]]))
     rule[ed["feasible"] & internal] = edges.TRANSITION
     ed["feasible"] &= ~internal
-    # A walking gait's own steps (a->b, b->c, d->e, e->f) keep the gait's durations only. The DP takes,
-    # per pair of waypoints, the duration of least J* (the travel is the pair's); a gait designed at
-    # a fixed period need not be that one for each of its two parts, and another gait's duration a few
-    # ms away would then set the cycle's period in place of the gait's (docs/graph-build.md).
-    other = gait_duration_mismatch(cfg, X, results, durations, ed)
+    # A walking gait's own steps (a->b, b->c, d->e, e->f) and the designed stop's two edges keep their
+    # designed durations only. The DP takes, per pair of waypoints, the duration of least J* (the travel
+    # is the pair's); a design at a fixed period need not be that one for each part, and another
+    # design's duration a few ms away would then set the cycle's period or the stop's timing in place
+    # of its own (docs/graph-build.md).
+    other = gait_duration_mismatch(cfg, X, results, durations, ed, stop)
     rule[ed["feasible"] & other] = edges.GAIT_DURATION
     ed["feasible"] &= ~other
     n_candidates = ed["source"].size
@@ -297,20 +300,29 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     return result
 
 
-def gait_duration_mismatch(cfg, X, results, durations, ed):
-    """(C,) bool: candidates between a walking gait's consecutive waypoints whose duration is not the
-    gait's own for that part of its step."""
+def designed_steps(cfg, X, results, stop=None):
+    """[(source name, target name, designed duration)]: each walking gait's four cycle edges and the
+    designed stop's two (a -> s, s -> a0)."""
+    walking = {g.name for g in cfg.gaits if g.gamma is not None}
+    out = []
+    for r in results:
+        if r.name in walking:
+            for (a, b), h in zip(cycle_pairs(X, r.name), (r.T1, r.T - r.T1) * 2):   # a->b, b->c, d->e, e->f
+                out.append((a, b, h))
+    if stop is not None:
+        s = next(nm for nm, g in zip(X.names, X.gaits) if g == "stand" and nm != "a0")
+        a = "a" + s[1:]
+        out += [(a, s, stop.h1), (s, "a0", stop.h2)]
+    return out
+
+
+def gait_duration_mismatch(cfg, X, results, durations, ed, stop=None):
+    """(C,) bool: candidates along a designed step (designed_steps) at another duration than its own."""
     index = {nm: i for i, nm in enumerate(X.names)}
     out = np.zeros(ed["source"].size, bool)
-    walking = {g.name for g in cfg.gaits if g.gamma is not None}
-    for r in results:
-        if r.name not in walking:
-            continue
-        pairs = cycle_pairs(X, r.name)
-        own = [r.T1, r.T - r.T1, r.T1, r.T - r.T1]    # a->b, b->c, d->e, e->f
-        for (a, b), h in zip(pairs, own):
-            d = int(np.argmin(np.abs(durations - h)))
-            out |= (ed["source"] == index[a]) & (ed["target"] == index[b]) & (ed["duration"] != d)
+    for a, b, h in designed_steps(cfg, X, results, stop):
+        d = int(np.argmin(np.abs(durations - h)))
+        out |= (ed["source"] == index[a]) & (ed["target"] == index[b]) & (ed["duration"] != d)
     return out
 
 

@@ -36,6 +36,7 @@ class Gait:
     extension_swing: float = 0.97  # same for the stance leg at mid-swing
     label: str = ""         # waypoint suffix ("1" gives a1..f1); defaults to the gait's position
     polish: bool | None = None   # SLSQP after Nelder-Mead for this gait; None: [optimizer] polish
+    robust: float | None = None  # the sample robots' spread for this gait's polish; None: [optimizer] robust
 
 
 @dataclass(frozen=True)
@@ -126,7 +127,8 @@ class BuildConfig:
 # (docs/graph-build.md gives the evidence). The walking gaits are robust designs ([optimizer] polish
 # and robust) and take gamma = "auto": the band of gamma moves with the design (docs/config.md).
 DEFAULT_GAITS = (
-    Gait("low", stride=0.20, period=0.40, clearance=0.03, gamma="auto", label="1"),
+    # low's samples spread wider (7 %): its steps then keep their length on a robot with unequal legs
+    Gait("low", stride=0.20, period=0.40, clearance=0.03, gamma="auto", label="1", robust=0.07),
     Gait("high", stride=0.40, period=0.50, clearance=0.05, gamma="auto", label="2"),
     # Braking between high and low speed: no edge from a high-speed waypoint reaches a low-speed
     # one within the CoP limit, so the robot could never slow down. Transition gaits (gamma None):
@@ -269,6 +271,10 @@ def _positive(value, where, name, integer=False, most=None):
         raise ConfigError(f"{where}: {name} must be {kind}, got {value!r}")
 
 
+def _spread_ok(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and 0 <= value < 0.5
+
+
 def validate(cfg: BuildConfig) -> BuildConfig:
     P = cfg.robot
     leg = min(P.l_thigh_l + P.l_shank_l, P.l_thigh_r + P.l_shank_r)
@@ -291,6 +297,9 @@ def validate(cfg: BuildConfig) -> BuildConfig:
                               f"(at most {2 * g.extension * leg:.3f} m with extension {g.extension})")
         if g.clearance >= g.extension_swing * leg:
             raise ConfigError(f"{where}: clearance {g.clearance} m is above the leg length")
+        if g.robust is not None and not _spread_ok(g.robust):
+            raise ConfigError(f"{where}: robust is the sample robots' relative parameter spread, from 0 (none) "
+                              f"to below 0.5 (or left out: [optimizer] robust), got {g.robust!r}")
         if g.polish is not None and not isinstance(g.polish, bool):
             raise ConfigError(f"{where}: polish must be true or false (or left out: [optimizer] polish), "
                               f"got {g.polish!r}")
@@ -331,7 +340,7 @@ def validate(cfg: BuildConfig) -> BuildConfig:
     _positive(o.spread_limit, "[optimizer]", "spread_limit")
     if not isinstance(o.polish, bool):
         raise ConfigError(f"[optimizer]: polish must be true or false, got {o.polish!r}")
-    if not (isinstance(o.robust, (int, float)) and not isinstance(o.robust, bool) and 0 <= o.robust < 0.5):
+    if not _spread_ok(o.robust):
         raise ConfigError(f"[optimizer]: robust is the sample robots' relative parameter spread, from 0 (off) "
                           f"to below 0.5, got {o.robust!r}")
     _positive(o.robust_samples, "[optimizer]", "robust_samples", integer=True, most=MAX_ROBUST_SAMPLES)

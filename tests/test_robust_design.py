@@ -72,8 +72,8 @@ def test_sample_robots_are_drawn_around_the_robot_and_repeatably(model):
 
 def test_a_walking_gaits_steps_keep_its_durations(default_build):
     """Every stored edge between consecutive waypoints of a walking gait has that gait's duration for
-    that part of the step; the others are refused by the build rule, and the graph's cycle takes the
-    gait's period."""
+    that part of the step, and the designed stop's edges the stop's; the others are refused by the
+    build rule."""
     from graphbuild import edges
     r, _ = default_build
     X, ed = r.waypoints, r.edges
@@ -83,9 +83,35 @@ def test_a_walking_gaits_steps_keep_its_durations(default_build):
     assert walking
     refused = np.asarray(r.refused["constraint"], dtype=object) == edges.GAIT_DURATION
     assert refused.any()
-    for g in walking:
-        for (a, b), h in zip(build.cycle_pairs(X, g.name), (g.T1, g.T - g.T1) * 2):
-            sel = (ed["source"] == index[a]) & (ed["target"] == index[b])
-            assert sel.sum() == 1 and r.durations[ed["duration"][sel][0]] == pytest.approx(h, abs=1e-12)
-            gone = refused & (r.refused["source"] == index[a]) & (r.refused["target"] == index[b])
-            assert not np.any(r.durations[r.refused["duration"][gone]] == h)
+    steps = [(a, b, h) for g in walking for (a, b), h in zip(build.cycle_pairs(X, g.name), (g.T1, g.T - g.T1) * 2)]
+    # and the designed stop's two edges, which the stand graph takes at their own durations
+    steps += [("a1", "s1", r.stop.h1), ("s1", "a0", r.stop.h2)]
+    assert build.designed_steps(cfg, X, r.gaits, r.stop) == steps
+    for a, b, h in steps:
+        sel = (ed["source"] == index[a]) & (ed["target"] == index[b])
+        assert sel.sum() == 1 and r.durations[ed["duration"][sel][0]] == pytest.approx(h, abs=1e-12)
+        gone = refused & (r.refused["source"] == index[a]) & (r.refused["target"] == index[b])
+        assert not np.any(r.durations[r.refused["duration"][gone]] == h)
+
+
+def test_a_gaits_own_robust_key_sets_its_samples_spread(model, monkeypatch):
+    """[[gait]] robust overrides [optimizer] robust for that gait's samples (0: its polish without
+    samples); a spread out of range is refused naming the gait."""
+    from graphbuild import gaits
+    seen = {}
+    monkeypatch.setattr(gaits, "design", lambda *a, name, **k: name)
+
+    def fake_polish(model_, params, R, limits, s_grid, g, *samples):
+        seen[g] = (np.max(np.abs(samples[0] / params - 1)) if samples else 0.0)
+        return dataclasses.make_dataclass("R", ["name", "info"])(g, {"polished": True, "polish_converged": True})
+
+    monkeypatch.setattr(polish, "polish", fake_polish)
+    cfg = config.from_mapping({"optimizer": {"robust": 0.02, "robust_samples": 50}})
+    for own in (None, 0.09, 0.0):
+        build._design_one(model, cfg, model.params, config.Gait(f"g{own}", stride=0.3, period=0.45, clearance=0.04,
+                                                               robust=own))
+    assert 0.015 < seen["gNone"] <= 0.02 and 0.07 < seen["g0.09"] <= 0.09 and seen["g0.0"] == 0.0
+    assert config.default().gaits[0].robust == 0.07 and config.default().gaits[1].robust is None
+    with pytest.raises(config.ConfigError, match="gait 'w': robust is the sample robots"):
+        config.from_mapping({"gaits": "extend", "gait": [{"name": "w", "stride": 0.3, "period": 0.45,
+                                                          "clearance": 0.04, "robust": 0.7}]})

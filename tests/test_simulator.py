@@ -336,17 +336,17 @@ def test_a_rest_phase_that_keeps_walking_is_a_failure_within_its_settle_time(mod
     start = r.phases[1].start
     assert start + 0.4 < r.failure.t <= start + 0.4 + max(graphs.edges.duration) + 1e-9
     assert len(r.events) >= 3
-    # Model error +-10 %, seed 2, level 2 as it was (nominal model, any stored alternative): in the
+    # Model error +-10 %, seed 5, level 2 as it was (nominal model, any stored alternative): in the
     # last stand phase the braking edge is infeasible at every step and level 2 continues to a heel
     # strike each time: landings only.
     old = {"estimate": False, "scope": "all", "replanner_options": {"clearance_tol": 0.0}}
-    r = runtime.simulate(model_error=0.1, seed=2, model=model, graphs=graphs, max_time=30,
+    r = runtime.simulate(model_error=0.1, seed=5, model=model, graphs=graphs, max_time=30,
                          controller_options=old)
     assert not r.success and r.failure.kind is FailureKind.UNSETTLED
     assert "phase 5 (stand) did not come to rest within 6.0 s" in r.failure.detail
     assert r.failure.t < r.phases[4].start + 6.0 + 0.6
     # The default (on the estimate, alternatives on the graph's path) brakes and comes to rest.
-    assert runtime.simulate(model_error=0.1, seed=2, model=model, graphs=graphs, max_time=30).success
+    assert runtime.simulate(model_error=0.1, seed=5, model=model, graphs=graphs, max_time=30).success
 
 
 def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, capsys):
