@@ -116,7 +116,7 @@ JSTAR = "jstar"                    # J* not finite (a singular plan)
 IMPACT = "impact_conditions"       # the target is a heel strike whose impact conditions fail
 STAND_DURATION = "stand_duration"  # build rule: the stand-still self-loop keeps its own duration only
 TRANSITION = "transition_gait"     # build rule: no edges inside a transition gait from its landings
-GAIT_DURATION = "gait_duration"    # build rule: a walking gait's own steps keep its own durations only
+GAIT_DURATION = "gait_duration"    # build rule: a walking gait's steps and the designed stop keep their own durations
 REFUSALS = fz.MARGIN_NAMES + (JSTAR, IMPACT, STAND_DURATION, TRANSITION, GAIT_DURATION)
 
 

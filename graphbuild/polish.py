@@ -9,11 +9,12 @@ profile; the impact's speeds and impulse), SLSQP moves along the limits to the c
 a little inside them (MARGIN). The polished point is kept only if the design's own check accepts it
 and its J* is lower; otherwise the Nelder-Mead result stands.
 
-With sample robots ([optimizer] robust, docs/config.md "A robust design"), the cycle's two edges,
-planned between the gait's own waypoints, must also keep the CoP, the friction ratio and lambda_y
-within limits when the robot's parameters are each sample's: what the controller asks of a plant that
-is not its model. The nominal J* then rises a little, and the polished point is kept when the design's
-check accepts it, whatever its J* against Nelder-Mead's (which ignores the samples).
+With sample robots ([optimizer] robust; docs/config.md, "Why the default design is polished, and
+robust"), the cycle's two edges, planned between the gait's own waypoints, must also keep the CoP,
+the friction ratio and lambda_y within limits when the robot's parameters are each sample's: what the
+controller asks of a plant that is not its model. The nominal J* then rises, and the polished point
+is kept when the design's check accepts it, whatever its J* against Nelder-Mead's (which ignores the
+samples). An SLSQP run that ends on a failed line search is confirmed by a restart from its point.
 """
 from __future__ import annotations
 
@@ -83,15 +84,15 @@ def _probe_samples(model, samples, s_grid, xs, xf, h):
 
 def sample_constraints(model, samples, limits, s_grid, qb, qc, T, z, nominal) -> np.ndarray:
     """The CoP, friction and lambda_y limits of the cycle's two edges for every sample robot (rows of
-    `samples`; `limits` a SampleLimits), each the least over the edge's check points, >= 0 where they hold. The waypoints are the nominal robot's
-    (`nominal` parameters): the graph stores those."""
+    `samples`; `limits` a SampleLimits), each the least over the edge's check points, >= 0 where they
+    hold. The waypoints are the nominal robot's (`nominal` parameters): the graph stores those."""
     _, xs, xf, h = _segments(model, nominal, qb, qc, T, z)
     ua, lx, ly, w_heel, w_toe = _probe_samples(model, samples, s_grid, xs, xf, h)
     ly_min = np.repeat(limits.lambda_y_min, ua.size // samples.shape[0])
     c = limits.cop_fraction
     out = np.stack([ly - ly_min, c * w_toe * ly - ua, ua + c * w_heel * ly,
                     limits.friction_max * ly - lx, limits.friction_max * ly + lx])
-    # The least of each limit per robot and edge: 20 constraints per robot instead of 840 keep SLSQP's
+    # The least of each limit per robot and edge: 10 constraints per robot instead of 420 keep SLSQP's
     # subproblems small (the same optimum, measured on the default gaits, in less time).
     return out.reshape(5, samples.shape[0] * 2, -1).min(axis=2).ravel()
 
