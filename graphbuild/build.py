@@ -248,6 +248,11 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     rule = np.full(ed["source"].size, None, dtype=object)
     rule[ed["feasible"] & self_loop & (ed["duration"] != d0)] = edges.STAND_DURATION
     ed["feasible"] &= ~self_loop | (ed["duration"] == d0)
+    # Only the stand-still waypoint loops on itself: a loop elsewhere (the stop's s1 swaying on one
+    # foot, say) can be cheaper per edge than standing, and a graph would settle on it.
+    other_loop = (ed["source"] == ed["target"]) & (ed["source"] != i0)
+    rule[ed["feasible"] & other_loop] = edges.SELF_LOOP
+    ed["feasible"] &= ~other_loop
     # A transition gait cannot form a cycle: its landing waypoints (x_a, x_d) lead to other gaits
     # only, so the robot passes through it (e.g. high -> b3 -> c3 -> d3 -> low) and never stays.
     gait_of = np.array(X.gaits)

@@ -117,7 +117,8 @@ IMPACT = "impact_conditions"       # the target is a heel strike whose impact co
 STAND_DURATION = "stand_duration"  # build rule: the stand-still self-loop keeps its own duration only
 TRANSITION = "transition_gait"     # build rule: no edges inside a transition gait from its landings
 GAIT_DURATION = "gait_duration"    # build rule: a walking gait's steps and the designed stop keep their own durations
-REFUSALS = fz.MARGIN_NAMES + (JSTAR, IMPACT, STAND_DURATION, TRANSITION, GAIT_DURATION)
+SELF_LOOP = "self_loop"            # build rule: only the stand-still waypoint loops on itself
+REFUSALS = fz.MARGIN_NAMES + (JSTAR, IMPACT, STAND_DURATION, TRANSITION, GAIT_DURATION, SELF_LOOP)
 
 
 def refusals(model, X: WaypointSet, durations, limits: fz.Limits, n_points, params, ed, refused, rule):

@@ -115,3 +115,28 @@ def test_a_gaits_own_robust_key_sets_its_samples_spread(model, monkeypatch):
     with pytest.raises(config.ConfigError, match="gait 'w': robust is the sample robots"):
         config.from_mapping({"gaits": "extend", "gait": [{"name": "w", "stride": 0.3, "period": 0.45,
                                                           "clearance": 0.04, "robust": 0.7}]})
+
+
+def test_only_the_stand_still_waypoint_loops_on_itself(default_build):
+    from graphbuild import edges
+    r, _ = default_build
+    ed, i0 = r.edges, r.waypoints.index("a0")
+    loops = ed["source"] == ed["target"]
+    assert loops.any() and np.all(ed["source"][loops] == i0)
+    refused = np.asarray(r.refused["constraint"], dtype=object) == edges.SELF_LOOP
+    assert refused.any() and np.all(r.refused["source"][refused] == r.refused["target"][refused])
+
+
+@pytest.mark.slow
+def test_the_docs_other_robot_builds_and_walks(model, tmp_path):
+    """docs/config.md's first recipe, [robot] m_body = 25: the build succeeds (its stop waypoint once
+    looped on itself and the stand graph settled there) and the paper's scenario walks on command."""
+    import runtime
+    from runtime.core.command import on_command
+    cfg = config.from_mapping({"robot": {"m_body": 25.0}})
+    r = build.run(model, cfg, out=None, progress=False)
+    assert r.ok, [(s.name, s.cycle) for s in r.summaries]
+    build.write(tmp_path / "heavy.h5", model, cfg, r)
+    g = runtime.load_graphs(tmp_path / "heavy.h5", model=model)
+    run = runtime.simulate(model=model, graphs=g)
+    assert run.success and on_command(run, g).ok, run.failure

@@ -304,7 +304,8 @@ def edges(gs: GraphSet, source: int, out: TextIO, graph: Optional[str] = None) -
                         "jstar": "J* not finite (singular plan)",
                         "stand_duration": "build rule: the self-loop keeps its own duration only",
                         "transition_gait": "build rule: a transition gait is passed, never cycled",
-                        "gait_duration": "build rule: a designed step (gait or stop) keeps its own durations only"}.get(c, c), "-"
+                        "gait_duration": "build rule: a designed step (gait or stop) keeps its own durations only",
+                        "self_loop": "build rule: only the stand-still waypoint loops on itself"}.get(c, c), "-"
         tg = _name(gs, R.target[i])
         rows.append([tg, f"{R.duration[i]:.3f}", _num(float(R.jstar[i]), "{:.1f}"), f"{R.travel[i]:.4f}", c,
                      where, meas, by])
