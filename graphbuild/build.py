@@ -315,9 +315,8 @@ def designed_steps(cfg, X, results, stop=None):
             for (a, b), h in zip(cycle_pairs(X, r.name), (r.T1, r.T - r.T1) * 2):   # a->b, b->c, d->e, e->f
                 out.append((a, b, h))
     if stop is not None:
-        s = next(nm for nm, g in zip(X.names, X.gaits) if g == "stand" and nm != "a0")
-        a = "a" + s[1:]
-        out += [(a, s, stop.h1), (s, "a0", stop.h2)]
+        label = gait_label(X, stop.gait)
+        out += [("a" + label, "s" + label, stop.h1), ("s" + label, "a0", stop.h2)]
     return out
 
 
@@ -339,11 +338,16 @@ def solve_gamma(cfg, X, ed, dest, gamma):
     return dp.solve(n, ed["source"], dest, cost, cfg.n_steps, terminal=tail, after_impact=X.after_impact)
 
 
+def gait_label(X, gait):
+    """The waypoint suffix of a gait ("1" for a1..f1)."""
+    return next(nm[1:] for nm, g in zip(X.names, X.gaits) if g == gait)
+
+
 def cycle_pairs(X, gait):
     """The intended cycle as raw (source, target) name pairs: a->b, b->c, d->e, e->f; a0->a0 for stand."""
     if gait == "stand":
         return [("a0", "a0")]
-    label = next(nm[1:] for nm, g in zip(X.names, X.gaits) if g == gait)
+    label = gait_label(X, gait)
     return [(a + label, b + label) for a, b in ("ab", "bc", "de", "ef")]
 
 
@@ -402,7 +406,7 @@ def _effective_cycle(X, gait):
     """The intended cycle in effective destinations: a, b, d, e of a gait (c, f jump on); a0 for stand."""
     if gait == "stand":
         return ["a0"]
-    label = next(nm[1:] for nm, g in zip(X.names, X.gaits) if g == gait)
+    label = gait_label(X, gait)
     return [c + label for c in "abde"]
 
 

@@ -68,33 +68,43 @@ def constraints(model, params, limits, s_grid, qb, qc, T, z) -> np.ndarray:
     ])
 
 
-def _probe_samples(model, samples, s_grid, xs, xf, h):
-    """(ankle torque, lambda_x, lambda_y, heel, toe) at every check point and both ends of edges
-    xs -> xf for every sample robot, robot by robot."""
-    s_grid = np.concatenate([s_grid, [0.0, 1.0]])
-    n, k = s_grid.size, samples.shape[0]
-    e = xs.shape[0]
-    u, lam, _, _ = model.batch("probe_L", xs=np.tile(np.repeat(xs, n, 0), (k, 1)),
-                               xf=np.tile(np.repeat(xf, n, 0), (k, 1)), h=np.tile(np.repeat(h, n), k),
-                               s=np.tile(s_grid, e * k), p=np.repeat(samples, e * n, 0))
-    lay = list(model.param_layout)
-    sole = lambda name: np.repeat(samples[:, lay.index(name)], e * n)
-    return u[:, TORQUES.ankle], lam[:, 0], lam[:, 1], sole("w_heel"), sole("w_toe")
+class _SampleProbe:
+    """The cycle's two edges probed for every sample robot in one batch: (ankle torque, lambda_x,
+    lambda_y) at every check point and both ends, robot by robot. What does not change with the design
+    variables (the grid, the parameter rows, each row's sole) is built once."""
+
+    EDGES = 2
+
+    def __init__(self, model, samples, s_grid):
+        s = np.concatenate([s_grid, [0.0, 1.0]])
+        self.model, self.n, self.k = model, s.size, samples.shape[0]
+        rows = self.EDGES * self.n
+        self.s, self.p = np.tile(s, self.EDGES * self.k), np.repeat(samples, rows, 0)
+        lay = list(model.param_layout)
+        self.w_heel = np.repeat(samples[:, lay.index("w_heel")], rows)
+        self.w_toe = np.repeat(samples[:, lay.index("w_toe")], rows)
+
+    def __call__(self, xs, xf, h):
+        n, k = self.n, self.k
+        u, lam, _, _ = self.model.batch("probe_L", xs=np.tile(np.repeat(xs, n, 0), (k, 1)),
+                                        xf=np.tile(np.repeat(xf, n, 0), (k, 1)), h=np.tile(np.repeat(h, n), k),
+                                        s=self.s, p=self.p)
+        return u[:, TORQUES.ankle], lam[:, 0], lam[:, 1]
 
 
-def sample_constraints(model, samples, limits, s_grid, qb, qc, T, z, nominal) -> np.ndarray:
-    """The CoP, friction and lambda_y limits of the cycle's two edges for every sample robot (rows of
-    `samples`; `limits` a SampleLimits), each the least over the edge's check points, >= 0 where they
+def sample_constraints(probe: _SampleProbe, limits, qb, qc, T, z, nominal) -> np.ndarray:
+    """The CoP, friction and lambda_y limits of the cycle's two edges for every sample robot (the
+    probe's; `limits` a SampleLimits), each the least over the edge's check points, >= 0 where they
     hold. The waypoints are the nominal robot's (`nominal` parameters): the graph stores those."""
-    _, xs, xf, h = _segments(model, nominal, qb, qc, T, z)
-    ua, lx, ly, w_heel, w_toe = _probe_samples(model, samples, s_grid, xs, xf, h)
-    ly_min = np.repeat(limits.lambda_y_min, ua.size // samples.shape[0])
+    _, xs, xf, h = _segments(probe.model, nominal, qb, qc, T, z)
+    ua, lx, ly = probe(xs, xf, h)
+    ly_min = np.repeat(limits.lambda_y_min, probe.EDGES * probe.n)
     c = limits.cop_fraction
-    out = np.stack([ly - ly_min, c * w_toe * ly - ua, ua + c * w_heel * ly,
+    out = np.stack([ly - ly_min, c * probe.w_toe * ly - ua, ua + c * probe.w_heel * ly,
                     limits.friction_max * ly - lx, limits.friction_max * ly + lx])
     # The least of each limit per robot and edge: 10 constraints per robot instead of 420 keep SLSQP's
     # subproblems small (the same optimum, measured on the default gaits, in less time).
-    return out.reshape(5, samples.shape[0] * 2, -1).min(axis=2).ravel()
+    return out.reshape(5, probe.k * probe.EDGES, -1).min(axis=2).ravel()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,8 +133,8 @@ def polish(model, params, R, limits, s_grid, g: gaits.GaitResult, samples=None,
     robust = samples is not None and len(samples) > 0
     if robust:
         samples = np.asarray(samples, dtype=np.float64)
-        cons.append(dict(type="ineq", fun=lambda z: sample_constraints(model, samples, sample_limits, s_grid,
-                                                                       qb, qc, T, z, params)))
+        probe = _SampleProbe(model, samples, s_grid)
+        cons.append(dict(type="ineq", fun=lambda z: sample_constraints(probe, sample_limits, qb, qc, T, z, params)))
     with np.errstate(all="ignore"):
         res = minimize(cost, z0, method="SLSQP", options=dict(maxiter=MAX_ITER, ftol=1e-12, eps=FD_STEP),
                        constraints=cons)
