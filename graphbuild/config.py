@@ -51,7 +51,7 @@ class Stand:
     # found with the swing ankle `stop_clearance` clear. "slowest": from the slowest gait with a
     # gamma; a gait's name; "none": no designed stop (only direct edges into x_a0).
     stop_from: str = "slowest"
-    stop_clearance: float = 0.01  # m
+    stop_clearance: float = 0.025  # m
 
 
 @dataclass(frozen=True)

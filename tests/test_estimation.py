@@ -8,7 +8,7 @@ import pytest
 import runtime
 from runtime.core.estimation import Estimator
 from runtime.core.errors import InputError
-from runtime.core.targets import corrected_waypoints, ground_gap
+from runtime.core.targets import LEGS_DEADBAND, ankle_offset, corrected_waypoints, ground_gap, legs_averaged
 
 
 @pytest.fixture(scope="module")
@@ -146,3 +146,59 @@ def test_corrected_targets_are_double_support_postures(model, graphs, joints):
             assert np.array_equal(wp[k, st], graphs.waypoints[k, st])
     same = corrected_waypoints(model, graphs, graphs.params)
     assert np.abs(same - graphs.waypoints).max() < 1e-12
+
+
+def _impact_rows(graphs):
+    imp = np.flatnonzero(np.asarray(graphs.after_impact) >= 0)
+    return imp, np.asarray(graphs.modes)[imp]
+
+
+def test_placed_targets_keep_the_graphs_foot_placement(model, graphs):
+    wrong = model.make_params(l_thigh_l=0.42, l_shank_l=0.41, l_thigh_r=0.395)
+    imp, modes = _impact_rows(graphs)
+    stored = graphs.waypoints[imp, :5]
+    want = ankle_offset(model, stored, modes, graphs.params)
+    assert np.abs(ankle_offset(model, stored, modes, wrong) - want).max() > 5e-3
+    wp = corrected_waypoints(model, graphs, wrong, joints="placement")
+    got = ankle_offset(model, wp[imp, :5], modes, wrong)
+    assert np.abs(got[:, 0] - want[:, 0]).max() < 1e-9         # the step's length as designed
+    assert np.abs(got[:, 1]).max() < 1e-9                      # on the ground for these lengths
+    for i, k in enumerate(imp):                                 # only the swing leg's hip and knee move
+        st = [0, 1, 3] if modes[i] == "L" else [0, 2, 4]
+        assert np.array_equal(wp[k, st], graphs.waypoints[k, st])
+    assert np.array_equal(wp[:, 5:], graphs.waypoints[:, 5:])
+
+
+def test_symmetric_targets_step_as_a_robot_with_both_legs_at_their_mean(model, graphs):
+    lay = graphs.param_layout
+    wrong = model.make_params(l_thigh_l=0.42, l_shank_l=0.41, l_thigh_r=0.395)   # legs 3.5 cm apart
+    sym, eff = legs_averaged(wrong, lay)
+    for seg in ("thigh", "shank"):
+        i, j = lay.index(f"l_{seg}_l"), lay.index(f"l_{seg}_r")
+        assert sym[i] == sym[j] == pytest.approx(0.5 * (wrong[i] + wrong[j]))
+        # the half difference, less the dead band
+        assert eff[i] - eff[j] == pytest.approx(wrong[i] - wrong[j] - 2 * LEGS_DEADBAND * sym[i] * np.sign(wrong[i] - wrong[j]))
+    imp, modes = _impact_rows(graphs)
+    stored = graphs.waypoints[imp, :5]
+    wp = corrected_waypoints(model, graphs, wrong, joints="symmetric")
+    assert np.abs(ankle_offset(model, wp[imp, :5], modes, eff) - ankle_offset(model, stored, modes, sym)).max() < 1e-9
+    assert np.abs(wp[imp, :5] - stored).max() > 0.01
+    # Legs alike (any lengths) or apart within the dead band: the stored targets, bit for bit.
+    alike = model.make_params(l_thigh_l=0.42, l_thigh_r=0.42, l_shank_l=0.38, l_shank_r=0.38)
+    assert np.array_equal(corrected_waypoints(model, graphs, alike, joints="symmetric"), graphs.waypoints)
+    near = model.make_params(l_thigh_l=0.4 * (1 + 0.8 * LEGS_DEADBAND), l_thigh_r=0.4 * (1 - 0.8 * LEGS_DEADBAND))
+    assert np.array_equal(corrected_waypoints(model, graphs, near, joints="symmetric"), graphs.waypoints)
+
+
+def test_symmetric_targets_put_a_robot_with_unequal_legs_on_command(model, graphs):
+    """Seed 2 at +-3 %, legs apart (right leg 1.4 cm longer): with the stored targets its steps
+    alternate 0.50 / 0.46 m/s and the low phase ends off command; the default corrects them. (With
+    the designed stop 1 cm clear, the default before, this robot fell in the stop: completing at all
+    needs the default's 2.5 cm.)"""
+    kw = dict(model=model, graphs=graphs, model_error=0.03, model_error_legs="apart", seed=2)
+    stored = runtime.simulate(controller_options={"targets": False}, **kw)
+    assert stored.success and not stored.on_command
+    r = runtime.simulate(**kw)
+    assert r.success and r.on_command
+    with pytest.raises(InputError, match="symmetric"):
+        runtime.Controller(model, graphs, targets="legs")

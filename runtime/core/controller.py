@@ -32,6 +32,7 @@ from contract.layouts import EDGE_MARGINS, Feedback, LateRule
 
 from .errors import InputError
 from .modes import Mode
+from .targets import CORRECTIONS
 
 LAWS = ("level1", "tracking", "replan", "level2", "level3")
 DEFAULT_LAW = "level2"   # docs/robustness.md: the variant that holds the most, measured (level 3 less under model error)
@@ -119,7 +120,8 @@ class ControllerConfig:
     replanner: ReplannerConfig = field(default_factory=ReplannerConfig)
     # Walking on command under model error (docs/robustness.md, "Walking at the commanded speed"):
     estimate: object = None     # online identification: None (on for levels 2/3), bool, Estimator, dict
-    targets: object = None      # impact waypoints corrected for the estimate: None/False, "swing", "all"
+    targets: object = None      # impact waypoints corrected for the estimate: None ("symmetric" when
+                                # estimating), False, or a targets.CORRECTIONS name
     adapt_checks: bool = True   # the region checks and ranking on the estimate too
     adapt_law: bool = True      # the law on the estimate
     scope: str = "path"         # level 2's alternatives: on the active graph's path, "prefer" it, "all"
@@ -150,8 +152,9 @@ class ControllerConfig:
         object.__setattr__(self, "hold", float(self.hold))
         object.__setattr__(self, "omega", float(self.omega))
         object.__setattr__(self, "replanner", ReplannerConfig.of(self.replanner))
-        if self.targets not in (None, False, "swing", "all"):
-            raise InputError(f"targets must be None, False, 'swing' or 'all', got {self.targets!r}")
+        if self.targets not in (None, False) + CORRECTIONS:
+            raise InputError(f"targets must be None (the law's default), False or one of "
+                             f"{', '.join(map(repr, CORRECTIONS))}, got {self.targets!r}")
         if self.scope not in SCOPES:
             raise InputError(f"scope must be one of {', '.join(SCOPES)}, got {self.scope!r}")
         fb = self.fallback
@@ -346,7 +349,8 @@ class Controller:
         self.estimator = make_estimator(model, self.params, graphs.param_layout, config.estimate,
                                         default=self.level >= 2)
         self.fast = True   # step's fast path (False: the general one, the same numbers; for comparison)
-        self.correct_targets = config.targets if config.targets in ("swing", "all") else None
+        targets = ("symmetric" if self.estimator is not None else False) if config.targets is None else config.targets
+        self.correct_targets = targets or None
         self._nominal_params = self.params.copy()
         self.adapt_checks, self.adapt_law = bool(config.adapt_checks), bool(config.adapt_law)
         self.estimate_params = None   # the estimate last adopted (None: none yet)
