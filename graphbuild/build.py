@@ -137,8 +137,9 @@ _worker_model = None
 
 def _worker_init(build_dir, parent=None):
     global _worker_model
-    from .workers import die_with_parent
+    from .workers import die_with_parent, one_blas_thread
     die_with_parent(parent)
+    one_blas_thread()
     import runtime
     _worker_model = runtime.load_model(build_dir)
 
@@ -147,58 +148,109 @@ def _worker_design(cfg, params, g):
     return _design_one(_worker_model, cfg, params, g)
 
 
+def stand_state(model, cfg, params) -> np.ndarray:
+    """x_a0: the stand-still waypoint ([stand] extension and lift), at rest."""
+    leg = min(postures.leg_lengths(model, params))
+    q0 = postures.stand_still(model, params, cfg.stand.extension * leg, cfg.stand.lift)
+    return np.r_[q0, np.zeros(5)]
+
+
 def design_gaits(model, cfg, params, progress=True, log=print, workers=None):
     """x_a0 and every gait of cfg. The gaits are independent optimizations: with more than one
     core they run in worker processes (same results: each design is seeded on its own)."""
     import os
     workers = min(len(cfg.gaits), workers or os.cpu_count() or 1)
+    if workers > 1:
+        stand, results, _ = _design_in_workers(model, cfg, params, progress, workers, with_stop=False)
+        return stand, results
+    from .workers import one_blas_thread
     update, close = _progress(len(cfg.gaits), "gait design", progress)
     try:
-        if workers > 1:
-            from concurrent.futures import ProcessPoolExecutor
-            from .workers import terminate
-            ex = ProcessPoolExecutor(workers, initializer=_worker_init,
-                                     initargs=(model.build_dir, os.getpid()))
-            try:
-                futures = [ex.submit(_worker_design, cfg, params, g) for g in cfg.gaits]
-                results = []
-                for f in futures:
-                    results.append(f.result())
-                    if update:
-                        update(1)
-            except BaseException:   # an error or Ctrl-C: stop the other designs now, not when they end
-                terminate(ex)
-                raise
-            ex.shutdown()
-        else:
-            results = []
+        results = []
+        with one_blas_thread():
             for g in cfg.gaits:
                 results.append(_design_one(model, cfg, params, g))
                 if update:
                     update(1)
     finally:
         close()
-    leg = min(postures.leg_lengths(model, params))
-    q0 = postures.stand_still(model, params, cfg.stand.extension * leg, cfg.stand.lift)
-    return np.r_[q0, np.zeros(5)], results
+    return stand_state(model, cfg, params), results
 
 
-def stop_gait(cfg, gait_results):
-    """The gait the designed stop starts from (None: no designed stop)."""
+def design_waypoints(model, cfg, params, progress=True, log=print, workers=None):
+    """(x_a0, every gait of cfg, the designed stop or None). With more than one core the designs
+    run in worker processes, the stop as soon as its gait is done, beside the other gaits (the
+    same results as one after the other: each design is seeded on its own)."""
+    import os
+    workers = min(len(cfg.gaits), workers or os.cpu_count() or 1)
+    if workers > 1:
+        return _design_in_workers(model, cfg, params, progress, workers, with_stop=True)
+    stand, results = design_gaits(model, cfg, params, progress=progress, log=log, workers=1)
+    return stand, results, design_stop(model, cfg, params, stand, results)
+
+
+def _worker_stop(cfg, params, stand, gait_result):
+    return _design_stop_from(_worker_model, cfg, params, stand, gait_result)
+
+
+def _design_in_workers(model, cfg, params, progress, workers, with_stop):
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+    from .workers import terminate
+    stand = stand_state(model, cfg, params)
+    stop_name = stop_gait_name(cfg) if with_stop else None
+    update, close = _progress(len(cfg.gaits) + (stop_name is not None), "gait design", progress)
+    ex = ProcessPoolExecutor(workers, initializer=_worker_init, initargs=(model.build_dir, os.getpid()))
+    try:
+        # Submitted in order, so the stop queues behind the gaits not yet started.
+        futures = [ex.submit(_worker_design, cfg, params, g) for g in cfg.gaits]
+        results, stop_future = [], None
+        for g, f in zip(cfg.gaits, futures):
+            results.append(f.result())
+            if update:
+                update(1)
+            if g.name == stop_name:
+                stop_future = ex.submit(_worker_stop, cfg, params, stand, results[-1])
+        stop = None if stop_future is None else stop_future.result()
+        if update and stop_future is not None:
+            update(1)
+    except BaseException:   # an error or Ctrl-C: stop the other designs now, not when they end
+        terminate(ex)
+        raise
+    finally:
+        close()
+    ex.shutdown()
+    return stand, results, stop
+
+
+def stop_gait_name(cfg):
+    """The name of the gait the designed stop starts from (None: no designed stop), from the
+    configuration alone: "slowest" is the walking gait (one with a gamma) of the least stride / period."""
     s = cfg.stand.stop_from
     if s == "none":
         return None
     if s == "slowest":
-        walking = [g for g, c in zip(gait_results, cfg.gaits) if c.gamma is not None]
-        return min(walking, key=lambda g: g.speed)
-    return next(g for g in gait_results if g.name == s)
+        return min((g for g in cfg.gaits if g.gamma is not None), key=lambda g: g.stride / g.period).name
+    return s
+
+
+def stop_gait(cfg, gait_results):
+    """The gait result the designed stop starts from (None: no designed stop)."""
+    name = stop_gait_name(cfg)
+    return None if name is None else next(g for g in gait_results if g.name == name)
 
 
 def design_stop(model, cfg, params, stand_state, gait_results):
     """The stop waypoint x_s from the chosen gait's landing x_a to x_a0 (graphbuild/stop.py)."""
+    from .workers import one_blas_thread
     g = stop_gait(cfg, gait_results)
     if g is None:
         return None
+    with one_blas_thread():
+        return _design_stop_from(model, cfg, params, stand_state, g)
+
+
+def _design_stop_from(model, cfg, params, stand_state, g):
     layout = list(model.param_layout)
     leg = min(postures.leg_lengths(model, params))
     lim = dataclasses.replace(design_limits(limits_of(cfg, params, layout), cfg.margins.design_slack),
@@ -225,9 +277,8 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     params = np.array(cfg.robot.vector())
     if tuple(model.param_layout) != tuple(LAYOUT):
         raise GraphBuildError("the compiled library's parameter layout differs from the model's: run `make codegen`")
-    stand_state, results = design_gaits(model, cfg, params, progress=progress, log=log)
+    stand_state, results, stop = design_waypoints(model, cfg, params, progress=progress, log=log)
     labels = [g.label or str(i + 1) for i, g in enumerate(cfg.gaits)]
-    stop = design_stop(model, cfg, params, stand_state, results)
     t_gaits = time.perf_counter()
     extra = []
     if stop is not None:
@@ -253,6 +304,14 @@ def run(model, cfg, out=None, progress=True, log=print) -> BuildResult:
     other_loop = (ed["source"] == ed["target"]) & (ed["source"] != i0)
     rule[ed["feasible"] & other_loop] = edges.SELF_LOOP
     ed["feasible"] &= ~other_loop
+    # The designed stop's waypoint is a stop: entered only from its gait's landing (x_a). Otherwise a
+    # graph may start walking through it (a0 -> s1 -> c1, a lift and a hold on one foot) when the
+    # stop's design moves a little.
+    if stop is not None:
+        i_s, i_a = X.index("s" + gait_label(X, stop.gait)), X.index("a" + gait_label(X, stop.gait))
+        entry = (ed["target"] == i_s) & (ed["source"] != i_a)
+        rule[ed["feasible"] & entry] = edges.STOP_ENTRY
+        ed["feasible"] &= ~entry
     # A transition gait cannot form a cycle: its landing waypoints (x_a, x_d) lead to other gaits
     # only, so the robot passes through it (e.g. high -> b3 -> c3 -> d3 -> low) and never stays.
     gait_of = np.array(X.gaits)

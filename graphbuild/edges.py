@@ -118,7 +118,8 @@ STAND_DURATION = "stand_duration"  # build rule: the stand-still self-loop keeps
 TRANSITION = "transition_gait"     # build rule: no edges inside a transition gait from its landings
 GAIT_DURATION = "gait_duration"    # build rule: a walking gait's steps and the designed stop keep their own durations
 SELF_LOOP = "self_loop"            # build rule: only the stand-still waypoint loops on itself
-REFUSALS = fz.MARGIN_NAMES + (JSTAR, IMPACT, STAND_DURATION, TRANSITION, GAIT_DURATION, SELF_LOOP)
+STOP_ENTRY = "stop_entry"          # build rule: the designed stop's waypoint is entered from its gait's landing only
+REFUSALS = fz.MARGIN_NAMES + (JSTAR, IMPACT, STAND_DURATION, TRANSITION, GAIT_DURATION, SELF_LOOP, STOP_ENTRY)
 
 
 def refusals(model, X: WaypointSet, durations, limits: fz.Limits, n_points, params, ed, refused, rule):

@@ -202,3 +202,18 @@ def test_symmetric_targets_put_a_robot_with_unequal_legs_on_command(model, graph
     assert r.success and r.on_command
     with pytest.raises(InputError, match="symmetric"):
         runtime.Controller(model, graphs, targets="legs")
+
+
+def test_targets_are_corrected_from_the_first_landing_on(model, graphs):
+    """Standing on one leg tells the legs apart poorly, so an estimate adopted before the first
+    landing leaves the stored targets; the first adoption after it corrects them."""
+    apart = model.make_params(l_thigh_l=0.42, l_shank_l=0.41, l_thigh_r=0.395)
+    c = runtime.Controller(model, graphs)
+    assert c.correct_targets == "symmetric" and c.landings == 0
+    assert c.set_params(apart)
+    assert np.array_equal(c._wp, graphs.waypoints)
+    c.landings = 1
+    c.set_params(apart)   # not moved, but the targets are due
+    np.testing.assert_array_equal(c._wp, corrected_waypoints(model, graphs, apart, joints="symmetric"))
+    assert not np.array_equal(c._wp, graphs.waypoints)
+    assert runtime.Controller(model, graphs, law="level1").correct_targets is None   # no estimate, no correction

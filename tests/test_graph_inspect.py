@@ -307,11 +307,10 @@ def test_a_gait_added_with_auto_gets_its_graph_and_the_others_keep_their_gaits(b
     new = [g for g in cfg.gaits if g.name not in {x.name for x in r0.gaits}]
     assert [g.gamma for g in new] == ["auto"] and [g.name for g in cfg.gaits[:4]] == [g.name for g in r0.gaits]
 
-    def design_gaits(model_, cfg_, params, progress=True, log=print, workers=None):
-        return r0.waypoints.states[0], list(r0.gaits) + [build._design_one(model_, cfg_, params, new[0])]
+    def design_waypoints(model_, cfg_, params, progress=True, log=print, workers=None):
+        return r0.waypoints.states[0], list(r0.gaits) + [build._design_one(model_, cfg_, params, new[0])], r0.stop
 
-    monkeypatch.setattr(build, "design_gaits", design_gaits)
-    monkeypatch.setattr(build, "design_stop", lambda *a, **k: r0.stop)
+    monkeypatch.setattr(build, "design_waypoints", design_waypoints)
     r = build.run(model, cfg, out=None, progress=False)
     assert r.ok, [(s.name, s.cycle) for s in r.summaries]
     assert r.gaits[-1].info["polished"] and "sample_cop_use" in r.gaits[-1].info
@@ -334,9 +333,8 @@ def test_an_auto_gamma_without_a_band_fails_the_build_with_its_report(built, mod
     twin = dataclasses.replace(next(g for g in cfg0.gaits if g.name == "low"), name="twin", label="5", gamma="auto")
     cfg = dataclasses.replace(cfg0, gaits=cfg0.gaits + (twin,))
     twin_result = dataclasses.replace(next(g for g in r0.gaits if g.name == "low"), name="twin")
-    monkeypatch.setattr(build, "design_gaits", lambda model_, cfg_, params, progress=True, log=print, workers=None:
-                        (r0.waypoints.states[0], list(r0.gaits) + [twin_result]))
-    monkeypatch.setattr(build, "design_stop", lambda *a, **k: r0.stop)
+    monkeypatch.setattr(build, "design_waypoints", lambda model_, cfg_, params, progress=True, log=print, workers=None:
+                        (r0.waypoints.states[0], list(r0.gaits) + [twin_result], r0.stop))
     r = build.run(model, cfg, out=None, progress=False)
     assert not r.ok and not r.bands["twin"].exists and "twin" in r.gammas
     (line,) = [x for x in build.outside_bands(r) if x.startswith("twin:")]

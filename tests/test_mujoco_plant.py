@@ -324,10 +324,10 @@ def test_a_loaded_landing_sole_does_not_creep(model, graphs):
 @pytest.mark.slow
 def test_handed_the_state_as_measured_without_the_rule_it_does_not_walk_as_well(model, graphs):
     """landing="measured" (the state handed over as it is at the load switch): the paper's law falls
-    at the first landing; level 2 walks off command (0.5 kg feet, 20 ms contact); with the rule both walk,
-    level 2 on command."""
+    within 0.1 s of the first landing (the foot may touch once more on the way down); level 2 walks off
+    command (0.5 kg feet, 20 ms contact); with the rule both walk, level 2 on command."""
     r = mp.simulate_mujoco(model=model, graphs=graphs, law="level1", controller_options={"landing": "measured"})
-    assert not r.success and len(r.events) == 1 and r.failure.t < r.events[0][0] + 0.1
+    assert not r.success and r.failure.t < r.events[0][0] + 0.1
     r = mp.simulate_mujoco(model=model, graphs=graphs, law="level1")
     assert r.success, r.failure
     heavy = dict(model=model, graphs=graphs, contact_time=0.02, foot_mass=0.5)

@@ -140,3 +140,24 @@ def test_the_docs_other_robot_builds_and_walks(model, tmp_path):
     g = runtime.load_graphs(tmp_path / "heavy.h5", model=model)
     run = runtime.simulate(model=model, graphs=g)
     assert run.success and on_command(run, g).ok, run.failure
+
+
+def test_the_stop_waypoint_is_entered_from_its_gaits_landing_only(default_build):
+    """A graph must not start walking through the designed stop (a0 -> s1 -> c1 once did)."""
+    from graphbuild import edges
+    r, _ = default_build
+    ed, s1, a1 = r.edges, r.waypoints.index("s1"), r.waypoints.index("a1")
+    into = ed["target"] == s1
+    assert into.any() and np.all(ed["source"][into] == a1)
+    refused = np.asarray(r.refused["constraint"], dtype=object) == edges.STOP_ENTRY
+    assert refused.any() and np.all(r.refused["target"][refused] == s1)
+    assert np.all(r.refused["source"][refused] != a1)
+
+
+def test_a_design_runs_with_one_blas_thread():
+    """BLAS threads change a design's last digits (docs/performance.md): every design runs on one."""
+    from threadpoolctl import threadpool_info
+    from graphbuild.workers import one_blas_thread
+    with one_blas_thread():
+        blas = [i for i in threadpool_info() if i.get("user_api") == "blas"]
+        assert blas and all(i["num_threads"] == 1 for i in blas)

@@ -336,17 +336,19 @@ def test_a_rest_phase_that_keeps_walking_is_a_failure_within_its_settle_time(mod
     start = r.phases[1].start
     assert start + 0.4 < r.failure.t <= start + 0.4 + max(graphs.edges.duration) + 1e-9
     assert len(r.events) >= 3
-    # Model error +-10 %, seed 5, level 2 as it was (nominal model, any stored alternative): in the
-    # last stand phase the braking edge is infeasible at every step and level 2 continues to a heel
-    # strike each time: landings only.
-    old = {"estimate": False, "scope": "all", "replanner_options": {"clearance_tol": 0.0}}
-    r = runtime.simulate(model_error=0.1, seed=5, model=model, graphs=graphs, max_time=30,
-                         controller_options=old)
+    # Caught at a landing too: a settle time that ends between an arrival and the next landing fails
+    # at that landing (the walk up to it is the same, the settle time only judges it).
+    long = runtime.simulate(Scenario(phases=(Phase("low", strides=2), Phase("high", rest=0.5, settle=5.0)),
+                                     start="a0"), model=model, graphs=graphs)
+    t0 = long.phases[1].start
+    visits = [v.t for v in long.waypoints]
+    land = next(e.t for e in long.events if e.t > t0 + 0.3 and any(t0 < v < e.t - 1e-6 for v in visits))
+    before = max(v for v in visits if v < land - 1e-6)
+    settle = 0.5 * (before + land) - t0
+    r = runtime.simulate(Scenario(phases=(Phase("low", strides=2), Phase("high", rest=0.5, settle=settle)),
+                                  start="a0"), model=model, graphs=graphs)
     assert not r.success and r.failure.kind is FailureKind.UNSETTLED
-    assert "phase 5 (stand) did not come to rest within 6.0 s" in r.failure.detail
-    assert r.failure.t < r.phases[4].start + 6.0 + 0.6
-    # The default (on the estimate, alternatives on the graph's path) brakes and comes to rest.
-    assert runtime.simulate(model_error=0.1, seed=5, model=model, graphs=graphs, max_time=30).success
+    assert r.failure.t == pytest.approx(land, abs=1e-9) and r.events[-1].t == pytest.approx(land, abs=1e-9)
 
 
 def test_cli_writes_summary_and_figures(tmp_path, model, graphs, monkeypatch, capsys):

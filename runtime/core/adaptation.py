@@ -34,16 +34,23 @@ def adopt(ctrl, params, force: bool = False) -> bool:
     if p.shape != ctrl.params.shape or not np.isfinite(p).all() or (p <= 0).any():
         raise InputError(f"params must be {ctrl.params.size} finite positive numbers")
     ref = ctrl.estimate_params if ctrl.estimate_params is not None else ctrl.params
-    if not force and np.max(np.abs(p - ref) / np.abs(ctrl._nominal_params)) <= ADOPT:
+    moved = force or np.max(np.abs(p - ref) / np.abs(ctrl._nominal_params)) > ADOPT
+    # Targets are corrected once the robot has stood on each leg (its first landing): standing on one
+    # leg tells the two legs' lengths apart poorly (docs/robustness.md, "Legs apart").
+    correct = ctrl.correct_targets and (force or ctrl.landings > 0)
+    due = correct and ctrl._targets_params is None
+    if not (moved or due):
         return False
-    ctrl.estimate_params = p
-    if ctrl.adapt_law:
-        ctrl.params = p
-    if ctrl.correct_targets:
+    if moved:
+        ctrl.estimate_params = p
+        if ctrl.adapt_law:
+            ctrl.params = p
+    if correct:
         from .targets import corrected_waypoints
         ctrl._wp = corrected_waypoints(ctrl.model, ctrl.graphs, p, joints=ctrl.correct_targets)
+        ctrl._targets_params = p
     if ctrl.replanner is not None and ctrl.adapt_checks:
-        ctrl.replanner.set_params(p, ctrl._wp)
+        ctrl.replanner.set_params(ctrl.estimate_params if ctrl.estimate_params is not None else ctrl.params, ctrl._wp)
     return True
 
 PATH_DEPTH = 6   # edges of the active graph's path whose targets level 2 may take instead

@@ -354,6 +354,8 @@ class Controller:
         self._nominal_params = self.params.copy()
         self.adapt_checks, self.adapt_law = bool(config.adapt_checks), bool(config.adapt_law)
         self.estimate_params = None   # the estimate last adopted (None: none yet)
+        self.landings = 0             # landings so far (target correction waits for the first)
+        self._targets_params = None   # the parameters the targets were last corrected for
         self.scope, self.fallback = config.scope, float(config.fallback)
         self._paths = {}
         if self.correct_targets and params is not None:
@@ -503,6 +505,7 @@ class Controller:
         if node < 0:
             node = self.nearest(x, mode)
         self.history.append((float(t), node, how))
+        self.landings += 1
         return self._begin(t, x, node)
 
     def _need(self) -> Segment:
