@@ -17,6 +17,7 @@ are the scheduler's.
 """
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import time
@@ -174,6 +175,11 @@ def _replay(m, g, r, law, fast=True):
     c = runtime.Controller(m, g, law=law, hold=r.settings["dt"])
     c.fast = fast
     c.start(0.0, r.x[0], "L", r.segments[0].source)
+    # What a robot's process does before its loop: the first step's allocations, and the objects it
+    # holds frozen out of the cyclic collector's passes (docs/performance.md).
+    c.prepare()
+    gc.collect()
+    gc.freeze()
     switches = {p.start: p.graph for p in r.phases[1:]}
     wall, cpu = np.empty(len(r.t)), np.empty(len(r.t))
     clock, thread = time.perf_counter_ns, time.thread_time_ns
@@ -186,6 +192,7 @@ def _replay(m, g, r, law, fast=True):
         c.step(tk, xk, mk)
         t1 = clock()
         cpu[k], wall[k] = thread() - c0, t1 - t0
+    gc.unfreeze()
     return wall * 1e-9, cpu * 1e-9, c
 
 

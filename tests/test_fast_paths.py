@@ -386,3 +386,44 @@ def test_check_margins_is_margins_and_feasible(model, graphs, mode, make_rng):
         assert ok == rp.feasible(ref)[0]
         seen.add(ok)
     assert seen == {True, False}
+
+
+def test_rankings_on_corrected_targets_reuse_the_prebuilt_batches_with_the_same_numbers(model, graphs):
+    """Corrected targets (an adopted estimate with unequal legs) write the prebuilt J* and feet
+    batches again instead of building them: the ranking is the one of batches built afresh."""
+    from runtime.core.targets import corrected_waypoints
+    apart = model.make_params(l_thigh_l=0.42, l_shank_l=0.41, l_thigh_r=0.395)
+    wp = corrected_waypoints(model, graphs, apart, joints="symmetric")
+    x = _hard_state(graphs)
+    reused = Replanner(model, graphs, graphs.params)
+    before = reused.ranked("low", "L", x)
+    built = {m: reused._pairs[m][3][3] for m in ("L", "R")}
+    reused.set_params(apart, wp)
+    fresh = Replanner(model, graphs, graphs.params)
+    fresh.set_params(apart, wp)
+    fresh._pairs.clear()
+    fresh._feet_batches.clear()
+    got, want = reused.ranked("low", "L", x), fresh.ranked("low", "L", x)
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a, b)
+    assert any(not np.array_equal(a, b) for a, b in zip(got, before))   # the targets did move
+    assert reused._pairs["L"][3][3] is built["L"]   # and the batch was kept
+
+
+def test_prepare_builds_ahead_and_changes_no_number(model, graphs):
+    r = runtime.simulate(model=model, graphs=graphs, model_error=0.03, seed=1)
+    us = []
+    for ready in (False, True):
+        c = runtime.Controller(model, graphs, hold=r.settings["dt"])
+        c.start(0.0, r.x[0], "L", r.segments[0].source)
+        if ready:
+            c.prepare()
+            assert c._bound_law is not None and len(c._acc_calls) >= 13
+        sw = {p.start: p.graph for p in r.phases[1:]}
+        u = []
+        for k in range(len(r.t)):
+            for s0 in [s0 for s0 in sw if s0 <= r.t[k]]:
+                c.set_graph(sw.pop(s0))
+            u.append(c.step(r.t[k], r.x[k], r.mode[k]).copy())
+        us.append(np.array(u))
+    np.testing.assert_array_equal(us[0], us[1])

@@ -303,6 +303,7 @@ class Controller:
         self._last_t = -math.inf
         self.landing, self.landing_settle = config.landing, config.landing_settle
         self._recent: list = []        # (t, x, segment) in the current mode, the last LANDING_LOOKBACK s
+        self._acc_calls: dict = {}     # prebuilt trajectory batches by count (_planned_accelerations)
         self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
         self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
         self._absorbing: Optional[Segment] = None   # the edge from a predicted landing (no mid checks)
@@ -695,13 +696,29 @@ class Controller:
 
     def _planned_accelerations(self, rec) -> np.ndarray:
         """The plan's acceleration at each remembered (t, x, segment): the trajectory of its segment
-        at t (clamped to the segment), one batch call for all."""
+        at t (clamped to the segment), one prebuilt batch call for all (one per count, kept)."""
         segs = [r[2] for r in rec]
-        tau = [min(max(tk - seg.t0, 0.0), seg.h) for tk, _, seg in rec]
-        _, _, acc = self.model.batch("trajectory", check=False, xs=np.array([s.xs for s in segs]),
-                                     xf=np.array([s.xf for s in segs]), h=np.array([s.h for s in segs]),
-                                     t=np.array(tau))
-        return acc
+        bc = self._acc_call(len(rec))
+        bc.set(xs=np.array([s.xs for s in segs]), xf=np.array([s.xf for s in segs]),
+               h=np.array([s.h for s in segs]), t=np.array([min(max(tk - seg.t0, 0.0), seg.h) for tk, _, seg in rec]))
+        return bc.run()[2].copy()
+
+    def _acc_call(self, n: int):
+        bc = self._acc_calls.get(n)
+        if bc is None:
+            bc = self._acc_calls[n] = self.model.batch_call("trajectory", n, ("xs", "xf", "h", "t"))
+        return bc
+
+    def prepare(self) -> None:
+        """Build now what step would build at its first use: the law's bound call, the landing rule's
+        batches (for as many measurements as LANDING_LOOKBACK keeps at this hold). Call it before a
+        real-time loop, so that the loop's first step or landing does not pay for it (0.1-0.6 ms);
+        the numbers are the same either way."""
+        if self._bound_law is None:
+            self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
+        if self.landing == "predict" and self.hold > 0:
+            for n in range(1, int(LANDING_LOOKBACK / self.hold) + 3):
+                self._acc_call(n)
 
     def _landing(self, t, x, mode) -> Segment:
         """step's landing: the `landing` rule (class doc), then land()."""

@@ -190,16 +190,21 @@ class Replanner:
         tj, T, R = self.targets[mode], self.durations, self.R
         xt = self.wp.take(tj, axis=0)
         have = self._pairs.get(mode)
-        if have is not None and all(a.shape == b.shape and (a == b).all()
-                                    for a, b in ((xt, have[0]), (T, have[1]), (R, have[2]))):
+        same = lambda a, b: a.shape == b.shape and (a == b).all()
+        if have is not None and same(T, have[1]) and same(R, have[2]) and xt.shape == have[0].shape:
             out = have[3]
-            if (out[5] == self.params).all():
+            moved = not (xt == have[0]).all()
+            if not moved and (out[5] == self.params).all():
                 return out
-            # Other parameters (an adopted estimate): only the swing-foot positions change; the J*
-            # batch takes p at every ranking.
+            # Other parameters (an adopted estimate) or targets (corrected for it): the prebuilt
+            # batches are kept, their target rows written again; the J* batch takes p at every ranking.
             tt, dd, _, jb, grid, _ = out
-            out = (tt, dd, self._pair_feet(mode, tt), jb, grid, self.params.copy())
-            self._pairs[mode] = have[:3] + (out,)
+            if moved and grid:
+                jb.set(xf=xt)
+            elif moved:
+                jb.set(xf=self.wp[tt])
+            out = (tt, dd, self._pair_feet(mode, tt, moved), jb, grid, self.params.copy())
+            self._pairs[mode] = (xt.copy() if moved else have[0],) + have[1:3] + (out,)
             return out
         nh = layouts.JSTAR_DURATIONS
         grid = T.size <= nh
@@ -214,9 +219,10 @@ class Replanner:
         self._pairs[mode] = (xt.copy(), T.copy(), R.copy(), out)
         return out
 
-    def _pair_feet(self, mode, tt) -> np.ndarray:
+    def _pair_feet(self, mode, tt, moved: bool = False) -> np.ndarray:
         """The swing foot's x (relative to the hip) at each pair's target, for the current parameters
-        (a prebuilt feet batch over the pairs, kept while the pairs are)."""
+        (a prebuilt feet batch over the pairs, kept while the pairs are; moved: the targets' postures
+        changed)."""
         if not tt.size:
             return np.zeros(0)
         fb = self._feet_batches.get(mode)
@@ -224,6 +230,8 @@ class Replanner:
             bc = self.m.batch_call("feet", tt.size, ("q",))
             bc.set(q=self.wp[tt][:, :5])
             fb = self._feet_batches[mode] = (tt, bc)
+        elif moved:
+            fb[1].set(q=self.wp[tt][:, :5])
         fb[1].set(p=self.params)
         return fb[1].run()[0][:, mode.leg, 0].copy()
 
