@@ -253,6 +253,11 @@ class Controller:
         Seeds level 3's sampling.
     replanner_options : dict, optional
         ReplannerConfig fields (candidates, samples, batch, limits).
+    estimate, targets, adapt_checks, adapt_law, scope, fallback
+        Walking on command under model error (ControllerConfig; docs/robustness.md): the online
+        estimate (default on for levels 2/3), the heel-strike targets corrected for it (None: the
+        law's default, "symmetric" when estimating, from the first landing on; False; or a
+        runtime.core.targets.CORRECTIONS name), what runs on the estimate, level 2's alternatives.
     landing : str
         What `step` does at a landing (a change of stance mode; docs/mujoco.md). "measured" starts
         the next edge from the state handed over, as it is. "predict" (the default) starts it from the
