@@ -194,6 +194,7 @@ def _worker_stop(cfg, params, stand, gait_result):
 
 
 def _design_in_workers(model, cfg, params, progress, workers, with_stop):
+    """design_waypoints (with_stop) or design_gaits in `workers` processes: (x_a0, gaits, stop or None)."""
     import os
     from concurrent.futures import ProcessPoolExecutor
     from .workers import terminate

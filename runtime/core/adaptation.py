@@ -38,7 +38,7 @@ def adopt(ctrl, params, force: bool = False) -> bool:
     # Targets are corrected once the robot has stood on each leg (its first landing): standing on one
     # leg tells the two legs' lengths apart poorly (docs/robustness.md, "Legs apart").
     correct = ctrl.correct_targets and (force or ctrl.landings > 0)
-    due = correct and ctrl._targets_params is None
+    due = correct and not ctrl.targets_corrected
     if not (moved or due):
         return False
     if moved:
@@ -48,7 +48,7 @@ def adopt(ctrl, params, force: bool = False) -> bool:
     if correct:
         from .targets import corrected_waypoints
         ctrl._wp = corrected_waypoints(ctrl.model, ctrl.graphs, p, joints=ctrl.correct_targets)
-        ctrl._targets_params = p
+        ctrl.targets_corrected = True
     if ctrl.replanner is not None and ctrl.adapt_checks:
         ctrl.replanner.set_params(ctrl.estimate_params if ctrl.estimate_params is not None else ctrl.params, ctrl._wp)
     return True

@@ -361,7 +361,7 @@ class Controller:
         self.adapt_checks, self.adapt_law = bool(config.adapt_checks), bool(config.adapt_law)
         self.estimate_params = None   # the estimate last adopted (None: none yet)
         self.landings = 0             # landings so far (target correction waits for the first)
-        self._targets_params = None   # the parameters the targets were last corrected for
+        self.targets_corrected = False   # the impact targets corrected for an estimate yet
         self.scope, self.fallback = config.scope, float(config.fallback)
         self._paths = {}
         if self.correct_targets and params is not None:
@@ -717,7 +717,7 @@ class Controller:
     def prepare(self) -> None:
         """Build now what step would build at its first use: the law's bound call, the landing rule's
         batches (for as many measurements as LANDING_LOOKBACK keeps at this hold). Call it before a
-        real-time loop, so that the loop's first step or landing does not pay for it (0.1-0.6 ms);
+        real-time loop, so that the loop's first step or landing does not pay for it (docs/performance.md);
         the numbers are the same either way."""
         if self._bound_law is None:
             self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
