@@ -4,7 +4,7 @@ A ProcessPoolExecutor's workers outlive a parent killed with SIGKILL until their
 (a gait design runs for tens of seconds). Each worker therefore asks the kernel to kill it when its
 parent dies (Linux prctl PR_SET_PDEATHSIG) and, where that is unavailable, watches its parent id
 from a thread. On an error or Ctrl-C in the parent, `terminate` ends the workers at once rather than
-waiting for their tasks. `one_blas_thread` keeps BLAS to one thread.
+waiting for their tasks.
 """
 from __future__ import annotations
 
@@ -38,16 +38,6 @@ def die_with_parent(parent: int | None = None) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
-
-
-def one_blas_thread():
-    """BLAS on one thread, in this process, from now on (the return value, a context manager,
-    restores it). Every design runs so, in a worker or not: BLAS threads change the last digits of
-    a sum, and the stop's design can then find another optimum, so a build would depend on the
-    machine's cores; and two workers' BLAS threads on two cores wait on each other (the gait
-    designs took twice as long in parallel as alone; docs/performance.md)."""
-    from threadpoolctl import threadpool_limits
-    return threadpool_limits(1)
 
 
 def terminate(executor) -> None:

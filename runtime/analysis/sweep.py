@@ -163,18 +163,13 @@ DASK_FIX = ("start one with `dask scheduler` (it prints its address, tcp://HOST:
             "`dask worker tcp://HOST:8786` run in this checkout; or leave out --scheduler to use local processes")
 
 
-def one_blas_thread() -> None:
-    """A local worker's BLAS on one thread: each worker has a core already (docs/performance.md)."""
-    from threadpoolctl import threadpool_limits
-    threadpool_limits(1)
-
-
 def executor_for(scheduler: Optional[str] = None, workers: Optional[int] = None,
                  connect_timeout: float = CONNECT_TIMEOUT):
     """(executor, closer). scheduler: a Dask scheduler address ("tcp://host:8786"), or a
     distributed.Client; None: local processes. An unreachable scheduler is an InputError naming the
     address and how to start one, after connect_timeout seconds."""
     if scheduler is None:
+        from contract.threads import one_blas_thread
         ex = ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, initializer=one_blas_thread)
         return ex, ex.shutdown
     try:

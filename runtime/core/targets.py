@@ -36,11 +36,7 @@ LEGS_DEADBAND = 0.005   # "symmetric": a leg's length within this fraction of th
 
 def ground_gap(model, q, modes, params) -> np.ndarray:
     """Swing ankle height above the stance ankle for postures q (n, 5) in stance modes (n,)."""
-    q = np.atleast_2d(np.asarray(q, float))
-    (F,) = model.batch("feet", check=False, q=q, p=np.asarray(params, float))
-    k = np.where(np.asarray(modes) == "L", 0, 1)
-    i = np.arange(q.shape[0])
-    return F[i, 1 - k, 1] - F[i, k, 1]
+    return ankle_offset(model, q, modes, params)[:, 1]
 
 
 def ankle_offset(model, q, modes, params) -> np.ndarray:
