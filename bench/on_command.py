@@ -46,7 +46,7 @@ def run_one(args):
 
 def sweep(axis, level, seeds, law="level2", options=None, workers=2):
     tasks = [(axis, level, s, law, options) for s in seeds]
-    from contract.threads import one_blas_thread
+    from runtime.analysis.threads import one_blas_thread
     with ProcessPoolExecutor(workers, initializer=one_blas_thread) as ex:
         out = list(ex.map(run_one, tasks))
     return out

@@ -137,7 +137,7 @@ _worker_model = None
 
 def _worker_init(build_dir, parent=None):
     global _worker_model
-    from contract.threads import one_blas_thread
+    from runtime.analysis.threads import one_blas_thread
     from .workers import die_with_parent
     die_with_parent(parent)
     one_blas_thread()
@@ -164,7 +164,7 @@ def design_gaits(model, cfg, params, progress=True, log=print, workers=None):
     if workers > 1:
         stand, results, _ = _design_in_workers(model, cfg, params, progress, workers, with_stop=False)
         return stand, results
-    from contract.threads import one_blas_thread
+    from runtime.analysis.threads import one_blas_thread
     update, close = _progress(len(cfg.gaits), "gait design", progress)
     try:
         results = []
@@ -244,7 +244,7 @@ def stop_gait(cfg, gait_results):
 
 def design_stop(model, cfg, params, stand_state, gait_results):
     """The stop waypoint x_s from the chosen gait's landing x_a to x_a0 (graphbuild/stop.py)."""
-    from contract.threads import one_blas_thread
+    from runtime.analysis.threads import one_blas_thread
     g = stop_gait(cfg, gait_results)
     if g is None:
         return None

@@ -157,7 +157,7 @@ def test_the_stop_waypoint_is_entered_from_its_gaits_landing_only(default_build)
 def test_a_design_runs_with_one_blas_thread():
     """BLAS threads change a design's last digits (docs/performance.md): every design runs on one."""
     from threadpoolctl import threadpool_info
-    from contract.threads import one_blas_thread
+    from runtime.analysis.threads import one_blas_thread
     with one_blas_thread():
         blas = [i for i in threadpool_info() if i.get("user_api") == "blas"]
         assert blas and all(i["num_threads"] == 1 for i in blas)

@@ -259,7 +259,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     jobs = grid(a.seeds) + push_grid(a.push_seeds)
     t0 = time.perf_counter()
-    from contract.threads import one_blas_thread
+    from runtime.analysis.threads import one_blas_thread
     with ProcessPoolExecutor(a.workers, initializer=one_blas_thread) as ex:
         runs = list(ex.map(run_one, jobs, chunksize=1))
     text = tables(runs, a.seeds)

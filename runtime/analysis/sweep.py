@@ -169,7 +169,7 @@ def executor_for(scheduler: Optional[str] = None, workers: Optional[int] = None,
     distributed.Client; None: local processes. An unreachable scheduler is an InputError naming the
     address and how to start one, after connect_timeout seconds."""
     if scheduler is None:
-        from contract.threads import one_blas_thread
+        from runtime.analysis.threads import one_blas_thread
         ex = ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1, initializer=one_blas_thread)
         return ex, ex.shutdown
     try:

@@ -1,4 +1,4 @@
-"""BLAS on one thread, for every stage that runs work in parallel processes.
+"""BLAS on one thread, for every stage that runs work in parallel processes (the graph build, the sweeps).
 
 OpenBLAS starts a thread per core in each process. Worker processes already have a core each, and
 their BLAS threads on the same cores wait on each other; the thread count also changes the last
