@@ -48,6 +48,11 @@ def ankle_offset(model, q, modes, params) -> np.ndarray:
     return F[i, 1 - k] - F[i, k]
 
 
+def _swing_joints(modes) -> np.ndarray:
+    """(n, 2) indices into q of each posture's swing hip and knee (q = [body, hip_l, hip_r, knee_l,
+    knee_r], contract/layouts.py): the right leg's in mode L, the left leg's in mode R."""
+    sw = np.where(np.asarray(modes) == "L", 1, 0)
+    return np.stack([1 + sw, 3 + sw], 1)
 
 
 def legs_averaged(params, layout, deadband: float = LEGS_DEADBAND):
@@ -85,8 +90,7 @@ def placed_waypoints(model, graphs, params, reference=None, iterations: int = IT
         want[:, 1] = 0.0
     else:
         want = ankle_offset(model, q, modes, reference)
-    sw = np.where(modes == "L", 1, 0)
-    cols = np.stack([1 + sw, 3 + sw], 1)   # (n, 2): the swing leg's hip and knee
+    cols = _swing_joints(modes)
     rows = np.arange(n)
     for _ in range(int(iterations)):
         Q = np.repeat(q[None], 3, 0)
@@ -108,6 +112,8 @@ def corrected_waypoints(model, graphs, params, iterations: int = ITERATIONS, joi
     params = np.asarray(params, dtype=np.float64)
     if params.shape != np.asarray(graphs.params).shape or not np.isfinite(params).all():
         raise InputError(f"params must be {np.asarray(graphs.params).size} finite numbers")
+    if joints not in CORRECTIONS:
+        raise InputError(f"joints must be one of {', '.join(map(repr, CORRECTIONS))}, got {joints!r}")
     if joints == "placement":
         return placed_waypoints(model, graphs, params, None, iterations)
     if joints == "symmetric":
@@ -123,11 +129,7 @@ def corrected_waypoints(model, graphs, params, iterations: int = ITERATIONS, joi
     mask = np.ones((n, 5))
     if joints == "swing":
         mask[:] = 0
-        sw = np.where(modes == "L", 1, 0)   # swing leg: right (index 2, 4) in mode L, left (1, 3) in R
-        mask[np.arange(n), 1 + sw] = 1
-        mask[np.arange(n), 3 + sw] = 1
-    elif joints != "all":
-        raise InputError(f"joints must be 'all' or 'swing', got {joints!r}")
+        mask[np.arange(n)[:, None], _swing_joints(modes)] = 1
     for _ in range(int(iterations)):
         # Rows: q, then q +- FD e_j for each joint j.
         Q = np.concatenate([q[None], q[None] + FD * np.eye(5)[:, None], q[None] - FD * np.eye(5)[:, None]])
@@ -140,4 +142,5 @@ def corrected_waypoints(model, graphs, params, iterations: int = ITERATIONS, joi
     return wp
 
 
-__all__ = ["corrected_waypoints", "ground_gap"]
+__all__ = ["CORRECTIONS", "ankle_offset", "corrected_waypoints", "ground_gap", "legs_averaged",
+           "placed_waypoints"]
