@@ -40,6 +40,14 @@
  * the counted ones whose running count (*count, updated) is a multiple of `every` become rows (mode
  * `right`: 0 L, 1 R) in out. It returns the number of rows written.
  *
+ * gbmpc_impact_scan is the landing rule's scan (runtime/core/controller.py pre_impact) over n
+ * measurements in time order within one segment (xs, xf, h from t0): the plan's acceleration at
+ * each (trajectory, inputs xs, xf, h, t with t = min(max(ts[k] - t0, 0), h); its third output, 5
+ * entries, into A + 5 k), then the first consecutive pair dt = ts[k+1] - ts[k] > 0 whose velocity
+ * (v of row k: x + 10 k + 5) changed by more than rate * dt beyond what the plan explains,
+ * |v[k+1] - v[k] - 0.5 dt (A[k] + A[k+1])| in some entry (NaN: no jump), in numpy's order of
+ * operations. It returns that k, n - 1 when there is none, or -2 - k when evaluation k fails.
+ *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
 #include <limits.h>
@@ -270,4 +278,39 @@ casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real
     r[row[4]] = right;
   }
   return n;
+}
+
+casadi_int gbmpc_impact_scan(gbmpc_fn traj, casadi_int n, const casadi_real* ts, const casadi_real* x,
+                             const casadi_real* xs, const casadi_real* xf, casadi_real h, casadi_real t0,
+                             casadi_real rate, casadi_real* A, casadi_int* iw, casadi_real* w) {
+  const casadi_real* a[4];
+  casadi_real* r[3];
+  casadi_real tk;
+  casadi_int j, k;
+  a[0] = xs;
+  a[1] = xf;
+  a[2] = &h;
+  a[3] = &tk;
+  r[0] = 0;
+  r[1] = 0;
+  for (k = 0; k < n; ++k) {
+    tk = fmin(fmax(ts[k] - t0, 0.0), h);
+    r[2] = A + 5 * k;
+    if (traj(a, r, iw, w, 0)) return -2 - k;
+  }
+  for (k = 0; k + 1 < n; ++k) {
+    casadi_real dt = ts[k + 1] - ts[k], half = 0.5 * dt, jump = -HUGE_VAL;
+    const casadi_real *v0 = x + 10 * k + 5, *v1 = v0 + 10, *a0 = A + 5 * k, *a1 = a0 + 5;
+    if (!(dt > 0)) continue;
+    for (j = 0; j < 5; ++j) {
+      casadi_real d = fabs((v1[j] - v0[j]) - half * (a0[j] + a1[j]));
+      if (isnan(d)) {
+        jump = d;
+        break;
+      }
+      if (d > jump) jump = d;
+    }
+    if (jump > rate * dt) return k;
+  }
+  return n - 1;
 }

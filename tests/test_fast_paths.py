@@ -418,7 +418,8 @@ def test_prepare_builds_ahead_and_changes_no_number(model, graphs):
         c.start(0.0, r.x[0], "L", r.segments[0].source)
         if ready:
             c.prepare()
-            assert c._bound_law is not None and len(c._acc_calls) >= 13
+            # the bound law and the landing scan's buffers, for the measurements LANDING_LOOKBACK keeps
+            assert c._bound_law is not None and c._scan[0].shape[0] >= 13
         sw = {p.start: p.graph for p in r.phases[1:]}
         u = []
         for k in range(len(r.t)):
@@ -427,3 +428,68 @@ def test_prepare_builds_ahead_and_changes_no_number(model, graphs):
             u.append(c.step(r.t[k], r.x[k], r.mode[k]).copy())
         us.append(np.array(u))
     np.testing.assert_array_equal(us[0], us[1])
+
+
+def _landing_records(model, graphs, seed):
+    """The controller's remembered measurements just before each landing of a +-3 % run."""
+    r = runtime.simulate(model=model, graphs=graphs, model_error=0.03, seed=seed)
+    c = runtime.Controller(model, graphs, hold=r.settings["dt"])
+    c.start(0.0, r.x[0], "L", r.segments[0].source)
+    sw = {p.start: p.graph for p in r.phases[1:]}
+    out = []
+    for k in range(len(r.t)):
+        for s0 in [s0 for s0 in sw if s0 <= r.t[k]]:
+            c.set_graph(sw.pop(s0))
+        if r.mode[k] != c.segment.mode:
+            out.append((c, list(c._recent), float(r.t[k])))
+        c.step(r.t[k], r.x[k], r.mode[k])
+    return out
+
+
+def test_landing_scan_in_c_is_the_numpy_scan(model, graphs):
+    """pre_impact's one-segment C scan gives the numpy scan's tick and acceleration bit for bit: on every
+    landing of two model-error runs (a rigid plant: no jump before the impact), and on records with a
+    planted jump, a NaN velocity and a repeated time."""
+    cases = _landing_records(model, graphs, seed=1) + _landing_records(model, graphs, seed=2)
+    assert len(cases) >= 16
+    for c, rec, t in cases:
+        c._recent = rec
+        if rec[0][2] is not rec[-1][2]:
+            continue
+        tp, xp, a = c.pre_impact(t)
+        i, A = c.impact_scan(rec)
+        assert (tp, xp is rec[i][1]) == (rec[i][0], True)
+        np.testing.assert_array_equal(a, A[i])
+    c, rec, t = cases[len(cases) // 2]
+    seg = rec[0][2]
+    for plant in ("jump", "nan", "same time"):
+        planted = [(tk, x.copy(), s) for tk, x, s in rec]
+        k = len(planted) // 2
+        if plant == "jump":
+            planted[k][1][7] += 1.0                       # 1 rad/s in a tick: far over LANDING_JUMP
+        elif plant == "nan":   # a NaN entry hides the pair's jump in another (numpy's max is NaN)
+            planted[k][1][6] = np.nan
+            planted[k][1][7] += 1.0
+        else:
+            planted[k] = (planted[k - 1][0], planted[k][1], seg)
+        c._recent = planted
+        tp, xp, a = c.pre_impact(t)
+        i, A = c.impact_scan(planted)
+        assert tp == planted[i][0] and xp is planted[i][1]
+        np.testing.assert_array_equal(a, A[i])
+        assert i == {"jump": k - 1, "nan": len(planted) - 1}.get(plant, i)
+
+
+def test_one_search_shares_one_ranking(model, graphs):
+    """Within Replanner.searching() level 2 and 3 from one state rank once; outside, each call ranks."""
+    rp = Replanner(model, graphs, graphs.params)
+    x = np.array(graphs.waypoints[graphs.index("b1")])
+    x[5] += 1.2
+    with rp.searching():
+        first = rp.ranked("low", "L", x)
+        assert rp.ranked("low", "L", x) is first
+        assert rp.ranked("low", "L", x + 1e-9) is not first   # another state: ranked again
+    again = rp.ranked("low", "L", x)
+    assert again is not first and rp.ranked("low", "L", x) is not again
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a, b)

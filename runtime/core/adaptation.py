@@ -28,13 +28,20 @@ def make_estimator(model, params, layout, estimate, default: bool):
     raise InputError(f"estimate must be a bool, an Estimator or a dict of its options, got {estimate!r}")
 
 
-def adopt(ctrl, params, force: bool = False) -> bool:
-    """Give controller `ctrl` parameter vector `params` (module doc of runtime.controller.set_params)."""
+def checked_params(ctrl, params) -> np.ndarray:
+    """params as the controller's parameter vector, or InputError naming what it must be."""
     p = np.asarray(params, dtype=np.float64)
     if p.shape != ctrl.params.shape or not np.isfinite(p).all() or (p <= 0).any():
         raise InputError(f"params must be {ctrl.params.size} finite positive numbers")
+    return p
+
+
+def adopt(ctrl, p: np.ndarray, force: bool = False) -> bool:
+    """Give controller `ctrl` the parameter vector `p`, float64, finite and positive (checked_params;
+    the estimator's are by construction): module doc of runtime.controller.set_params."""
     ref = ctrl.estimate_params if ctrl.estimate_params is not None else ctrl.params
-    moved = force or np.max(np.abs(p - ref) / np.abs(ctrl._nominal_params)) > ADOPT
+    # as max(|p - ref| / |nominal|) > ADOPT, without the reduction's call (a waypoint's tick)
+    moved = force or bool((np.abs(p - ref) / ctrl._abs_nominal > ADOPT).any())
     # Targets are corrected once the robot has stood on each leg (its first landing): standing on one
     # leg tells the two legs' lengths apart poorly (docs/robustness.md, "Legs apart").
     correct = ctrl.correct_targets and (force or ctrl.landings > 0)

@@ -21,6 +21,7 @@ ordinary waypoint of the new mode (state distance).
 """
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Optional
@@ -30,6 +31,7 @@ import numpy as np
 from contract import layouts
 from contract.layouts import EDGE_MARGINS, Feedback, LateRule
 
+from .adaptation import adopt, path_targets
 from .errors import InputError
 from .modes import Mode
 from .targets import CORRECTIONS
@@ -309,6 +311,7 @@ class Controller:
         self.landing, self.landing_settle = config.landing, config.landing_settle
         self._recent: list = []        # (t, x, segment) in the current mode, the last LANDING_LOOKBACK s
         self._acc_calls: dict = {}     # prebuilt trajectory batches by count (_planned_accelerations)
+        self._scan = None              # pre_impact's buffers and C arguments (_scan_buffers)
         self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
         self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
         self._absorbing: Optional[Segment] = None   # the edge from a predicted landing (no mid checks)
@@ -358,6 +361,7 @@ class Controller:
         targets = ("symmetric" if self.estimator is not None else False) if config.targets is None else config.targets
         self.correct_targets = targets or None
         self._nominal_params = self.params.copy()
+        self._abs_nominal = np.abs(self._nominal_params)
         self.adapt_checks, self.adapt_law = bool(config.adapt_checks), bool(config.adapt_law)
         self.estimate_params = None   # the estimate last adopted (None: none yet)
         self.landings = 0             # landings so far (target correction waits for the first)
@@ -406,7 +410,7 @@ class Controller:
 
     def _begin(self, t, x, node) -> Segment:
         if self.estimator is not None:
-            self.set_params(self.estimator.estimate())
+            adopt(self, self.estimator.estimate())   # finite and positive by construction
         if self.requested is not None:
             self.active, self.requested = self.requested, None
         e = self.graphs.edge_of(self.active, node)
@@ -466,14 +470,14 @@ class Controller:
             return None
         allowed = None
         if self.scope in ("path", "prefer") and node is not None:
-            from .adaptation import path_targets
             allowed = path_targets(self, self.active, node)
-        choice = rp.level2(self.active, mode, x, allowed=allowed, no_later=no_later)
-        if choice is None and allowed is not None and (
-                self.scope == "prefer" or float(mg[0, EDGE_MARGINS.cop_use_max]) > self.fallback):
-            choice = rp.level2(self.active, mode, x)   # off the path: the kept plan would tip the foot
-        if choice is None and self.level >= 3:
-            choice = rp.level3(self.active, mode, x, allowed=allowed)
+        with rp.searching():   # one ranking for all the searches below
+            choice = rp.level2(self.active, mode, x, allowed=allowed, no_later=no_later)
+            if choice is None and allowed is not None and (
+                    self.scope == "prefer" or float(mg[0, EDGE_MARGINS.cop_use_max]) > self.fallback):
+                choice = rp.level2(self.active, mode, x)   # off the path: the kept plan would tip the foot
+            if choice is None and self.level >= 3:
+                choice = rp.level3(self.active, mode, x, allowed=allowed)
         how = "no-alternative" if choice is None else "level%d" % choice.level
         self.history.append((float(t), -1 if choice is None else choice.target, how + tag))
         return choice
@@ -524,8 +528,8 @@ class Controller:
         (when target correction is on) the impact waypoints' postures (runtime/core/targets.py).
         Adopted only when some entry moved by more than adaptation.ADOPT (relative to nominal) from
         the estimate in use, or `force`. True when adopted."""
-        from .adaptation import adopt
-        return adopt(self, np.asarray(params, dtype=np.float64), force)
+        from .adaptation import adopt, checked_params
+        return adopt(self, checked_params(self, params), force)
 
     def observe(self, t, x, u, mode) -> None:
         """Measurements for the estimator: rows t (K,), x (K, 10), u (K, 5) applied from t on, mode
@@ -685,27 +689,60 @@ class Controller:
         """(time, state, planned acceleration) of the last measurement before an impact under way
         began: the earliest tick in the recent measurements whose velocity changed by more than
         LANDING_JUMP from what the plan's acceleration explains, the one before it; with none the
-        latest. None without measurements in the current mode."""
+        latest. None without measurements in the current mode. Measurements within one segment (the
+        common case) are scanned in one C call (codegen/batch.c gbmpc_impact_scan), others by
+        `impact_scan`: the same numbers."""
         rec = self._recent
         if not rec:
             return None
-        ts = np.array([r[0] for r in rec])
-        X = np.array([r[1] for r in rec])
-        A = self._planned_accelerations(rec)
-        # every consecutive pair at once, the same comparisons as one pair at a time
-        dt = np.diff(ts)
-        jump = np.abs(X[1:, 5:] - X[:-1, 5:] - 0.5 * dt[:, None] * (A[:-1] + A[1:])).max(1, initial=-np.inf)
-        hit = np.flatnonzero((dt > 0) & (jump > LANDING_JUMP * dt))
-        i = int(hit[0]) if hit.size else len(rec) - 1
-        return rec[i][0], rec[i][1], A[i]
+        seg = rec[0][2]
+        if rec[-1][2] is not seg:   # (segments are only ever replaced: first is last means one)
+            i, A = self.impact_scan(rec)
+            return rec[i][0], rec[i][1], A[i]
+        n = len(rec)
+        b = self._scan
+        if b is None or b[0].shape[0] < n:
+            b = self._scan_buffers(n)
+        ts, X, S, A, args, it = b
+        ts[:n] = [r[0] for r in rec]
+        X[:n] = [r[1] for r in rec]
+        S[0], S[1] = seg.xs, seg.xf
+        f64 = ctypes.c_double
+        i = self.model.impact_scan_driver(args[0], it(n), args[1], args[2], args[3], args[4], f64(seg.h),
+                                          f64(seg.t0), f64(LANDING_JUMP), args[5], args[6], args[7])
+        if i < 0:
+            raise ControllerError(f"trajectory: evaluation {-2 - i} of the landing scan failed")
+        return rec[i][0], rec[i][1], A[i].copy()
 
-    def _planned_accelerations(self, rec) -> np.ndarray:
-        """The plan's acceleration at each remembered (t, x, segment): the trajectory of its segment
-        at t (clamped to the segment), one prebuilt batch call for all (one per count, kept)."""
+    def _scan_buffers(self, n: int) -> tuple:
+        """pre_impact's buffers for at least n measurements and the C call's pointers to them."""
+        N = max(n, int(LANDING_LOOKBACK / self.hold) + 3 if self.hold > 0 else 16)
+        ts, X, S, A = np.zeros(N), np.zeros((N, 10)), np.zeros((2, 10)), np.zeros((N, 5))
+        f, vp = self._traj, ctypes.c_void_p
+        args = (vp(f.address), vp(ts.ctypes.data), vp(X.ctypes.data), vp(S[0].ctypes.data),
+                vp(S[1].ctypes.data), vp(A.ctypes.data), f._iw_p, f._w_p)
+        self._scan = (ts, X, S, A, args, self.model.map_driver[1])
+        return self._scan
+
+    def impact_scan(self, rec) -> tuple:
+        """pre_impact's scan in numpy, for measurements (t, x, segment) of any segments: (i, the plan's
+        accelerations (n, 5))."""
+        ts = np.array([r[0] for r in rec])
+        V = np.array([r[1] for r in rec])[:, 5:]
+        A = self._planned_accelerations(rec, ts)
+        # every consecutive pair at once, the same comparisons as one pair at a time
+        dt = ts[1:] - ts[:-1]
+        jump = np.abs(V[1:] - V[:-1] - 0.5 * dt[:, None] * (A[:-1] + A[1:])).max(1, initial=-np.inf)
+        hit = np.flatnonzero((dt > 0) & (jump > LANDING_JUMP * dt))
+        return (int(hit[0]) if hit.size else len(rec) - 1), A
+
+    def _planned_accelerations(self, rec, ts) -> np.ndarray:
+        """The plan's acceleration at each remembered (t, x, segment), ts their times: the trajectory of
+        its segment at t (clamped to the segment), one prebuilt batch call for all (one per count, kept)."""
         segs = [r[2] for r in rec]
         bc = self._acc_call(len(rec))
         bc.set(xs=np.array([s.xs for s in segs]), xf=np.array([s.xf for s in segs]),
-               h=np.array([s.h for s in segs]), t=np.array([min(max(tk - seg.t0, 0.0), seg.h) for tk, _, seg in rec]))
+               h=np.array([s.h for s in segs]), t=np.array([min(max(tk - s.t0, 0.0), s.h) for tk, _, s in rec]))
         return bc.run()[2].copy()
 
     def _acc_call(self, n: int):
@@ -716,14 +753,13 @@ class Controller:
 
     def prepare(self) -> None:
         """Build now what step would build at its first use: the law's bound call, the landing rule's
-        batches (for as many measurements as LANDING_LOOKBACK keeps at this hold). Call it before a
+        buffers (for as many measurements as LANDING_LOOKBACK keeps at this hold). Call it before a
         real-time loop, so that the loop's first step or landing does not pay for it (docs/performance.md);
         the numbers are the same either way."""
         if self._bound_law is None:
             self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
-        if self.landing == "predict" and self.hold > 0:
-            for n in range(1, int(LANDING_LOOKBACK / self.hold) + 3):
-                self._acc_call(n)
+        if self.landing == "predict" and self._scan is None:
+            self._scan_buffers(1)
 
     def _landing(self, t, x, mode) -> Segment:
         """step's landing: the `landing` rule (class doc), then land()."""

@@ -42,6 +42,23 @@ from contract import layouts
 
 from .errors import EvaluationError, InputError
 
+try:   # numpy.linalg.solve's own kernel (the same LAPACK call), without the wrapper's checks and
+    # error-state switching: a 10 x 10 float64 solve at every waypoint, inside a control tick
+    from numpy.linalg._umath_linalg import solve1 as _solve1
+except ImportError:   # pragma: no cover - a numpy without it
+    _solve1 = None
+
+
+def _solve(H, b) -> np.ndarray:
+    """np.linalg.solve(H, b) for float64 H (n, n), b (n,); NaN entries where it would fail."""
+    if _solve1 is None:
+        try:
+            return np.linalg.solve(H, b)
+        except np.linalg.LinAlgError:
+            return np.full(b.shape, np.nan)
+    return _solve1(H, b, signature="dd->d")
+
+
 PRIOR = 0.2         # relative standard deviation of the prior around the nominal parameters
 EVERY = 2           # use every EVERY-th tick's sample
 CHUNK = 4           # samples linearized per call (add)
@@ -92,6 +109,7 @@ class Estimator:
                              "the compiled normal equations take that vector")
         self.names = estimated_names(self.layout)
         self.idx = np.array([self.layout.index(n) for n in self.names])
+        self._nominal_estimated = self.nominal[self.idx]
         self.prior, self.every, self.chunk, self.scale = float(prior), int(every), int(chunk), float(scale)
         self.tick_chunk = TICK_CHUNK   # observe(): linearize this many new samples at a time
         self.window, self.refresh = int(window), int(refresh)
@@ -136,7 +154,7 @@ class Estimator:
     def params(self, theta=None) -> np.ndarray:
         p = self.nominal.copy()
         th = self.theta if theta is None else theta
-        p[self.idx] = self.nominal[self.idx] * (1 + th)
+        p[self.idx] = self._nominal_estimated * (1 + th)
         return p
 
     @property
@@ -155,11 +173,10 @@ class Estimator:
         explain (a soft impact ringing for milliseconds) must not turn a mass negative; a solve that
         is not finite keeps the previous estimate."""
         self.flush()
-        H, b = self.information()
-        with np.errstate(all="ignore"):
-            theta = np.linalg.solve(H, b)
+        # information() without its copies: this runs at every waypoint, inside a control tick
+        theta = _solve(self.H0 + self._H, self._b)
         if np.isfinite(theta).all():
-            self.theta = np.clip(theta, 1 / BOUND - 1, BOUND - 1)
+            self.theta = theta.clip(1 / BOUND - 1, BOUND - 1)
         return self.params()
 
     def std(self) -> np.ndarray:
@@ -255,6 +272,10 @@ class Estimator:
     def flush(self) -> None:
         """Linearize the pending samples (and re-linearize `refresh` stored ones per new one)."""
         self.finish()
+        if not self._pend:   # only observe's rows (Controller.step's case): read in place, no copy
+            n, self._nt = self._nt, 0
+            self._store_and_linearize(self._rows, n)
+            return
         self._drain()
         self._store_and_linearize(self._take_pending())
 

@@ -51,7 +51,7 @@ class Limits:
 
 def body_weight(params, layout) -> float:
     """The robot's weight (N): the contact limits are fractions of it."""
-    P = dict(zip(layout, params))
+    P = dict(zip(layout, np.asarray(params, dtype=np.float64).tolist()))   # Python floats: float64's sums
     return float((P["m_body"] + P["m_thigh_l"] + P["m_thigh_r"] + P["m_shank_l"] + P["m_shank_r"]) * P["g"])
 
 

@@ -98,7 +98,8 @@ class Replanner:
         self._pairs = {}
         self._feet_batches = {}   # _pair_feet: per mode (the pairs, a prebuilt feet batch over them)
         self._rank_memo = None
-        self._search_id, self._searching = 0, False   # search(): one ranking for its level 2 and 3
+        self._search_id, self._searching = 0, False   # searching(): one ranking for its level 2 and 3
+        self._one_search = _OneSearch(self)
         self._feet = model.function("feet")
         # The region check: one at a time (the graph's own edge), and in rank order with an early exit
         # in one C call (BatchCall.first) within the bounds of feasible(), the measured state bound once
@@ -225,15 +226,17 @@ class Replanner:
         changed)."""
         if not tt.size:
             return np.zeros(0)
+        # one evaluation per target waypoint (the pairs repeat each target once per duration)
         fb = self._feet_batches.get(mode)
         if fb is None or fb[0] is not tt:
-            bc = self.m.batch_call("feet", tt.size, ("q",))
-            bc.set(q=self.wp[tt][:, :5])
-            fb = self._feet_batches[mode] = (tt, bc)
+            targets, back = np.unique(tt, return_inverse=True)
+            bc = self.m.batch_call("feet", targets.size, ("q",))
+            bc.set(q=self.wp[targets][:, :5])
+            fb = self._feet_batches[mode] = (tt, bc, targets, back.ravel())
         elif moved:
-            fb[1].set(q=self.wp[tt][:, :5])
+            fb[1].set(q=self.wp[fb[2]][:, :5])
         fb[1].set(p=self.params)
-        return fb[1].run()[0][:, mode.leg, 0].copy()
+        return fb[1].run()[0][fb[3], mode.leg, 0]
 
     def _among(self, tt, allowed) -> np.ndarray:
         """tt's entries that are in `allowed` (waypoint indices), as a mask."""
@@ -294,17 +297,18 @@ class Replanner:
             start = i + 1
         return None
 
+    def searching(self) -> "_OneSearch":
+        """A context in which level2 and level3 calls from one state share one ranking (it is the
+        same answer: the ranking depends on the graph, the mode, the state and the parameters only)."""
+        return self._one_search
+
     def search(self, graph_name, mode, x, level: int) -> Optional[Choice]:
         """Level 2, then level 3 when `level` >= 3 and level 2 finds nothing: one ranking for both."""
-        self._search_id += 1
-        self._searching = True
-        try:
+        with self._one_search:
             choice = self.level2(graph_name, mode, x)
             if choice is None and level >= 3:
                 choice = self.level3(graph_name, mode, x)
             return choice
-        finally:
-            self._searching = False
 
     def level2(self, graph_name, mode, x, skip=None, allowed=None, no_later=None) -> Optional[Choice]:
         """The best feasible of the `candidates` cheapest stored pairs; `allowed`: only these target
@@ -362,3 +366,20 @@ class Replanner:
             drawn += n
         self.stats["failed"] += 1
         return None
+
+
+class _OneSearch:
+    """Replanner.searching's context (reused: entering it is two assignments)."""
+    __slots__ = ("rp",)
+
+    def __init__(self, rp):
+        self.rp = rp
+
+    def __enter__(self):
+        self.rp._search_id += 1
+        self.rp._searching = True
+        return self.rp
+
+    def __exit__(self, *exc):
+        self.rp._searching = False
+        return False

@@ -22,6 +22,8 @@ batch call per Newton step for all waypoints.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import InputError
@@ -60,10 +62,11 @@ def legs_averaged(params, layout, deadband: float = LEGS_DEADBAND):
     difference shrunk by `deadband` times the mean: a symmetric robot, and the robot as corrected for)."""
     p = np.array(params, dtype=np.float64)
     q = p.copy()
+    v = p.tolist()   # Python floats: the same arithmetic as float64, without numpy's per-scalar cost
     for seg in ("thigh", "shank"):
         i, j = layout.index(f"l_{seg}_l"), layout.index(f"l_{seg}_r")
-        m, d = 0.5 * (p[i] + p[j]), 0.5 * (p[i] - p[j])
-        d = np.sign(d) * max(abs(d) - deadband * m, 0.0)
+        m, d = 0.5 * (v[i] + v[j]), 0.5 * (v[i] - v[j])
+        d = math.copysign(max(abs(d) - deadband * m, 0.0), d) if d else 0.0
         p[i] = p[j] = m
         q[i], q[j] = m + d, m - d
     return p, q
@@ -118,7 +121,7 @@ def corrected_waypoints(model, graphs, params, iterations: int = ITERATIONS, joi
         return placed_waypoints(model, graphs, params, None, iterations)
     if joints == "symmetric":
         sym, eff = legs_averaged(params, graphs.param_layout)
-        if np.array_equal(sym, eff):   # legs alike: nothing to correct (and no cost on a landing)
+        if (sym == eff).all():   # legs alike: nothing to correct (and no cost on a landing)
             return np.array(graphs.waypoints, dtype=np.float64)
         return placed_waypoints(model, graphs, eff, sym, iterations)
     wp, imp, modes, q = _impact_postures(graphs)
