@@ -11,7 +11,9 @@ Rows, each beside a named alternative measured in the same run:
   beside its general path (Controller.fast = False), and beside the raw compiled law, the same law evaluated by CasADi, and the level-2/3 pieces (one region check, the
   ranking, one search), against the 1 ms budget of a 1 kHz loop;
 - the worst Controller.step over a 100-seed +-3 % model-error sweep per searching law (wall time and
-  the thread's CPU time, which leaves out the time the OS gave other processes), against 500 us.
+  the thread's CPU time, which leaves out the time the OS gave other processes), against 500 us:
+  step alone beside step with Controller.idle() after it (the estimator's work out of step), and
+  level 2 with idle on robots whose legs differ (its target corrections at waypoints).
 The machine's load (os.getloadavg) is printed with the rows: on a shared machine the wall-time maxima
 are the scheduler's.
 """
@@ -129,6 +131,11 @@ def _controller_costs(m, g, output):
             ratio = "" if fast else f"  median {medians[1] / medians[0]:4.1f}x the fast path's"
             print(f"    {name:<34} {np.median(us):7.2f} / {np.percentile(us, 99):7.2f} / "
                   f"{us.max():8.1f}  (max CPU {cpu.max() * 1e6:6.1f}){extra}{ratio}", file=output)
+        if c.estimator is not None:   # the estimator's queued work in idle() after each step instead
+            ts, cpu, c = _replay(m, g, r, law, idle=True)
+            us = ts * 1e6
+            print(f"    {'  with idle() after each step':<34} {np.median(us):7.2f} / {np.percentile(us, 99):7.2f} / "
+                  f"{us.max():8.1f}  (max CPU {cpu.max() * 1e6:6.1f})", file=output)
     c = runtime.Controller(m, g, graph="low", hold=1e-3)
     c.start(0.0, x, "L", "a1")
     seg = c.segment
@@ -169,9 +176,10 @@ def _controller_costs(m, g, output):
     print("    (budget of a 1 kHz loop: 1000 us)", file=output)
 
 
-def _replay(m, g, r, law, fast=True):
+def _replay(m, g, r, law, fast=True, idle=False):
     """Controller.step over the states of run r: wall and thread-CPU seconds per call (fast: step's
-    fast path, else its general one)."""
+    fast path, else its general one; idle: Controller.idle() after each step, untimed, as a loop that
+    sends the torque first and then does the background work), and the controller."""
     c = runtime.Controller(m, g, law=law, hold=r.settings["dt"])
     c.fast = fast
     c.start(0.0, r.x[0], "L", r.segments[0].source)
@@ -192,23 +200,30 @@ def _replay(m, g, r, law, fast=True):
         c.step(tk, xk, mk)
         t1 = clock()
         cpu[k], wall[k] = thread() - c0, t1 - t0
+        if idle:
+            c.idle()
     gc.unfreeze()
     return wall * 1e-9, cpu * 1e-9, c
 
 
 def _worst_case_sweep(m, g, output, seeds=100, level=0.03):
-    """The worst Controller.step of the searching laws over a model-error sweep (each seed's run replayed)."""
+    """The worst Controller.step of the searching laws over a model-error sweep (each seed's run
+    replayed twice: step alone, and step with idle() after it)."""
     print(f"  worst Controller.step over {seeds} seeds at +-{level:.0%} model error (us; {_load()}):", file=output)
-    for law in ("level2", "level3"):
+    print("    (step alone: it runs the estimator's queued work on quiet ticks; with idle: the loop calls "
+          "Controller.idle() after each step, as a robot's would once the torque is out)", file=output)
+    rows = [(law, idle, "alike") for law in ("level2", "level3") for idle in (False, True)]
+    for law, idle, legs in rows + [("level2", True, "apart")]:
         walls, cpus, searches = [], [], 0
         for seed in range(seeds):
-            r = runtime.simulate(model=m, graphs=g, law=law, model_error=level, seed=seed)
-            w, c, ctrl = _replay(m, g, r, law)
+            r = runtime.simulate(model=m, graphs=g, law=law, model_error=level, model_error_legs=legs, seed=seed)
+            w, c, ctrl = _replay(m, g, r, law, idle=idle)
             walls.append(w)
             cpus.append(c)
             searches += sum(1 for h in ctrl.history if h[2].startswith(("level", "no-alt")))
         w, c = np.concatenate(walls) * 1e6, np.concatenate(cpus) * 1e6
-        print(f"    {law}: median {np.median(w):5.2f}, p99 {np.percentile(w, 99):6.2f}, p99.99 "
+        name = law + (" with idle" if idle else "") + (", legs apart" if legs == "apart" else "")
+        print(f"    {name:<29} median {np.median(w):5.2f}, p99 {np.percentile(w, 99):6.2f}, p99.99 "
               f"{np.percentile(w, 99.99):7.1f}, max wall {w.max():7.1f}, max CPU {c.max():6.1f} "
               f"over {w.size} steps ({searches} searches)  budget 500", file=output)
 

@@ -48,6 +48,16 @@
  * |v[k+1] - v[k] - 0.5 dt (A[k] + A[k+1])| in some entry (NaN: no jump), in numpy's order of
  * operations. It returns that k, n - 1 when there is none, or -2 - k when evaluation k fails.
  *
+ * gbmpc_place_swing is the target correction's placement (runtime/core/targets.py placed_waypoints):
+ * for n postures q (n x 5, changed in place), stance[k] 0 (L) or 1 (R), the swing hip and knee at
+ * q[k][cols[2 k]], q[k][cols[2 k + 1]], it moves those two so that the swing ankle's offset from the
+ * stance ankle (feet, inputs q and p, output 2 x 2 column-major: leg r's x at r, y at r + 2) for
+ * parameters p is the wanted one: the offset for p_ref (want_ref nonzero), else the offset for
+ * p_graph with its height 0 (the ankle on the ground). Newton with forward differences (step fd) on
+ * both ankle coordinates, all postures together, up to `iterations` steps, stopping when every
+ * offset is within tol of the wanted one (a NaN never is); the 2 x 2 systems by elimination with
+ * partial pivoting. scratch: 8 n entries. It returns the steps taken, or -2 - k when evaluation k fails.
+ *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
 #include <limits.h>
@@ -313,4 +323,65 @@ casadi_int gbmpc_impact_scan(gbmpc_fn traj, casadi_int n, const casadi_real* ts,
     if (jump > rate * dt) return k;
   }
   return n - 1;
+}
+
+/* The swing ankle minus the stance ankle (x, y) of posture q in stance `st` for parameters p. */
+static int gbmpc_ankle_offset(gbmpc_fn feet_fn, const casadi_real* q, casadi_int st, const casadi_real* p,
+                              casadi_real* out, casadi_int* iw, casadi_real* w) {
+  const casadi_real* a[2];
+  casadi_real* r[1];
+  casadi_real F[4];
+  a[0] = q;
+  a[1] = p;
+  r[0] = F;
+  if (feet_fn(a, r, iw, w, 0)) return 1;
+  out[0] = F[1 - st] - F[st];
+  out[1] = F[1 - st + 2] - F[st + 2];
+  return 0;
+}
+
+casadi_int gbmpc_place_swing(gbmpc_fn feet_fn, casadi_int n, casadi_real* q, const casadi_int* stance,
+                             const casadi_int* cols, const casadi_real* p, const casadi_real* p_want,
+                             casadi_int want_ref, casadi_int iterations, casadi_real tol, casadi_real fd,
+                             casadi_real* scratch, casadi_int* iw, casadi_real* w) {
+  casadi_real *want = scratch, *c = scratch + 2 * n;   /* c: 3 offsets (q, q + fd e_hip, q + fd e_knee) a posture */
+  casadi_real qq[5];
+  casadi_int it, k, j, v;
+  for (k = 0; k < n; ++k) {
+    if (gbmpc_ankle_offset(feet_fn, q + 5 * k, stance[k], p_want, want + 2 * k, iw, w)) return -2 - k;
+    if (!want_ref) want[2 * k + 1] = 0.0;
+  }
+  for (it = 0; it < iterations; ++it) {
+    int done = 1;
+    for (k = 0; k < n; ++k) {
+      for (v = 0; v < 3; ++v) {
+        casadi_real* ck = c + 6 * k + 2 * v;
+        for (j = 0; j < 5; ++j) qq[j] = q[5 * k + j];
+        if (v) qq[cols[2 * k + v - 1]] += fd;
+        if (gbmpc_ankle_offset(feet_fn, qq, stance[k], p, ck, iw, w)) return -2 - k;
+        ck[0] -= want[2 * k];
+        ck[1] -= want[2 * k + 1];
+      }
+      done = done && fabs(c[6 * k]) < tol && fabs(c[6 * k + 1]) < tol;
+    }
+    if (done) break;
+    for (k = 0; k < n; ++k) {
+      const casadi_real* ck = c + 6 * k;
+      /* J (2 coordinates x 2 joints) dq = -c */
+      casadi_real a = (ck[2] - ck[0]) / fd, b = (ck[4] - ck[0]) / fd;
+      casadi_real cc = (ck[3] - ck[1]) / fd, d = (ck[5] - ck[1]) / fd;
+      casadi_real r0 = -ck[0], r1 = -ck[1], t, l, x0, x1;
+      if (fabs(cc) > fabs(a)) {
+        t = a; a = cc; cc = t;
+        t = b; b = d; d = t;
+        t = r0; r0 = r1; r1 = t;
+      }
+      l = cc / a;
+      x1 = (r1 - l * r0) / (d - l * b);
+      x0 = (r0 - b * x1) / a;
+      q[5 * k + cols[2 * k]] += x0;
+      q[5 * k + cols[2 * k + 1]] += x1;
+    }
+  }
+  return it;
 }

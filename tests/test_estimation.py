@@ -217,3 +217,49 @@ def test_targets_are_corrected_from_the_first_landing_on(model, graphs):
     np.testing.assert_array_equal(c._wp, corrected_waypoints(model, graphs, apart, joints="symmetric"))
     assert not np.array_equal(c._wp, graphs.waypoints)
     assert runtime.Controller(model, graphs, law="level1").correct_targets is None   # no estimate, no correction
+
+
+def _placed_reference(model, graphs, params, reference, iterations):
+    """The placement's Newton in numpy (forward differences, all postures together, LAPACK's 2 x 2
+    solves): the reference for the compiled one."""
+    imp, modes = _impact_rows(graphs)
+    q = np.array(graphs.waypoints, dtype=np.float64)[imp, :5]
+    want = ankle_offset(model, q, modes, graphs.params if reference is None else reference)
+    if reference is None:
+        want[:, 1] = 0.0
+    sw = np.where(modes == "L", 1, 0)
+    cols, rows, fd = np.stack([1 + sw, 3 + sw], 1), np.arange(imp.size), 1e-7
+    for _ in range(iterations):
+        Q = np.repeat(q[None], 3, 0)
+        Q[1, rows, cols[:, 0]] += fd
+        Q[2, rows, cols[:, 1]] += fd
+        c = ankle_offset(model, Q.reshape(-1, 5), np.tile(modes, 3), params).reshape(3, imp.size, 2) - want
+        if np.abs(c[0]).max() < 1e-12:
+            break
+        J = np.stack([(c[1] - c[0]) / fd, (c[2] - c[0]) / fd], 2)
+        dq = np.linalg.solve(J, -c[0][..., None])[..., 0]
+        q[rows, cols[:, 0]] += dq[:, 0]
+        q[rows, cols[:, 1]] += dq[:, 1]
+    return q
+
+
+@pytest.mark.parametrize("iterations", [1, 2, 6])
+def test_compiled_placement_is_the_numpy_newton(model, graphs, iterations, make_rng):
+    """Placement's one C call (codegen/batch.c gbmpc_place_swing) takes the numpy Newton's steps: after
+    one or two of them (not converged) and at convergence, to 1e-12 rad, for robots +-3 % off nominal,
+    both ways of wanting the ankle (the graph's placement on the ground; a reference robot's)."""
+    from runtime.core.targets import placed_waypoints
+    rng = make_rng(9)
+    imp, _ = _impact_rows(graphs)
+    moved = 0.0
+    for _ in range(10):
+        p = np.asarray(graphs.params) * (1 + rng.uniform(-0.03, 0.03, len(graphs.params)))
+        sym, eff = legs_averaged(p, graphs.param_layout)
+        for ref in (None, sym):
+            got = placed_waypoints(model, graphs, eff, ref, iterations=iterations)
+            want = _placed_reference(model, graphs, eff, ref, iterations)
+            np.testing.assert_allclose(got[imp, :5], want, rtol=0, atol=1e-12)
+            moved = max(moved, np.abs(want - graphs.waypoints[imp, :5]).max())
+            others = np.setdiff1d(np.arange(len(graphs.waypoints)), imp)
+            assert np.array_equal(got[others], graphs.waypoints[others]) and np.array_equal(got[:, 5:], graphs.waypoints[:, 5:])
+    assert moved > 1e-3   # the postures did move

@@ -260,8 +260,9 @@ def rp_mode(mode):
 
 
 # ---- Controller.step's fast path and the estimator's compiled linearization ----------------------
-def _replay(model, graphs, run, law, fast=True, **options):
-    """Controller.step over the states of a run: the torques (K, 5) and the controller."""
+def _replay(model, graphs, run, law, fast=True, idle=None, **options):
+    """Controller.step over the states of a run: the torques (K, 5) and the controller. idle: (budget,
+    every): Controller.idle(budget) after every every-th step."""
     c = runtime.Controller(model, graphs, law=law, hold=run.settings["dt"], **options)
     c.fast = fast
     c.start(0.0, run.x[0], "L", run.segments[0].source)
@@ -271,6 +272,8 @@ def _replay(model, graphs, run, law, fast=True, **options):
         for s0 in [s0 for s0 in switches if s0 <= run.t[k]]:
             c.set_graph(switches.pop(s0))
         u[k] = c.step(run.t[k], run.x[k], run.mode[k])
+        if idle is not None and k % idle[1] == 0:
+            c.idle(idle[0])
     return u, c
 
 
@@ -493,3 +496,26 @@ def test_one_search_shares_one_ranking(model, graphs):
     assert again is not first and rp.ranked("low", "L", x) is not again
     for a, b in zip(first, again):
         np.testing.assert_array_equal(a, b)
+
+
+def test_idle_takes_the_background_work_out_of_step_with_the_same_numbers(model, graphs):
+    """A loop that calls Controller.idle() after its steps (every step, one job each; or every 50th, the
+    rest waiting for the next waypoint's estimate) gets the torques, history and estimate of step
+    alone, bit for bit; once idle has been called, a quiet step only queues work."""
+    run = runtime.simulate(model=model, graphs=graphs, law="level2", model_error=0.03, seed=2)
+    ref, cref = _replay(model, graphs, run, "level2")
+    for idle in ((0.0, 1), (1.0, 50)):
+        u, c = _replay(model, graphs, run, "level2", idle=idle)
+        np.testing.assert_array_equal(u, ref)
+        assert c.history == cref.history
+        for a, b in zip(c.estimator.information(), cref.estimator.information()):
+            np.testing.assert_array_equal(a, b)
+    c = runtime.Controller(model, graphs, law="level2", hold=run.settings["dt"])
+    queued = []
+    for k in range(200):   # standing: quiet steps only, a job queued every few
+        c.step(run.t[k], run.x[k], run.mode[k])
+        if k == 100:
+            assert c.idle(1.0) and not c.estimator._jobs
+        queued.append(len(c.estimator._jobs))
+    assert max(queued[:100]) <= 1 < queued[-1] and queued[101:] == sorted(queued[101:])
+    assert runtime.Controller(model, graphs, law="level1").idle()   # no estimator: nothing to do

@@ -312,6 +312,7 @@ class Controller:
         self._recent: list = []        # (t, x, segment) in the current mode, the last LANDING_LOOKBACK s
         self._acc_calls: dict = {}     # prebuilt trajectory batches by count (_planned_accelerations)
         self._scan = None              # pre_impact's buffers and C arguments (_scan_buffers)
+        self._idle_driven = False      # the loop calls idle(): step leaves the background work to it
         self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
         self.last_landing: Optional[dict] = None    # step's last landing: measured, predicted, used
         self._absorbing: Optional[Segment] = None   # the edge from a predicted landing (no mid checks)
@@ -606,9 +607,19 @@ class Controller:
             est.spread = True
             est.measure(self._last_t, kept if x is raw and kept is not None else x.copy(), u.copy(),
                         mode if type(mode) is str else str(getattr(mode, "value", mode)))
-            if quiet:   # the queued linearizations, on steps that do nothing else
+            if quiet and not self._idle_driven:   # the queued linearizations, on steps that do nothing else
                 est.work(WORK_BUDGET)
         return u
+
+    def idle(self, budget: float = WORK_BUDGET) -> bool:
+        """The background work of a real-time loop, for the time left in a tick after step's torque is
+        out: the estimator's queued linearizations, for about `budget` seconds (at least one). Once a
+        loop calls idle, step leaves that work to it (docs/performance.md, "The controller's
+        deadline"). The numbers are the same whether the work runs here or in step, or waits: whatever
+        reads the estimate runs what is still queued first. True when nothing is left."""
+        self._idle_driven = True
+        est = self.estimator
+        return True if est is None else est.work(budget)
 
     def _step_general(self, t, x, mode) -> np.ndarray:
         """step without its fast path: every check in full, the law called with all its inputs, the

@@ -17,16 +17,18 @@ velocities as stored, ordinary waypoints untouched, in one of four ways (CORRECT
   joints) that puts the swing ankle on the ground: Newton on the one constraint
   c(q) = y_swing(q; p) - y_stance(q; p) = 0, dq = -c J^T / (J J^T).
 
-Jacobians are central (one constraint) or forward (two) differences of the compiled `feet`, one
-batch call per Newton step for all waypoints.
+Jacobians are central (one constraint) or forward (two) differences of the compiled `feet`: for
+"swing" and "all" one batch call per Newton step for all waypoints; "symmetric" and "placement" run
+their whole Newton in one C call (Placement: a correction at a waypoint, inside a control tick).
 """
 from __future__ import annotations
 
+import ctypes
 import math
 
 import numpy as np
 
-from .errors import InputError
+from .errors import EvaluationError, InputError
 
 CORRECTIONS = ("symmetric", "placement", "swing", "all")   # Controller(targets=...)
 ITERATIONS = 6
@@ -79,35 +81,67 @@ def _impact_postures(graphs):
     return wp, imp, np.asarray(graphs.modes)[imp], wp[imp, :5].copy()
 
 
+class Placement:
+    """placed_waypoints for one model and graph file: the impact waypoints' arrays and the compiled
+    Newton's arguments (codegen/batch.c gbmpc_place_swing) prepared once, so that a correction at a
+    waypoint is one C call."""
+
+    def __init__(self, model, graphs):
+        self.model, self.graphs = model, graphs
+        wp, imp, modes, q = _impact_postures(graphs)
+        self._wp, self._imp, self._q0 = wp, imp, q
+        self._ref = np.array(graphs.params, dtype=np.float64)
+        it = model.map_driver[1]
+        ints = lambda a: np.ascontiguousarray(a, dtype=np.dtype(it))
+        self._stance = ints(np.where(modes == "L", 0, 1))
+        self._cols = ints(_swing_joints(modes))
+        n, n_p = imp.size, self._ref.size
+        self._q, self._p, self._pw = np.zeros((n, 5)), np.zeros(n_p), np.zeros(n_p)
+        self._scratch = np.zeros(8 * max(n, 1))
+        f, vp = model.function("feet"), ctypes.c_void_p
+        ptr = lambda a: vp(a.ctypes.data)
+        self._head = (vp(f.address), it(n), ptr(self._q), ptr(self._stance), ptr(self._cols), ptr(self._p),
+                      ptr(self._pw))
+        self._tail = (ctypes.c_double(TOL), ctypes.c_double(FD), ptr(self._scratch), f._iw_p, f._w_p)
+        self._it = it
+
+    def waypoints(self, params, reference=None, iterations: int = ITERATIONS) -> np.ndarray:
+        """placed_waypoints(model, graphs, params, reference, iterations)."""
+        wp = self._wp.copy()
+        if self._imp.size == 0:
+            return wp
+        self._q[...] = self._q0
+        self._p[...] = params
+        self._pw[...] = self._ref if reference is None else reference
+        it = self._it
+        k = self.model.place_swing_driver(*self._head, it(reference is not None), it(int(iterations)), *self._tail)
+        if k < 0:
+            raise EvaluationError(f"feet: evaluation for impact waypoint {-2 - k} of the placement failed")
+        wp[self._imp, :5] = self._q
+        return wp
+
+
+_PLACEMENTS: list = []   # the last few (model, graphs, Placement), newest last
+
+
+def placement(model, graphs) -> Placement:
+    """The Placement of this model and graph file (kept for the last four pairs)."""
+    for m, g, pl in _PLACEMENTS:
+        if m is model and g is graphs:
+            return pl
+    pl = Placement(model, graphs)
+    _PLACEMENTS.append((model, graphs, pl))
+    del _PLACEMENTS[:-4]
+    return pl
+
+
 def placed_waypoints(model, graphs, params, reference=None, iterations: int = ITERATIONS) -> np.ndarray:
     """The graph file's waypoints, each impact waypoint's swing hip and knee moved so that, for
-    `params`, the swing ankle is where the graph's own lengths put it: on the ground, the step's
-    length kept (Newton on the two ankle coordinates, the stance leg and body as stored)."""
-    params = np.asarray(params, dtype=np.float64)
-    wp, imp, modes, q = _impact_postures(graphs)
-    n = imp.size
-    if n == 0:
-        return wp
-    if reference is None:
-        want = ankle_offset(model, q, modes, graphs.params)
-        want[:, 1] = 0.0
-    else:
-        want = ankle_offset(model, q, modes, reference)
-    cols = _swing_joints(modes)
-    rows = np.arange(n)
-    for _ in range(int(iterations)):
-        Q = np.repeat(q[None], 3, 0)
-        Q[1, rows, cols[:, 0]] += FD
-        Q[2, rows, cols[:, 1]] += FD
-        c = ankle_offset(model, Q.reshape(-1, 5), np.tile(modes, 3), params).reshape(3, n, 2) - want
-        if np.abs(c[0]).max() < TOL:
-            break
-        J = np.stack([(c[1] - c[0]) / FD, (c[2] - c[0]) / FD], 2)   # (n, 2 coords, 2 joints)
-        dq = np.linalg.solve(J, -c[0][..., None])[..., 0]
-        q[rows, cols[:, 0]] += dq[:, 0]
-        q[rows, cols[:, 1]] += dq[:, 1]
-    wp[imp, :5] = q
-    return wp
+    `params`, the swing ankle is where `reference`'s lengths put it (default: where the graph's own
+    lengths put it, on the ground): Newton on the two ankle coordinates with forward differences,
+    the stance leg and body as stored, until every offset is within TOL (at most `iterations` steps),
+    compiled (Placement)."""
+    return placement(model, graphs).waypoints(np.asarray(params, dtype=np.float64), reference, iterations)
 
 
 def corrected_waypoints(model, graphs, params, iterations: int = ITERATIONS, joints: str = JOINTS) -> np.ndarray:
@@ -145,5 +179,5 @@ def corrected_waypoints(model, graphs, params, iterations: int = ITERATIONS, joi
     return wp
 
 
-__all__ = ["CORRECTIONS", "ankle_offset", "corrected_waypoints", "ground_gap", "legs_averaged",
-           "placed_waypoints"]
+__all__ = ["CORRECTIONS", "Placement", "ankle_offset", "corrected_waypoints", "ground_gap", "legs_averaged",
+           "placed_waypoints", "placement"]
