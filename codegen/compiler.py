@@ -20,12 +20,15 @@ from .errors import CompileError, CompilerNotFound
 # -fno-semantic-interposition: CasADi's helpers (casadi_sq, casadi_fabs) are exported functions, and
 # under -fPIC every call to them went through the PLT (88 calls per tick); with the flag GCC inlines
 # them. The same operations, so the same numbers (docs/performance.md, "Where a tick goes").
+# -fno-math-errno: the generated code never reads errno, so sqrt is the instruction itself and GCC
+# may take sin and cos of one angle in one sincos call: the same correctly rounded sqrt, glibc's
+# same sin and cos (the graphs and runs bit for bit), about 3 % off the guarded tick.
 # Not used: -march=native (10-20 % faster F/G on this machine, mostly from FMA contraction, but the
 # library would no longer run on another CPU and would round differently from CasADi) and
 # -ffast-math (reassociation breaks the 1e-12 agreement and the NaN/inf semantics).
 WARNINGS = ("-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wconversion", "-Wstrict-prototypes",
             "-Wdouble-promotion", "-Wcast-qual", "-Wundef", "-Werror", "-Wno-unused-parameter")
-CFLAGS = ("-std=c99", "-O3", "-fPIC", "-fno-semantic-interposition") + WARNINGS
+CFLAGS = ("-std=c99", "-O3", "-fPIC", "-fno-semantic-interposition", "-fno-math-errno") + WARNINGS
 LDFLAGS = ("-shared",)
 LIBS = ("-lm",)
 
