@@ -31,7 +31,7 @@ import numpy as np
 from contract import layouts
 from contract.layouts import EDGE_MARGINS, Feedback, LateRule
 
-from .adaptation import adopt, path_targets
+from .adaptation import adopt, checked_params, path_targets
 from .errors import InputError
 from .modes import Mode
 from .targets import CORRECTIONS
@@ -529,7 +529,6 @@ class Controller:
         (when target correction is on) the impact waypoints' postures (runtime/core/targets.py).
         Adopted only when some entry moved by more than adaptation.ADOPT (relative to nominal) from
         the estimate in use, or `force`. True when adopted."""
-        from .adaptation import adopt, checked_params
         return adopt(self, checked_params(self, params), force)
 
     def observe(self, t, x, u, mode) -> None:
