@@ -50,7 +50,9 @@ except ImportError:   # pragma: no cover - a numpy without it
 
 
 def _solve(H, b) -> np.ndarray:
-    """np.linalg.solve(H, b) for float64 H (n, n), b (n,); NaN entries where it would fail."""
+    """np.linalg.solve(H, b) for float64 H (n, n), b (n,); NaN entries (and numpy's RuntimeWarning)
+    where it would fail, which the estimator's H never does: the prior's H0 keeps it positive definite
+    and a sample that is not finite weighs nothing."""
     if _solve1 is None:
         try:
             return np.linalg.solve(H, b)
