@@ -56,7 +56,9 @@
  * p_graph with its height 0 (the ankle on the ground). Newton with forward differences (step fd) on
  * both ankle coordinates, all postures together, up to `iterations` steps, stopping when every
  * offset is within tol of the wanted one (a NaN never is); the 2 x 2 systems by elimination with
- * partial pivoting. scratch: 8 n entries. It returns the steps taken, or -2 - k when evaluation k fails.
+ * partial pivoting. When the steps run out first, each posture whose offset is not within `accept`
+ * of the wanted one is set back to q0's row (*kept counts them). scratch: 8 n entries. It returns
+ * the steps taken, or -2 - k when evaluation k fails.
  *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
@@ -343,6 +345,7 @@ static int gbmpc_ankle_offset(gbmpc_fn feet_fn, const casadi_real* q, casadi_int
 casadi_int gbmpc_place_swing(gbmpc_fn feet_fn, casadi_int n, casadi_real* q, const casadi_int* stance,
                              const casadi_int* cols, const casadi_real* p, const casadi_real* p_want,
                              casadi_int want_ref, casadi_int iterations, casadi_real tol, casadi_real fd,
+                             const casadi_real* q0, casadi_real accept, casadi_int* kept,
                              casadi_real* scratch, casadi_int* iw, casadi_real* w) {
   casadi_real *want = scratch, *c = scratch + 2 * n;   /* c: 3 offsets (q, q + fd e_hip, q + fd e_knee) a posture */
   casadi_real qq[5];
@@ -381,6 +384,18 @@ casadi_int gbmpc_place_swing(gbmpc_fn feet_fn, casadi_int n, casadi_real* q, con
       x0 = (r0 - b * x1) / a;
       q[5 * k + cols[2 * k]] += x0;
       q[5 * k + cols[2 * k + 1]] += x1;
+    }
+  }
+  *kept = 0;
+  if (it < iterations) return it;
+  /* Not every posture converged: one whose ankle is not within `accept` of the wanted place (no
+   * posture of its swing hip and knee reaches it, or Newton left for another branch) is q0's. */
+  for (k = 0; k < n; ++k) {
+    casadi_real off[2];
+    if (gbmpc_ankle_offset(feet_fn, q + 5 * k, stance[k], p, off, iw, w)) return -2 - k;
+    if (!(fabs(off[0] - want[2 * k]) < accept && fabs(off[1] - want[2 * k + 1]) < accept)) {
+      for (j = 0; j < 5; ++j) q[5 * k + j] = q0[5 * k + j];
+      ++*kept;
     }
   }
   return it;

@@ -256,10 +256,30 @@ def test_compiled_placement_is_the_numpy_newton(model, graphs, iterations, make_
         p = np.asarray(graphs.params) * (1 + rng.uniform(-0.03, 0.03, len(graphs.params)))
         sym, eff = legs_averaged(p, graphs.param_layout)
         for ref in (None, sym):
-            got = placed_waypoints(model, graphs, eff, ref, iterations=iterations)
+            got = placed_waypoints(model, graphs, eff, ref, iterations=iterations, accept=np.inf)
             want = _placed_reference(model, graphs, eff, ref, iterations)
             np.testing.assert_allclose(got[imp, :5], want, rtol=0, atol=1e-12)
             moved = max(moved, np.abs(want - graphs.waypoints[imp, :5]).max())
             others = np.setdiff1d(np.arange(len(graphs.waypoints)), imp)
             assert np.array_equal(got[others], graphs.waypoints[others]) and np.array_equal(got[:, 5:], graphs.waypoints[:, 5:])
     assert moved > 1e-3   # the postures did move
+
+
+def test_a_placement_no_leg_reaches_keeps_the_stored_posture(model, graphs):
+    """Legs 12 % apart: some impact waypoints' swing ankle cannot be put where the mean legs put it
+    (Newton's last iterate is centimetres to metres off); those keep their stored posture, the others
+    are placed to 1e-9 m, and without the rule (accept=inf) the unreached ones are left off their place."""
+    from runtime.core.targets import placed_waypoints, placement
+    imp, modes = _impact_rows(graphs)
+    apart = model.make_params(l_thigh_l=0.4 * 1.06, l_thigh_r=0.4 * 0.94, l_shank_l=0.4 * 1.06, l_shank_r=0.4 * 0.94)
+    sym, eff = legs_averaged(apart, graphs.param_layout)
+    want = ankle_offset(model, graphs.waypoints[imp, :5], modes, sym)
+    wp = placed_waypoints(model, graphs, eff, sym)
+    kept = placement(model, graphs).kept
+    stored = (wp[imp, :5] == graphs.waypoints[imp, :5]).all(1)
+    off = np.abs(ankle_offset(model, wp[imp, :5], modes, eff) - want).max(1)
+    assert 0 < kept == stored.sum() < imp.size
+    assert (off[~stored] < 1e-9).all()
+    raw = placed_waypoints(model, graphs, eff, sym, accept=np.inf)
+    raw_off = np.abs(ankle_offset(model, raw[imp, :5], modes, eff) - want).max(1)
+    assert (raw_off[stored] > 0.01).all() and placement(model, graphs).kept == 0

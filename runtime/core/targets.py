@@ -33,6 +33,7 @@ from .errors import EvaluationError, InputError
 CORRECTIONS = ("symmetric", "placement", "swing", "all")   # Controller(targets=...)
 ITERATIONS = 6
 TOL = 1e-12     # m
+ACCEPT = 0.01    # m: a placement that ends farther than this from its place keeps the stored posture
 FD = 1e-7       # rad
 JOINTS = "swing"
 LEGS_DEADBAND = 0.005   # "symmetric": a leg's length within this fraction of the legs' mean counts as equal
@@ -89,7 +90,7 @@ class Placement:
     def __init__(self, model, graphs):
         self.model, self.graphs = model, graphs
         wp, imp, modes, q = _impact_postures(graphs)
-        self._wp, self._imp, self._q0 = wp, imp, q
+        self._wp, self._imp, self._q0 = wp, imp, np.ascontiguousarray(q)   # the C call reads q0 by pointer
         self._ref = np.array(graphs.params, dtype=np.float64)
         it = model.map_driver[1]
         ints = lambda a: np.ascontiguousarray(a, dtype=np.dtype(it))
@@ -102,11 +103,14 @@ class Placement:
         ptr = lambda a: vp(a.ctypes.data)
         self._head = (vp(f.address), it(n), ptr(self._q), ptr(self._stance), ptr(self._cols), ptr(self._p),
                       ptr(self._pw))
-        self._tail = (ctypes.c_double(TOL), ctypes.c_double(FD), ptr(self._scratch), f._iw_p, f._w_p)
+        self._kept = np.zeros(1, dtype=np.dtype(it))
+        self._tail = (ctypes.c_double(TOL), ctypes.c_double(FD), ptr(self._q0))
+        self._tail2 = (ptr(self._kept), ptr(self._scratch), f._iw_p, f._w_p)
         self._it = it
+        self.kept = 0   # impact waypoints the last call left as stored (their Newton did not reach)
 
-    def waypoints(self, params, reference=None, iterations: int = ITERATIONS) -> np.ndarray:
-        """placed_waypoints(model, graphs, params, reference, iterations)."""
+    def waypoints(self, params, reference=None, iterations: int = ITERATIONS, accept: float = ACCEPT) -> np.ndarray:
+        """placed_waypoints(model, graphs, params, reference, iterations, accept)."""
         wp = self._wp.copy()
         if self._imp.size == 0:
             return wp
@@ -114,9 +118,11 @@ class Placement:
         self._p[...] = params
         self._pw[...] = self._ref if reference is None else reference
         it = self._it
-        k = self.model.place_swing_driver(*self._head, it(reference is not None), it(int(iterations)), *self._tail)
+        k = self.model.place_swing_driver(*self._head, it(reference is not None), it(int(iterations)), *self._tail,
+                                          ctypes.c_double(accept), *self._tail2)
         if k < 0:
             raise EvaluationError(f"feet: evaluation for impact waypoint {-2 - k} of the placement failed")
+        self.kept = int(self._kept[0])
         wp[self._imp, :5] = self._q
         return wp
 
@@ -135,13 +141,16 @@ def placement(model, graphs) -> Placement:
     return pl
 
 
-def placed_waypoints(model, graphs, params, reference=None, iterations: int = ITERATIONS) -> np.ndarray:
+def placed_waypoints(model, graphs, params, reference=None, iterations: int = ITERATIONS,
+                     accept: float = ACCEPT) -> np.ndarray:
     """The graph file's waypoints, each impact waypoint's swing hip and knee moved so that, for
     `params`, the swing ankle is where `reference`'s lengths put it (default: where the graph's own
     lengths put it, on the ground): Newton on the two ankle coordinates with forward differences,
     the stance leg and body as stored, until every offset is within TOL (at most `iterations` steps),
-    compiled (Placement)."""
-    return placement(model, graphs).waypoints(np.asarray(params, dtype=np.float64), reference, iterations)
+    compiled (Placement). A waypoint whose ankle is then not within `accept` (m) of its place keeps
+    its stored posture: no posture of that leg reaches it (legs some 5 % or more apart), and
+    Newton's last iterate can be metres off (docs/robustness.md, "Legs apart")."""
+    return placement(model, graphs).waypoints(np.asarray(params, dtype=np.float64), reference, iterations, accept)
 
 
 def corrected_waypoints(model, graphs, params, iterations: int = ITERATIONS, joints: str = JOINTS) -> np.ndarray:
