@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import InputError
+from .targets import corrected_waypoints
 
 ADOPT = 0.002   # relative change of some entry before the controller adopts a new estimate
 
@@ -53,7 +54,6 @@ def adopt(ctrl, p: np.ndarray, force: bool = False) -> bool:
         if ctrl.adapt_law:
             ctrl.params = p
     if correct:
-        from .targets import corrected_waypoints
         ctrl._wp = corrected_waypoints(ctrl.model, ctrl.graphs, p, joints=ctrl.correct_targets)
         ctrl.targets_corrected = True
     if ctrl.replanner is not None and ctrl.adapt_checks:

@@ -31,7 +31,7 @@ import numpy as np
 from contract import layouts
 from contract.layouts import EDGE_MARGINS, Feedback, LateRule
 
-from .adaptation import adopt, checked_params, path_targets
+from .adaptation import adopt, checked_params, make_estimator, path_targets
 from .errors import InputError
 from .modes import Mode
 from .targets import CORRECTIONS
@@ -310,7 +310,6 @@ class Controller:
         self._last_t = -math.inf
         self.landing, self.landing_settle = config.landing, config.landing_settle
         self._recent: list = []        # (t, x, segment) in the current mode, the last LANDING_LOOKBACK s
-        self._acc_calls: dict = {}     # prebuilt trajectory batches by count (_planned_accelerations)
         self._scan = None              # pre_impact's buffers and C arguments (_scan_buffers)
         self._idle_driven = False      # the loop calls idle(): step leaves the background work to it
         self._settle_from: Optional[float] = None   # a predicted landing's time, while its window lasts
@@ -355,7 +354,6 @@ class Controller:
                                        samples=rc.samples, batch=rc.batch, seed=config.seed, **extra)
         # Online identification (runtime/core/estimation.py, docs/robustness.md): the law, the checks
         # and the ranking run on the estimate, adopted at waypoints. Default on for levels 2 and 3.
-        from .adaptation import make_estimator
         self.estimator = make_estimator(model, self.params, graphs.param_layout, config.estimate,
                                         default=self.level >= 2)
         self.fast = True   # step's fast path (False: the general one, the same numbers; for comparison)
@@ -748,18 +746,12 @@ class Controller:
 
     def _planned_accelerations(self, rec, ts) -> np.ndarray:
         """The plan's acceleration at each remembered (t, x, segment), ts their times: the trajectory of
-        its segment at t (clamped to the segment), one prebuilt batch call for all (one per count, kept)."""
+        its segment at t (clamped to the segment), one batch call for all."""
         segs = [r[2] for r in rec]
-        bc = self._acc_call(len(rec))
-        bc.set(xs=np.array([s.xs for s in segs]), xf=np.array([s.xf for s in segs]),
-               h=np.array([s.h for s in segs]), t=np.array([min(max(tk - s.t0, 0.0), s.h) for tk, _, s in rec]))
-        return bc.run()[2].copy()
-
-    def _acc_call(self, n: int):
-        bc = self._acc_calls.get(n)
-        if bc is None:
-            bc = self._acc_calls[n] = self.model.batch_call("trajectory", n, ("xs", "xf", "h", "t"))
-        return bc
+        (_, _, acc) = self.model.batch("trajectory", check=False, xs=np.array([s.xs for s in segs]),
+                                       xf=np.array([s.xf for s in segs]), h=np.array([s.h for s in segs]),
+                                       t=np.array([min(max(tk - s.t0, 0.0), s.h) for tk, _, s in rec]))
+        return acc.reshape(len(rec), 5)
 
     def prepare(self) -> None:
         """Build now what step would build at its first use: the law's bound call, the landing rule's

@@ -104,8 +104,9 @@ class Placement:
         self._head = (vp(f.address), it(n), ptr(self._q), ptr(self._stance), ptr(self._cols), ptr(self._p),
                       ptr(self._pw))
         self._kept = np.zeros(1, dtype=np.dtype(it))
-        self._tail = (ctypes.c_double(TOL), ctypes.c_double(FD), ptr(self._q0))
-        self._tail2 = (ptr(self._kept), ptr(self._scratch), f._iw_p, f._w_p)
+        # the C call's arguments around the per-call want_ref, iterations and accept
+        self._numerics = (ctypes.c_double(TOL), ctypes.c_double(FD), ptr(self._q0))
+        self._outputs = (ptr(self._kept), ptr(self._scratch), f._iw_p, f._w_p)
         self._it = it
         self.kept = 0   # impact waypoints the last call left as stored (their Newton did not reach)
 
@@ -118,8 +119,8 @@ class Placement:
         self._p[...] = params
         self._pw[...] = self._ref if reference is None else reference
         it = self._it
-        k = self.model.place_swing_driver(*self._head, it(reference is not None), it(int(iterations)), *self._tail,
-                                          ctypes.c_double(accept), *self._tail2)
+        k = self.model.place_swing_driver(*self._head, it(reference is not None), it(int(iterations)),
+                                          *self._numerics, ctypes.c_double(accept), *self._outputs)
         if k < 0:
             raise EvaluationError(f"feet: evaluation for impact waypoint {-2 - k} of the placement failed")
         self.kept = int(self._kept[0])
