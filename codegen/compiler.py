@@ -7,6 +7,8 @@ import subprocess
 from pathlib import Path
 from typing import Optional, Sequence
 
+from contract import isa
+
 from .errors import CompileError, CompilerNotFound
 
 # Strict warnings, all errors. The generated code passes every warning here; two are left out
@@ -23,8 +25,10 @@ from .errors import CompileError, CompilerNotFound
 # -fno-math-errno: the generated code never reads errno, so sqrt is the instruction itself and GCC
 # may take sin and cos of one angle in one sincos call: the same correctly rounded sqrt, glibc's
 # same sin and cos (the graphs and runs bit for bit), about 3 % off the guarded tick.
-# Not used: -march=native (10-20 % faster F/G on this machine, mostly from FMA contraction, but the
-# library would no longer run on another CPU and would round differently from CasADi) and
+# -march=x86-64-v3 where the building CPU has it (contract/isa.py): VEX encodings, the same
+# operations (no contraction under -std=c99), so the same numbers; the manifest records the target
+# and the runtime refuses the library on a CPU without it. GBMPC_ISA=baseline builds a portable one.
+# Not used: -march=native (its AVX-512 tuning made the plain tick slower than x86-64-v3) and
 # -ffast-math (reassociation breaks the 1e-12 agreement and the NaN/inf semantics).
 WARNINGS = ("-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wconversion", "-Wstrict-prototypes",
             "-Wdouble-promotion", "-Wcast-qual", "-Wundef", "-Werror", "-Wno-unused-parameter")
@@ -71,14 +75,31 @@ def compiler_version(cmd: Sequence[str]) -> str:
     return lines[0].strip() if lines else "unknown"
 
 
-def flags() -> list[str]:
-    return list(CFLAGS + LDFLAGS)
+def flags(target: str = isa.BASELINE) -> list[str]:
+    return list(CFLAGS + isa.FLAGS[target] + LDFLAGS)
+
+
+def target(cmd: Sequence[str]) -> str:
+    """The instruction set to build for (contract.isa.choose), baseline when this compiler does not
+    know it (GCC before 11, Clang before 12). A bad $GBMPC_ISA is a CompileError naming the fix."""
+    try:
+        chosen = isa.choose()
+    except ValueError as exc:
+        raise CompileError(f"{exc}; unset it or set {isa.ENV}=baseline") from None
+    if chosen == isa.BASELINE:
+        return chosen
+    try:
+        proc = subprocess.run(list(cmd) + list(isa.FLAGS[chosen]) + ["-x", "c", "-c", "-o", os.devnull, "-"],
+                              input="int gbmpc_probe;\n", capture_output=True, text=True)
+    except OSError:
+        return isa.BASELINE
+    return chosen if proc.returncode == 0 else isa.BASELINE
 
 
 def compile_shared(cmd: Sequence[str], sources: Sequence[Path], include_dirs: Sequence[Path],
-                   output: Path) -> list[str]:
-    """Compile sources into the shared library `output`; returns the command that ran."""
-    full = (list(cmd) + flags() + [f"-I{d}" for d in include_dirs] + [str(s) for s in sources]
+                   output: Path, target: str = isa.BASELINE) -> list[str]:
+    """Compile sources into the shared library `output` for `target`; returns the command that ran."""
+    full = (list(cmd) + flags(target) + [f"-I{d}" for d in include_dirs] + [str(s) for s in sources]
             + ["-o", str(output)] + list(LIBS))
     _run(full, CompileError)
     return full

@@ -17,7 +17,7 @@ from typing import Optional, TextIO
 
 import casadi as ca
 
-from contract import layouts
+from contract import isa, layouts
 from model import functions as model_functions
 from model.params import LAYOUT, Params
 from contract import manifest as mf
@@ -79,11 +79,11 @@ def check_signatures(functions, param_layout) -> None:
                                f"(contract/layouts.py) defines {sig}")
 
 
-def expected_hash(solver: str, cc_cmd: list[str]) -> tuple[str, str]:
-    """(source hash, compiler version) for a build with this solver and compiler."""
+def expected_hash(solver: str, cc_cmd: list[str], target: str = isa.BASELINE) -> tuple[str, str]:
+    """(source hash, compiler version) for a build with this solver, compiler and instruction set."""
     version = compiler.compiler_version(cc_cmd)
     h = mf.source_hash(REPO, casadi_version=ca.__version__, compiler_version=version,
-                       flags=compiler.flags(), solver=solver)
+                       flags=compiler.flags(target), solver=solver)
     return h, version
 
 
@@ -129,12 +129,13 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
         raise CodegenError(f"unknown solver {solver!r}; expected one of {SOLVERS}")
     build_dir = Path(build_dir) if build_dir is not None else default_build_dir()
     cc_cmd = compiler.compiler_command(cc)
-    source_hash, cc_version = expected_hash(solver, cc_cmd)
+    target = compiler.target(cc_cmd)
+    source_hash, cc_version = expected_hash(solver, cc_cmd, target)
     lib, man = build_dir / mf.LIBRARY_NAME, build_dir / mf.MANIFEST_NAME
     reason = "--force" if force else stale_reason(build_dir, source_hash)
     if reason is None:
         dt = time.perf_counter() - t0
-        print(f"codegen: {lib} up to date (source hash {source_hash[:12]}, solver {solver}), "
+        print(f"codegen: {lib} up to date (source hash {source_hash[:12]}, solver {solver}, {target}), "
               f"checked in {dt:.2f} s", file=out)
         return BuildResult(False, lib, man, source_hash, dt, "up to date")
 
@@ -147,7 +148,7 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
         c_file = generate(functions, tmp)
         t2 = time.perf_counter()
         tmp_lib = tmp / mf.LIBRARY_NAME
-        compiler.compile_shared(cc_cmd, [c_file, BATCH_SOURCE], [tmp], tmp_lib)
+        compiler.compile_shared(cc_cmd, [c_file, BATCH_SOURCE], [tmp], tmp_lib, target)
         t3 = time.perf_counter()
         manifest = {
             "schema_version": mf.SCHEMA_VERSION,
@@ -158,7 +159,8 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
             "casadi_version": ca.__version__,
             "compiler": cc_cmd,
             "compiler_version": cc_version,
-            "flags": compiler.flags(),
+            "flags": compiler.flags(target),
+            "isa": target,
             "casadi_int": CASADI_INT,
             "casadi_real": "double",
             "param_layout": list(LAYOUT),
@@ -175,6 +177,6 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     dt = time.perf_counter() - t0
-    print(f"codegen: built {lib} ({len(functions)} functions, solver {solver}; {reason}) in {dt:.1f} s "
+    print(f"codegen: built {lib} ({len(functions)} functions, solver {solver}, {target}; {reason}) in {dt:.1f} s "
           f"(generate {t2 - t1:.1f} s, compile {t3 - t2:.1f} s)", file=out)
     return BuildResult(True, lib, man, source_hash, dt, reason)

@@ -312,3 +312,31 @@ def test_source_hash_covers_sources(tmp_path):
     with open(tmp_path / "model" / "stance.py", "a") as fh:
         fh.write("\n# edited\n")
     assert base != mf.source_hash(tmp_path, **kw)
+
+
+def test_instruction_set_target(lib, monkeypatch, tmp_path):
+    """The library is built for x86-64-v3 exactly when this CPU has every feature it needs (or as
+    $GBMPC_ISA says); the manifest records the target beside its flag, and the flag is hashed."""
+    from codegen import compiler
+    from codegen.errors import CompileError
+    from contract import isa
+    man = lib.manifest
+    assert man["isa"] in isa.TARGETS and isa.missing(man["isa"]) == ()
+    assert all(f in man["flags"] for f in isa.FLAGS[man["isa"]])
+    assert (man["isa"] == isa.V3) == (not isa.missing(isa.V3) and os.environ.get(isa.ENV, "") in ("", isa.V3))
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu sse2 avx avx2 fma\n")
+    if isa.cpu_features() is not None:   # an x86-64 Linux machine
+        assert isa.cpu_features(cpuinfo) == frozenset({"fpu", "sse2", "avx", "avx2", "fma"})
+        assert isa.missing(isa.V3, isa.cpu_features(cpuinfo)) == ("bmi1", "bmi2", "f16c", "abm", "movbe", "xsave")
+    assert isa.missing(isa.BASELINE, frozenset()) == ()
+    with monkeypatch.context() as mp:   # a CPU whose features cannot be read gets the baseline
+        mp.setattr(isa, "cpu_features", lambda cpuinfo=isa.CPUINFO: None)
+        mp.delenv(isa.ENV, raising=False)
+        assert isa.missing(isa.V3) == isa.FEATURES[isa.V3] and isa.choose() == isa.BASELINE
+    monkeypatch.setenv(isa.ENV, "baseline")
+    assert compiler.target(compiler.compiler_command()) == isa.BASELINE
+    assert compiler.flags(isa.BASELINE) != compiler.flags(isa.V3)
+    monkeypatch.setenv(isa.ENV, "avx9000")
+    with pytest.raises(CompileError, match="GBMPC_ISA='avx9000'.*expected one of baseline, x86-64-v3"):
+        compiler.target(compiler.compiler_command())

@@ -402,3 +402,19 @@ def test_runtime_sources_import_no_build_stage():
     assert files
     for f in files:
         assert not pattern.search(f.read_text()), f"{f} imports a build stage"
+
+
+def test_library_for_another_cpu_is_refused(copied_build, monkeypatch):
+    """A library built for x86-64-v3 on a CPU without AVX2 would die on its first instruction:
+    refused before it is loaded, naming both ways to rebuild."""
+    from contract import isa
+    _edit_manifest(copied_build, lambda d: d.update(isa=isa.V3))
+    monkeypatch.setattr(isa, "cpu_features", lambda cpuinfo=isa.CPUINFO: frozenset({"sse2", "avx"}))
+    with pytest.raises(LibraryMismatch, match="built for x86-64-v3.*lacks avx2, bmi1.*make codegen.*"
+                                              "GBMPC_ISA=baseline make codegen"):
+        runtime.load_model(copied_build)
+    monkeypatch.setattr(isa, "cpu_features", lambda cpuinfo=isa.CPUINFO: frozenset(isa.FEATURES[isa.V3]))
+    assert runtime.load_model(copied_build).manifest["isa"] == isa.V3
+    _edit_manifest(copied_build, lambda d: d.update(isa="x86-64-v9"))
+    with pytest.raises(LibraryMismatch, match="unknown instruction set 'x86-64-v9'.*make codegen"):
+        runtime.load_model(copied_build)

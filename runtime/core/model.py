@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from contract import layouts
+from contract import isa, layouts
 from contract import manifest as mf
 from .errors import FIX, EvaluationError, InputError, LibraryMismatch, LibraryMissing
 
@@ -635,8 +635,9 @@ def load_model(build_dir=None, *, source_root=None) -> Model:
         The library or manifest is absent.
     LibraryMismatch
         The manifest's schema or layouts are not this runtime's, the library's sha256 differs from
-        the manifest, a needed function is missing or shaped otherwise, or the library was built from
-        other sources. The message names `make codegen`.
+        the manifest, a needed function is missing or shaped otherwise, the library was built from
+        other sources, or for an instruction set this CPU lacks (contract.isa). The message names
+        `make codegen`.
     """
     build_dir = Path(build_dir) if build_dir is not None else default_build_dir()
     lib_path, man_path = build_dir / mf.LIBRARY_NAME, build_dir / mf.MANIFEST_NAME
@@ -658,6 +659,14 @@ def load_model(build_dir=None, *, source_root=None) -> Model:
         if h != data["source_hash"]:
             raise _mismatch(lib_path, f"built from other sources than those in {root} "
                                       f"(source hash {data['source_hash'][:12]}, sources {h[:12]})")
+    target = data.get("isa", isa.BASELINE)
+    if target not in isa.TARGETS:
+        raise _mismatch(man_path, f"unknown instruction set {target!r} (this runtime knows {', '.join(isa.TARGETS)})")
+    lacking = isa.missing(target)
+    if lacking:
+        raise LibraryMismatch(f"{lib_path}: built for {target}, which this CPU cannot run (it lacks "
+                              f"{', '.join(lacking)}); rebuild it on this machine with `make codegen`, or "
+                              f"with `{isa.ENV}=baseline make codegen` for a library any CPU runs")
     int_t = _CTYPES_INT.get(data["casadi_int"])
     if int_t is None:
         raise _mismatch(man_path, f"unknown casadi_int type {data['casadi_int']!r}")
