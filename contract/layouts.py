@@ -187,7 +187,7 @@ SWEEP_FRICTION_LIMIT = 1.0
 MODES = ("L", "R")
 EVENTS = ("LR", "RL")
 TICK_INPUTS = ("x", "xs", "xf", "h", "t", "dt", "hold", "w", "fb", "pc", "pp", "u_end")
-TICK_OUTPUTS = ("x_next", "u", "lam", "margins", "clearance_next", "hip_height_next")
+TICK_OUTPUTS = ("x_next", "u", "lam", "margins", "clearance_next", "hip_height_next", "feet")
 REGION_GRID = 12   # interior points of the online region check (plus both ends)
 JSTAR_DURATIONS = 16   # durations per jstar_grid_<mode> call (the level-2 ranking: one target, all of T)
 
@@ -233,7 +233,7 @@ def signatures(param_layout) -> dict:
     tick_in = dict((("x", col(NX)), xs, xf, h, t, ("dt", (1, 1)), ("hold", (1, 1)), ("w", col(NU)),
                     ("fb", col(len(FEEDBACK))), ("pc", col(n_p)), ("pp", col(n_p)), ("u_end", col(NU))))
     tick_out = {"x_next": col(NX), "u": col(NU), "lam": col(NLAM), "margins": col(len(STANCE_MARGINS)),
-                "clearance_next": (1, 1), "hip_height_next": (1, 1)}
+                "clearance_next": (1, 1), "hip_height_next": (1, 1), "feet": (2, 2)}
     for m in MODES:
         sig.update({
             "F_" + m: ((q, p), (("F", (NQ, NU)),)),

@@ -195,14 +195,16 @@ def _rhs(mode, solver):
 
 def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
     """tick_<mode>(x, xs, xf, h, t, dt, hold, w, fb, pc, pp, u_end) -> x_next, u, lam, margins,
-    clearance_next, hip_height_next.
+    clearance_next, hip_height_next, feet.
 
     The torque is the law's for a hold of `hold` seconds, integrated over dt: a caller locating an
     event inside a tick integrates part of it (dt < hold) with the tick's own torque.
 
-    u is the torque the plant receives over [t, t + dt] (noise included); lam and margins (as
-    model.regions.stance_margins, with the plant's parameters) hold at the tick's start; the clearance
-    (swing ankle above the stance ankle) and hip height (above the stance ankle) at its end.
+    u is the torque the plant receives over [t, t + dt] (noise included); lam, margins (as
+    model.regions.stance_margins, with the plant's parameters) and feet (the function `feet`: both
+    ankles relative to the hip, which the clearance needs anyway and the log keeps) hold at the
+    tick's start; the clearance (swing ankle above the stance ankle) and hip height (above the stance
+    ankle) at its end.
     """
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
     h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", len(FEEDBACK))
@@ -231,7 +233,7 @@ def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
                                 friction_ratio=ca.fabs(lam[0]) / lam[1])[n] for n in STANCE_MARGINS))
     ft1 = fb.feet(x_next[:5], pp)
     outs = dict(x_next=x_next, u=u, lam=lam, margins=margins, clearance_next=ft1[1 - k, 1] - ft1[k, 1],
-                hip_height_next=-ft1[k, 1])
+                hip_height_next=-ft1[k, 1], feet=ft0)
     ins = dict(x=x, xs=xs, xf=xf, h=h, t=t, dt=dt, hold=hold, w=w, fb=fbk, pc=pc, pp=pp, u_end=u_end)
     return ca.Function("tick_" + variant + mode, [ins[n] for n in TICK_INPUTS],
                        ca.cse([outs[n] for n in TICK_OUTPUTS]), list(TICK_INPUTS), list(TICK_OUTPUTS))

@@ -66,6 +66,45 @@ def test_log_contract(nominal):
     assert len(s["phases"]) == 5
 
 
+def test_positions_and_energy_are_those_of_the_logged_states(model, graphs, fns):
+    """The ankles come from the compiled tick's feet (computed there for the clearance) and from the
+    impact rows' own call; the kinetic energy is computed when first read. Both are the symbolic
+    model's for the logged states, in the plant's parameters."""
+    r = runtime.simulate(model=model, graphs=graphs, law="level1", model_error=0.03, seed=2)
+    assert callable(r.__dict__["_lazy_kinetic"])   # nothing computed before it is read
+    p = r.params_plant
+    rows = sorted(set(np.linspace(0, len(r.t) - 1, 40).astype(int))
+                  | {int(i) for te, _ in r.events for i in np.flatnonzero(r.t == te)})
+    kinetic = r.kinetic
+    assert not callable(r.__dict__["_lazy_kinetic"]) and r.kinetic is kinetic   # kept once computed
+    for i in rows:
+        feet = np.array(fns["feet"](r.x[i, :5], p))
+        np.testing.assert_allclose(r.ankles[i] - r.hip[i], feet, rtol=0, atol=1e-12)
+        kin, _ = fns["energy_" + r.mode[i]](r.x[i, :5], r.x[i, 5:], p)
+        assert kinetic[i] == pytest.approx(float(kin), rel=1e-12, abs=1e-12)
+    # given as an array, the field is that array
+    from dataclasses import replace
+    assert replace(r, kinetic=np.zeros(len(r.t))).kinetic.shape == (len(r.t),)
+
+
+def test_runs_reuse_their_tick_loops(model, graphs):
+    """A run gives its compiled loops back when it ends and the next run takes them: the same
+    numbers, and no loop held by two runs."""
+    from runtime.sim import loop
+    a = runtime.simulate(model=model, graphs=graphs, law="level1")
+    free = {k: list(v) for k, v in loop._FREE[model].items()}
+    assert ("L", "plain_") in free and ("R", "plain_") in free
+    b = runtime.simulate(model=model, graphs=graphs, law="level1")
+    for f in ("t", "x", "u", "lam", "margins", "ankles"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    one = loop.take(model, "L", "plain_")
+    two = loop.take(model, "L", "plain_")
+    assert one is not two and one in free[("L", "plain_")]
+    for lp in (one, two, one):
+        loop.give_back(model, lp)
+    assert len(loop._FREE[model][("L", "plain_")]) <= loop.KEEP
+
+
 def _rhs(fns, mode, u, p):
     f = fns["forward_" + mode]
 

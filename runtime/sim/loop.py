@@ -8,6 +8,7 @@ inputs (segment times, tick lengths, noise) and reads the outputs as numpy views
 from __future__ import annotations
 
 import ctypes
+import weakref
 
 import numpy as np
 
@@ -20,10 +21,12 @@ STATE, STATE_NEXT = "x", "x_next"     # the state input and the output chained i
 
 
 class TickLoop:
-    """Chained ticks of one mode. Not thread-safe (it owns its buffers)."""
+    """Chained ticks of one mode. Not thread-safe (it owns its buffers): a run takes its loops with
+    `take` and hands them back with `give_back`, so the next run on the model reuses their buffers."""
 
     def __init__(self, model, mode: str, capacity: int = 1024, variant: str = ""):
         # variant: a specialized tick (contract.layouts.law_variant of the controller's feedback).
+        self.key = (mode, variant)
         self.f = model.function("tick_" + variant + mode)
         if self.f.in_names != TICK_INPUTS or self.f.out_names != TICK_OUTPUTS:
             raise EvaluationError(f"tick_{mode} has inputs {self.f.in_names}, outputs {self.f.out_names}; "
@@ -90,3 +93,22 @@ class TickLoop:
         if rc != 0:
             raise EvaluationError(f"{self.f.name}: tick {rc - 1} failed" if rc > 0
                                   else f"{self.f.name}: the batch driver refused the call ({rc})")
+
+
+_FREE = weakref.WeakKeyDictionary()   # model -> {(mode, variant): [loops no run holds]}
+KEEP = 2   # free loops kept per model, mode and variant
+
+
+def take(model, mode: str, variant: str = "") -> TickLoop:
+    """A TickLoop of `model` for this mode and variant: one an earlier run gave back, else a new one.
+    Every input a run reads is written by the run (the segment's by set_segment, the ticks' before
+    each call), so a loop carries nothing from one run into the next."""
+    free = _FREE.get(model, {}).get((mode, variant))
+    return free.pop() if free else TickLoop(model, mode, variant=variant)
+
+
+def give_back(model, loop: TickLoop) -> None:
+    """The run holding `loop` is over: the next take() of its kind may have it."""
+    free = _FREE.setdefault(model, {}).setdefault(loop.key, [])
+    if len(free) < KEEP and loop not in free:
+        free.append(loop)

@@ -39,7 +39,7 @@ from contract.layouts import STANCE_MARGINS, TORQUES
 from ..core.controller import DEFAULT_LAW
 from ..core.errors import InputError
 from ..core.modes import Mode
-from .result import Event, Failure, FailureKind, SimResult, WaypointVisit, _clean
+from .result import Event, Failure, FailureKind, SimResult, WaypointVisit, _clean, kinetic_energy
 from .simulator import SimConfig, Simulator, _PhaseMark, prepare, sim_config
 
 SM = STANCE_MARGINS
@@ -508,15 +508,10 @@ class MujocoSimulator(Simulator):
         mar = np.array(R["mar"], float).reshape(K, len(SM))
         hip = np.array(R["hip"], float).reshape(K, 2)
         ankles = np.array(R["ankles"], float).reshape(K, 2, 2)
-        kin = np.zeros(K)
-        for md in Mode:
-            sel = mode == md.value
-            if sel.any():
-                k_, _ = self.m.batch("energy_" + md, q=x[sel, :5], v=x[sel, 5:], p=self.pp)
-                kin[sel] = k_
+        m, pp = self.m, self.pp.copy()
         phases = self._phases(t, x, mode, u, mar, hip, ankles)
         return MujocoResult(t=t, x=x, mode=mode, u=u, lam=lam, margins=mar, hip=hip, ankles=ankles,
-                            kinetic=kin, events=list(self.events), waypoints=list(self.waypoints),
+                            kinetic=lambda: kinetic_energy(m, x, mode, pp), events=list(self.events), waypoints=list(self.waypoints),
                             segments=list(self.segments), phases=phases, success=self.failure is None,
                             failure=self.failure, params_plant=self.pp.copy(),
                             params_controller=self.pc.copy(), settings=dict(self.settings),

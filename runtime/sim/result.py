@@ -108,6 +108,39 @@ class PhaseResult:
         return asdict(self)
 
 
+class Lazy:
+    """A result field that may be given as a function and is computed when first read (then kept):
+    what a run's verdict does not need (the kinetic energy of every row) costs nothing to a sweep
+    that never reads it. A dataclass field with this as its default: __init__ stores what it is given,
+    an array or a function of no arguments."""
+
+    def __set_name__(self, owner, name):
+        self.slot = "_lazy_" + name
+
+    def __get__(self, obj, owner=None):
+        if obj is None:
+            return None   # the dataclass's default: a field left out is None
+        value = obj.__dict__[self.slot]
+        if callable(value):
+            value = obj.__dict__[self.slot] = value()
+        return value
+
+    def __set__(self, obj, value):
+        obj.__dict__[self.slot] = value
+
+
+def kinetic_energy(model, x, mode, params):
+    """The kinetic energy (J) of every row: states x (K, 10), stance modes (K,), plant parameters."""
+    from ..core.modes import Mode
+    kin = np.zeros(len(x))
+    for md in Mode:
+        sel = mode == md.value
+        if sel.any():
+            k_, _ = model.batch("energy_" + md, q=x[sel, :5], v=x[sel, 5:], p=params)
+            kin[sel] = k_
+    return kin
+
+
 @dataclass
 class SimResult:
     """A simulated run (runtime.simulate). K logged rows: every tick start, plus the state just before
@@ -119,7 +152,7 @@ class SimResult:
     records (t, name, error) at every waypoint the controller reached; segments: SegmentRecord
     (t0, edge, source, target, h, graph) per edge begun. failure: None or a Failure (kind, t, detail).
     command: the on-command verdict (OnCommand: ok, per walking phase the last step's speed against
-    its gait's, reason); `on_command` its bool.
+    its gait's, reason); `on_command` its bool. kinetic (K,) is computed when first read.
     """
 
     t: np.ndarray
@@ -130,7 +163,6 @@ class SimResult:
     margins: np.ndarray
     hip: np.ndarray
     ankles: np.ndarray
-    kinetic: np.ndarray
     events: list
     waypoints: list
     segments: list
@@ -141,6 +173,7 @@ class SimResult:
     params_controller: np.ndarray   # the controller's model at the run's end (its online estimate, if on)
     settings: dict = field(default_factory=dict)
     command: Optional[object] = None   # runtime.core.command.OnCommand: the user's task, judged
+    kinetic: np.ndarray = Lazy()   # (K,) J; a function of no arguments is called when first read
 
     @property
     def on_command(self) -> bool:

@@ -27,9 +27,9 @@ from ..core.command import on_command, tolerance_for
 from ..core.controller import DEFAULT_LAW, Controller, ControllerConfig
 from ..core.errors import InputError
 from ..core.modes import Mode, stance_legs
-from .loop import TickLoop
+from . import loop
 from .result import (MARGIN_NAMES, Event, Failure, FailureKind, PhaseResult, SegmentRecord, SimResult,
-                     WaypointVisit)
+                     WaypointVisit, kinetic_energy)
 from .scenario import resolve
 
 SM, IM = STANCE_MARGINS, IMPACT_MARGINS
@@ -181,6 +181,7 @@ class _Rows(NamedTuple):
     lam: np.ndarray
     margins: np.ndarray
     sx: np.ndarray
+    feet: np.ndarray   # (K, 2, 2): both ankles relative to the hip (the function `feet`)
 
 
 class _PhaseMark(NamedTuple):
@@ -203,9 +204,9 @@ class _Log:
     def _alloc(self, widths):
         c = self._capacity
         self._cols = _Rows(np.zeros(c), np.zeros((c, widths[0])), np.zeros(c, np.int8), np.zeros((c, widths[1])),
-                           np.zeros((c, widths[2])), np.zeros((c, widths[3])), np.zeros(c))
+                           np.zeros((c, widths[2])), np.zeros((c, widths[3])), np.zeros(c), np.zeros((c, 2, 2)))
 
-    def add(self, t, x, mode, u, lam, mar, sx):
+    def add(self, t, x, mode, u, lam, mar, sx, feet):
         k = len(t)
         if self.listener is not None:
             self.listener(t, x, u, str(mode))
@@ -226,6 +227,7 @@ class _Log:
         c.lam[i:j] = lam
         c.margins[i:j] = mar
         c.sx[i:j] = sx
+        c.feet[i:j] = feet
         self.n = j
 
     @property
@@ -239,7 +241,7 @@ class _Log:
     def arrays(self) -> _Rows:
         if not self.n:
             return _Rows(np.zeros(0), np.zeros((0, 10)), np.zeros(0, "<U1"), np.zeros((0, len(TORQUES))),
-                         np.zeros((0, 2)), np.zeros((0, len(SM))), np.zeros(0))
+                         np.zeros((0, 2)), np.zeros((0, len(SM))), np.zeros(0), np.zeros((0, 2, 2)))
         rows = _Rows(*(a[:self.n] for a in self._cols))   # views: the log is done when a result is made
         return rows._replace(mode=self._MODES[rows.mode].astype("<U1"))
 
@@ -251,7 +253,7 @@ class Simulator:
         self._plant_and_controller(model, graphs, scenario, config)
         # The tick specialized to the controller's law (the same numbers as the general tick_<mode>).
         var = law_variant(self.ctrl.feedback)
-        self.loops = {m: TickLoop(model, m, variant=var) for m in Mode}
+        self.loops = {m: loop.take(model, m, var) for m in Mode}   # given back when run() ends
         self.tick = {m: model.function("tick_" + var + m) for m in Mode}
         self._loaded = {m: None for m in Mode}   # the segment whose fixed inputs each loop holds
         self.log = _Log()
@@ -291,6 +293,13 @@ class Simulator:
 
     # ---- the loop ---------------------------------------------------------------------------
     def run(self) -> SimResult:
+        try:
+            return self._run()
+        finally:
+            for lp in self.loops.values():
+                loop.give_back(self.m, lp)
+
+    def _run(self) -> SimResult:
         g, ctrl, cfg = self.g, self.ctrl, self.cfg
         self.phase_marks.append(_PhaseMark(0, 0.0))
         seg = ctrl.start(0.0, self.x, self.mode, self._start)
@@ -355,9 +364,9 @@ class Simulator:
         to_h = seg.h - tau
         k = k_need if to_h <= 1e-12 and k_need <= LATE_CHUNK \
             else min(k_need, max(int(math.ceil(to_h / dt - 1e-9)), LATE_CHUNK))
-        loop = self.loops[self.mode]
-        loop.reserve(k)
-        per = loop.per
+        lp = self.loops[self.mode]
+        lp.reserve(k)
+        per = lp.per
         taus = per["t"][:k]
         taus[:] = tau + dt * np.arange(k)
         dts = per["dt"][:k]
@@ -371,14 +380,15 @@ class Simulator:
         else:
             w[:] = 0.0
         if self._loaded[self.mode] is not seg:
-            loop.set_segment(xs=seg.xs, xf=seg.xf, h=seg.h, fb=self.ctrl.fb, pc=self.ctrl.params, pp=self.pp,
-                             u_end=self.ctrl.final_torque(seg, self.mode))
+            lp.set_segment(xs=seg.xs, xf=seg.xf, h=seg.h, fb=self.ctrl.fb, pc=self.ctrl.params, pp=self.pp,
+                           u_end=self.ctrl.final_torque(seg, self.mode))
             self._loaded[self.mode] = seg
-        loop.run(self.x, k)
-        S, out = loop.S, loop.out
+        lp.run(self.x, k)
+        S, out = lp.S, lp.out
         starts, X = S[:k], S[1:k + 1]
         U, LAM, mar = out["u"][:k], out["lam"][:k], out["margins"][:k]
         clr, hip = out["clearance_next"][:k, 0], out["hip_height_next"][:k, 0]
+        feet = out["feet"][:k].reshape(k, 2, 2).transpose(0, 2, 1)   # column-major (2, 2) per tick
         ts = seg.t0 + taus
         # The common case in a few reductions: every row finite (a NaN or inf makes a sum non-finite; an
         # overflow too, which the full pass below then clears), no contact problem, no impact, hip high.
@@ -386,7 +396,7 @@ class Simulator:
         if (math.isfinite(X.sum() + U.sum() + mar.sum()) and mar[:, SM.lambda_y].min() > 0
                 and mar[:, SM.toe_margin].min() >= 0 and mar[:, SM.heel_margin].min() >= 0 and clr.min() > 0
                 and hip.min() >= self.cfg.hip_min and (fl is None or mar[:, SM.friction_ratio].max() <= fl)):
-            self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx)
+            self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx, feet)
             self.x = X[k - 1].copy()
             self.t = seg.t0 + taus[k - 1] + dts[k - 1]
             return Outcome.END if k == k_need else Outcome.CONTINUE
@@ -400,12 +410,13 @@ class Simulator:
         low = hip < self.cfg.hip_min
         flags = problem | ended | low
         if not flags.any():
-            self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx)
+            self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx, feet)
             self.x = X[k - 1].copy()
             self.t = seg.t0 + taus[k - 1] + dts[k - 1]
             return Outcome.END if k == k_need else Outcome.CONTINUE
         kk = int(np.argmax(flags))
-        self.log.add(ts[:kk + 1], starts[:kk + 1], self.mode, U[:kk + 1], LAM[:kk + 1], mar[:kk + 1], self.sx)
+        self.log.add(ts[:kk + 1], starts[:kk + 1], self.mode, U[:kk + 1], LAM[:kk + 1], mar[:kk + 1], self.sx,
+                     feet[:kk + 1])
         if problem[kk]:
             # A problem at a tick's start ends the run there.
             self.x, self.t = starts[kk].copy(), ts[kk]
@@ -470,14 +481,16 @@ class Simulator:
         q, v = self.x[:5], self.x[5:]
         _, lam = self.m.function("forward_" + self.mode)(q, v, u, self.pp)
         mar = self.m.function("stance_margins_" + self.mode)(q, v, u, self.pp)
-        self.log.add([self.t], self.x[None], self.mode, u[None], lam[None], mar[None], self.sx)
+        feet = self.m.function("feet")(q, self.pp)
+        self.log.add([self.t], self.x[None], self.mode, u[None], lam[None], mar[None], self.sx, feet[None])
+        return feet
 
     def _impact(self, seg) -> bool:
         """Apply the impact at (self.t, self.x); False (and a failure) if it is not a valid one."""
         m, old = self.m, self.mode
         new, ev = old.other, old.event
         q, v = self.x[:5], self.x[5:]
-        self._log_state(self.u_at_event)
+        feet = self._log_state(self.u_at_event)
         im = m.function("impact_margins_" + ev)(q, v, self.pp)
         if not np.isfinite(im).all():
             self._fail(FailureKind.NON_FINITE, self.t, "non-finite state at the impact")
@@ -490,7 +503,6 @@ class Simulator:
             self._fail(FailureKind.NO_LIFT_OFF, self.t, f"impact {ev}: the old stance foot does not lift off "
                                                         f"(lift-off speed {im[IM.lift_off_speed]:.3g} m/s)")
             return False
-        feet = m.function("feet")(q, self.pp)
         self.sx += feet[new.leg, 0] - feet[old.leg, 0]
         v_plus, _ = m.function("impact_" + ev)(q, v, self.pp)
         self.x = np.concatenate([q, v_plus])
@@ -610,7 +622,7 @@ class Simulator:
         if last is not None and last.t[-1] == self.t and np.array_equal(last.x[-1], self.x):
             return
         self.log.add([self.t], self.x[None], self.mode, out["u"][None], out["lam"][None], out["margins"][None],
-                     self.sx)
+                     self.sx, out["feet"][None])
 
     # ---- the result -------------------------------------------------------------------------
     def judged(self, result: SimResult) -> SimResult:
@@ -621,22 +633,15 @@ class Simulator:
 
     def result(self) -> SimResult:
         rows = self.log.arrays()
-        t, x, mode, u, lam, mar, sx = rows
+        t, x, mode, u, lam, mar, sx, feet = rows
         m, pp = self.m, self.pp
         K = len(t)
-        (feet,) = m.batch("feet", q=x[:, :5], p=pp) if K else (np.zeros((0, 2, 2)),)
         st = stance_legs(mode)
         hip = np.stack([sx - feet[np.arange(K), st, 0], -feet[np.arange(K), st, 1]], axis=1)
         ankles = hip[:, None, :] + feet
-        kin = np.zeros(K)
-        for md in Mode:
-            sel = mode == md.value
-            if sel.any():
-                k_, _ = m.batch("energy_" + md, q=x[sel, :5], v=x[sel, 5:], p=pp)
-                kin[sel] = k_
         phases = self._phases(t, x, mode, u, mar, hip, ankles)
         return SimResult(t=t, x=x, mode=mode, u=u, lam=lam, margins=mar, hip=hip, ankles=ankles,
-                         kinetic=kin, events=list(self.events), waypoints=list(self.waypoints),
+                         kinetic=lambda: kinetic_energy(m, x, mode, pp), events=list(self.events), waypoints=list(self.waypoints),
                          segments=list(self.segments), phases=phases, success=self.failure is None,
                          failure=self.failure, params_plant=pp.copy(), params_controller=np.array(self.ctrl.params, dtype=np.float64),
                          settings=self.cfg.settings(self.sc.name))
