@@ -5,8 +5,10 @@ Rows, each beside a named alternative measured in the same run:
 - real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz for every law, and the
   default law at 500 Hz;
 - per tick: the chained C loop (runtime.sim.loop, one C call per segment) for the specialized ticks of
-  level 1 and level 2 (contract.layouts.law_variant) and the general tick_L, against one Python call
-  per tick of the same compiled tick, and against MuJoCo's mj_step (bench.mujoco_biped) when installed;
+  level 1 and level 2 (contract.layouts.law_variant) and the general tick_L, the specialized ones
+  also from the library built for the x86-64 baseline (build/baseline) when the default one is built
+  for x86-64-v3 (contract/isa.py), against one Python call per tick of the same compiled tick, and
+  against MuJoCo's mj_step (bench.mujoco_biped) when installed;
 - Controller.step per variant over its own nominal run (median, 99th percentile, max), its fast path
   beside its general path (Controller.fast = False), and beside the raw compiled law, the same law evaluated by CasADi, and the level-2/3 pieces (one region check, the
   ranking, one search), against the 1 ms budget of a 1 kHz loop;
@@ -21,8 +23,10 @@ from __future__ import annotations
 
 import gc
 import os
+import subprocess
 import sys
 import time
+from pathlib import Path
 from typing import TextIO
 
 import numpy as np
@@ -30,6 +34,8 @@ import numpy as np
 import runtime
 from runtime.sim.loop import TickLoop
 from runtime.core.replanning import Replanner
+
+REPO = Path(__file__).resolve().parent.parent
 
 TRIALS = 15
 
@@ -58,6 +64,23 @@ def _load():
     return "load %.2f %.2f %.2f" % os.getloadavg()
 
 
+def _baseline_model(m, output):
+    """The same library built for the x86-64 baseline (GBMPC_ISA=baseline, contract/isa.py) in
+    build/baseline, the named alternative of a library built for x86-64-v3; None when the default
+    build already is the baseline."""
+    from contract import isa
+    if m.manifest.get("isa", isa.BASELINE) == isa.BASELINE:
+        return None
+    folder = m.build_dir / "baseline"
+    cmd = [sys.executable, "-m", "codegen", "--build-dir", str(folder)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO,
+                          env={**os.environ, isa.ENV: isa.BASELINE})
+    if proc.returncode != 0:
+        raise RuntimeError(f"command {' '.join(cmd)} failed:\n{proc.stderr}")
+    output.write("    " + proc.stdout)
+    return runtime.load_model(folder)
+
+
 def _tick_costs(m, g, output):
     from contract.layouts import law_variant
     x0 = np.array(g.waypoints[g.index("b1")])
@@ -65,22 +88,33 @@ def _tick_costs(m, g, output):
     p = m.params
     n = 190
     print(f"  one tick (RK4, 1 ms, law inside), median over {n}-tick edges ({_load()}):", file=output)
+    base = _baseline_model(m, output)
+
+    def chained(model, ctrl, var):
+        loop = TickLoop(model, "L", variant=var)
+        loop.set_segment(xs=x0, xf=xf, h=0.19, fb=ctrl.fb, pc=p, pp=p,
+                         u_end=model.function("final_torque_L")(x0, xf, 0.19, p))
+        loop.reserve(n)
+        loop.per["t"][:n] = np.arange(n) * 1e-3
+        loop.per["dt"][:n] = 1e-3
+        loop.per["hold"][:n] = 1e-3
+        t, _ = _median(lambda: loop.run(x0, n), trials=51)
+        return t / n * 1e6
+
     c_us = None
+    isa_name = m.manifest.get("isa", "baseline")
     for law in ("level1", "level2"):
         ctrl = runtime.Controller(m, g, law=law)
         for var in dict.fromkeys((law_variant(ctrl.feedback), "")):
-            loop = TickLoop(m, "L", variant=var)
-            loop.set_segment(xs=x0, xf=xf, h=0.19, fb=ctrl.fb, pc=p, pp=p,
-                             u_end=m.function("final_torque_L")(x0, xf, 0.19, p))
-            loop.reserve(n)
-            loop.per["t"][:n] = np.arange(n) * 1e-3
-            loop.per["dt"][:n] = 1e-3
-            loop.per["hold"][:n] = 1e-3
-            chained, _ = _median(lambda: loop.run(x0, n), trials=51)
-            us = chained / n * 1e6
+            us = chained(m, ctrl, var)
             c_us = c_us or us
-            print(f"    chained in C, {law:<7} tick_{var}L{' ' * (10 - len(var))}{us:7.2f} us   {us / c_us:4.1f}x",
-                  file=output)
+            print(f"    chained in C, {law:<7} tick_{var}L{' ' * (10 - len(var))}{us:7.2f} us   {us / c_us:4.1f}x"
+                  f"  ({isa_name})", file=output)
+            if base is not None and var:
+                b_us = chained(base, ctrl, var)
+                print(f"    chained in C, {law:<7} tick_{var}L{' ' * (10 - len(var))}{b_us:7.2f} us   "
+                      f"{b_us / c_us:4.1f}x  (baseline x86-64 build: {b_us / us:.2f}x the {isa_name} one's)",
+                      file=output)
     fb = runtime.Controller(m, g).fb   # the default variant's feedback selector
     tick = m.function("tick_L")
     w = np.zeros(5)
