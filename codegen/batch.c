@@ -60,6 +60,17 @@
  * of the wanted one is set back to q0's row (*kept counts them). scratch: 8 n entries. It returns
  * the steps taken, or -2 - k when evaluation k fails.
  *
+ * gbmpc_ticks is the simulator's chunk (runtime/sim/loop.py TickLoop.run_checked): gbmpc_map's
+ * chained ticks that first write each tick's time and length, t[k] = tau + step k and dt[k] =
+ * hold[k] = step (the last one's `last` when last >= 0), then check the row each tick made and stop
+ * after the first one flagged. A row is flagged when its end state (res[col[0]], nx entries), its
+ * torque (res[col[1]], nu) or its start's margins (res[col[2]], nm) are not all finite, or the margins'
+ * lambda_y (entry mi[0]) <= 0, toe margin (mi[1]) < 0, heel margin (mi[2]) < 0 or, with fl >= 0,
+ * friction ratio (mi[3]) > fl, or its end's clearance (res[col[3]]) <= 0 or hip height (res[col[4]])
+ * < hip_min: the simulator's checks of a chunk, row by row. It returns the ticks run (all n when none
+ * is flagged; *flagged says whether the last one was), -2 - k when tick k fails, or -1 when the
+ * function has more inputs or outputs than GBMPC_MAP_MAX_ARG.
+ *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
 #include <limits.h>
@@ -109,6 +120,13 @@ int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* 
 casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real* x, const casadi_real* u,
                            const casadi_real* last, casadi_real right, casadi_real dt_min, casadi_real dt_max,
                            casadi_int every, casadi_int* count, const casadi_int* row, casadi_real* out);
+
+casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg,
+                       const casadi_int* arg_stride, casadi_int n_out, casadi_real** res,
+                       const casadi_int* res_stride, casadi_int* iw, casadi_real* w, casadi_real* t,
+                       casadi_real* dt, casadi_real* hold, casadi_real tau, casadi_real step,
+                       casadi_real last, const casadi_int* col, casadi_int nx, casadi_int nu, casadi_int nm,
+                       const casadi_int* mi, casadi_real fl, casadi_real hip_min, int* flagged);
 
 int gbmpc_call(const gbmpc_call_t* c) { return c->f(c->arg, c->res, c->iw, c->w, c->mem); }
 
@@ -399,4 +417,47 @@ casadi_int gbmpc_place_swing(gbmpc_fn feet_fn, casadi_int n, casadi_real* q, con
     }
   }
   return it;
+}
+
+static int gbmpc_all_finite(const casadi_real* y, casadi_int m) {
+  casadi_int i;
+  for (i = 0; i < m; ++i)
+    if (!isfinite(y[i])) return 0;
+  return 1;
+}
+
+casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg,
+                       const casadi_int* arg_stride, casadi_int n_out, casadi_real** res,
+                       const casadi_int* res_stride, casadi_int* iw, casadi_real* w, casadi_real* t,
+                       casadi_real* dt, casadi_real* hold, casadi_real tau, casadi_real step,
+                       casadi_real last, const casadi_int* col, casadi_int nx, casadi_int nu, casadi_int nm,
+                       const casadi_int* mi, casadi_real fl, casadi_real hip_min, int* flagged) {
+  const casadi_real* a[GBMPC_MAP_MAX_ARG];
+  casadi_real* r[GBMPC_MAP_MAX_ARG];
+  casadi_int i, k;
+  *flagged = 0;
+  if (n_in < 0 || n_out < 0 || n_in > GBMPC_MAP_MAX_ARG || n_out > GBMPC_MAP_MAX_ARG) return -1;
+  for (i = 0; i < GBMPC_MAP_MAX_ARG; ++i) {
+    a[i] = 0;
+    r[i] = 0;
+  }
+  for (k = 0; k < n; ++k) {
+    const casadi_real *x1, *u, *m;
+    /* numpy's tau + step * arange(n): the product, then the sum */
+    t[k] = tau + step * (casadi_real)k;
+    dt[k] = hold[k] = (k == n - 1 && last >= 0) ? last : step;
+    for (i = 0; i < n_in; ++i) a[i] = arg[i] ? arg[i] + k * arg_stride[i] : 0;
+    for (i = 0; i < n_out; ++i) r[i] = res[i] ? res[i] + k * res_stride[i] : 0;
+    if (f(a, r, iw, w, 0)) return -2 - k;
+    x1 = r[col[0]];
+    u = r[col[1]];
+    m = r[col[2]];
+    if (!gbmpc_all_finite(x1, nx) || !gbmpc_all_finite(u, nu) || !gbmpc_all_finite(m, nm) ||
+        m[mi[0]] <= 0 || m[mi[1]] < 0 || m[mi[2]] < 0 || (fl >= 0 && m[mi[3]] > fl) ||
+        r[col[3]][0] <= 0 || r[col[4]][0] < hip_min) {
+      *flagged = 1;
+      return k + 1;
+    }
+  }
+  return n;
 }

@@ -207,6 +207,62 @@ def test_waypoints_are_passed_within_the_discretization_error(model, graphs):
     assert 3.0 < ratio < 5.0, ratio
 
 
+def _numpy_flags(lp, n, friction_limit, hip_min):
+    """The chunk's row checks as numpy reductions over every row (what gbmpc_ticks must decide)."""
+    SM = STANCE_MARGINS
+    X, U, mar = lp.S[1:n + 1], lp.out["u"][:n], lp.out["margins"][:n]
+    finite = np.isfinite(X).all(1) & np.isfinite(U).all(1) & np.isfinite(mar).all(1)
+    flags = (~finite | (mar[:, SM.lambda_y] <= 0) | (mar[:, SM.toe_margin] < 0) | (mar[:, SM.heel_margin] < 0)
+             | (lp.out["clearance_next"][:n, 0] <= 0) | (lp.out["hip_height_next"][:n, 0] < hip_min))
+    if friction_limit is not None:
+        flags |= mar[:, SM.friction_ratio] > friction_limit
+    return flags
+
+
+@pytest.mark.parametrize("case", ["clean", "hip", "friction", "toe", "nan", "short last"])
+def test_checked_ticks_stop_at_the_first_row_numpy_flags(model, graphs, case):
+    """The simulator's chunk in C (TickLoop.run_checked): the ticks' times and lengths it writes are
+    numpy's, its states those of the plain loop, and it stops at the first row the numpy checks flag."""
+    from runtime.sim.loop import TickLoop
+    x0, xf = np.array(graphs.waypoints[graphs.index("b1")]), np.array(graphs.waypoints[graphs.index("c1")])
+    p, n, dt, tau = model.params.copy(), 150, 1e-3, 0.0123
+    ctrl = runtime.Controller(model, graphs, law="level1")
+    pp = p.copy()
+    if case == "toe":
+        pp[list(graphs.param_layout).index("w_toe")] = 0.004
+    if case == "nan":
+        x0 = x0.copy()
+        x0[7] = np.nan
+    last = 4e-4 if case == "short last" else None
+    plain, checked = (TickLoop(model, "L") for _ in range(2))
+    for lp in (plain, checked):
+        lp.set_segment(xs=x0, xf=xf, h=0.19, fb=ctrl.fb, pc=p, pp=pp, u_end=np.zeros(5))
+        lp.reserve(n)
+        lp.per["w"][:n] = 0.0
+    plain.per["t"][:n] = tau + dt * np.arange(n)
+    plain.per["dt"][:n] = dt
+    if last is not None:
+        plain.per["dt"][n - 1] = last
+    plain.per["hold"][:n] = plain.per["dt"][:n]
+    plain.run(x0, n)
+    hip = plain.out["hip_height_next"][:n, 0]
+    fr = plain.out["margins"][:n, STANCE_MARGINS.friction_ratio]
+    fl = float(np.sort(fr)[-5]) if case == "friction" else None   # four rows over it
+    hip_min = float(hip[0]) - 1e-9 if case == "hip" else 0.2   # the hip rises, then falls below its start
+    want = _numpy_flags(plain, n, fl, hip_min)
+    if case in ("clean", "short last"):
+        assert not want.any()
+    else:
+        assert want.any()
+    ran, flagged = checked.run_checked(x0, n, tau, dt, last, fl, hip_min)
+    k = int(np.argmax(want)) + 1 if want.any() else n
+    assert k > 20 or case == "nan"   # a row in the middle of the chunk, not its first
+    assert (ran, flagged) == (k, bool(want.any()))
+    for name in ("t", "dt", "hold"):
+        assert np.array_equal(checked.per[name][:ran], plain.per[name][:ran]), name
+    assert np.array_equal(checked.S[:ran + 1], plain.S[:ran + 1], equal_nan=True)
+
+
 def test_controller_step_matches_the_compiled_loop(nominal, model, graphs):
     """Controller.step, fed the logged states, gives the torques the compiled loop applied."""
     r = nominal

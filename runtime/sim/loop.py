@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import ctypes
 import weakref
+from typing import Optional
 
 import numpy as np
 
-from contract.layouts import TICK_INPUTS, TICK_OUTPUTS
+from contract.layouts import STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS
 
 from ..core.errors import EvaluationError
 
 PER_TICK = ("t", "dt", "hold", "w")   # inputs that change every tick; the others hold for a segment
 STATE, STATE_NEXT = "x", "x_next"     # the state input and the output chained into it
+CHECKED = ("x_next", "u", "margins", "clearance_next", "hip_height_next")   # what run_checked reads
+CHECKED_MARGINS = ("lambda_y", "toe_margin", "heel_margin", "friction_ratio")
 
 
 class TickLoop:
@@ -36,6 +39,11 @@ class TickLoop:
         self.out_size = {n: int(np.prod(s)) for n, s in zip(self.f.out_names, self.f.out_shapes)}
         self.nx = self.in_size[STATE]
         self._driver, self._int_t = model.map_driver
+        self._ticks = model.ticks_driver
+        it = self._int_t
+        self._col = (it * len(CHECKED))(*(self.f.out_names.index(n) for n in CHECKED))
+        self._mi = (it * len(CHECKED_MARGINS))(*(getattr(STANCE_MARGINS, n) for n in CHECKED_MARGINS))
+        self._sizes = tuple(it(self.out_size[n]) for n in CHECKED[:3])
         self._iw, self._w = self.f._iw_p, self.f._w_p
         self._fixed = {n: np.zeros(k) for n, k in self.in_size.items() if n not in PER_TICK and n != STATE}
         self._alloc(capacity)
@@ -69,6 +77,9 @@ class TickLoop:
         self._res_s = (it * len(res))(*rstr)
         self._n_in, self._n_out = it(len(args)), it(len(res))
         self._fp = ctypes.c_void_p(self.f.address)
+        vp = ctypes.c_void_p
+        self._per_p = tuple(vp(self.per[nm].ctypes.data) for nm in ("t", "dt", "hold"))
+        self._flagged = ctypes.c_int(0)
 
     def reserve(self, n: int):
         if n > self.capacity:
@@ -93,6 +104,27 @@ class TickLoop:
         if rc != 0:
             raise EvaluationError(f"{self.f.name}: tick {rc - 1} failed" if rc > 0
                                   else f"{self.f.name}: the batch driver refused the call ({rc})")
+
+    def run_checked(self, x, n: int, tau: float, step: float, last: Optional[float],
+                    friction_limit: Optional[float], hip_min: float) -> tuple:
+        """run() of the simulator's chunk in one C call (codegen/batch.c gbmpc_ticks) that writes the
+        ticks' times tau + step k and lengths (step; `last` for the last tick, None: step) into
+        per["t"], per["dt"], per["hold"] (per["w"] must be filled), checks each tick's row as it
+        comes and stops after the first flagged one: a state, torque or margin not finite, lambda_y
+        <= 0, a toe or heel margin < 0, the friction ratio over friction_limit (None: no limit), the
+        clearance at the tick's end <= 0 or the hip below hip_min. Returns (ticks run, whether the
+        last of them is flagged)."""
+        self.S[0] = x
+        it, f64 = self._int_t, ctypes.c_double
+        nx, nu, nm = self._sizes
+        fl = -1.0 if friction_limit is None else friction_limit
+        rc = self._ticks(self._fp, it(n), self._n_in, self._arg, self._arg_s, self._n_out, self._res, self._res_s,
+                         self._iw, self._w, *self._per_p, f64(tau), f64(step), f64(-1.0 if last is None else last),
+                         self._col, nx, nu, nm, self._mi, f64(fl), f64(hip_min), ctypes.byref(self._flagged))
+        if rc < 0:
+            raise EvaluationError(f"{self.f.name}: tick {-2 - rc} failed" if rc < -1
+                                  else f"{self.f.name}: the batch driver refused the call ({rc})")
+        return int(rc), bool(self._flagged.value)
 
 
 _FREE = weakref.WeakKeyDictionary()   # model -> {(mode, variant): [loops no run holds]}

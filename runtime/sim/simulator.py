@@ -367,13 +367,6 @@ class Simulator:
         lp = self.loops[self.mode]
         lp.reserve(k)
         per = lp.per
-        taus = per["t"][:k]
-        taus[:] = tau + dt * np.arange(k)
-        dts = per["dt"][:k]
-        dts[:] = dt
-        if k == k_need:
-            dts[k - 1] = left - dt * (k - 1)
-        per["hold"][:k] = dts
         w = per["w"][:k]
         if self.cfg.noise > 0:
             w[:] = self.rng.uniform(-self.cfg.noise, self.cfg.noise, size=(k, len(TORQUES)))
@@ -383,52 +376,40 @@ class Simulator:
             lp.set_segment(xs=seg.xs, xf=seg.xf, h=seg.h, fb=self.ctrl.fb, pc=self.ctrl.params, pp=self.pp,
                            u_end=self.ctrl.final_torque(seg, self.mode))
             self._loaded[self.mode] = seg
-        lp.run(self.x, k)
-        S, out = lp.S, lp.out
-        starts, X = S[:k], S[1:k + 1]
-        U, LAM, mar = out["u"][:k], out["lam"][:k], out["margins"][:k]
-        clr, hip = out["clearance_next"][:k, 0], out["hip_height_next"][:k, 0]
-        feet = out["feet"][:k].reshape(k, 2, 2).transpose(0, 2, 1)   # column-major (2, 2) per tick
-        ts = seg.t0 + taus
-        # The common case in a few reductions: every row finite (a NaN or inf makes a sum non-finite; an
-        # overflow too, which the full pass below then clears), no contact problem, no impact, hip high.
+        # The ticks and the checks of their rows in one C call, which stops after the first row with a
+        # problem at its start, an impact or a stuck foot at its end, or the hip low.
         fl = self.cfg.friction_limit
-        if (math.isfinite(X.sum() + U.sum() + mar.sum()) and mar[:, SM.lambda_y].min() > 0
-                and mar[:, SM.toe_margin].min() >= 0 and mar[:, SM.heel_margin].min() >= 0 and clr.min() > 0
-                and hip.min() >= self.cfg.hip_min and (fl is None or mar[:, SM.friction_ratio].max() <= fl)):
-            self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx, feet)
-            self.x = X[k - 1].copy()
-            self.t = seg.t0 + taus[k - 1] + dts[k - 1]
+        n, flagged = lp.run_checked(self.x, k, tau, dt, left - dt * (k - 1) if k == k_need else None, fl,
+                                    self.cfg.hip_min)
+        taus, dts = per["t"][:n], per["dt"][:n]
+        S, out = lp.S, lp.out
+        starts, X = S[:n], S[1:n + 1]
+        U, LAM, mar = out["u"][:n], out["lam"][:n], out["margins"][:n]
+        feet = out["feet"][:n].reshape(n, 2, 2).transpose(0, 2, 1)   # column-major (2, 2) per tick
+        ts = seg.t0 + taus
+        self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx, feet)
+        if not flagged:
+            self.x = X[n - 1].copy()
+            self.t = seg.t0 + taus[n - 1] + dts[n - 1]
             return Outcome.END if k == k_need else Outcome.CONTINUE
-        # One pass: any row with a problem at its start, an impact or a stuck foot at its end.
-        finite = np.isfinite(X).all(1) & np.isfinite(U).all(1) & np.isfinite(mar).all(1)
-        problem = ~finite | (mar[:, SM.lambda_y] <= 0) | (mar[:, SM.toe_margin] < 0) | (mar[:, SM.heel_margin] < 0)
-        if self.cfg.friction_limit is not None:
-            problem |= mar[:, SM.friction_ratio] > self.cfg.friction_limit
-        lifted = mar[:, SM.clearance] > GROUND_TOL
-        ended = clr <= 0
-        low = hip < self.cfg.hip_min
-        flags = problem | ended | low
-        if not flags.any():
-            self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx, feet)
-            self.x = X[k - 1].copy()
-            self.t = seg.t0 + taus[k - 1] + dts[k - 1]
-            return Outcome.END if k == k_need else Outcome.CONTINUE
-        kk = int(np.argmax(flags))
-        self.log.add(ts[:kk + 1], starts[:kk + 1], self.mode, U[:kk + 1], LAM[:kk + 1], mar[:kk + 1], self.sx,
-                     feet[:kk + 1])
-        if problem[kk]:
+        kk = n - 1
+        m = mar[kk]
+        finite = bool(np.isfinite(X[kk]).all() and np.isfinite(U[kk]).all() and np.isfinite(m).all())
+        problem = (not finite or m[SM.lambda_y] <= 0 or m[SM.toe_margin] < 0 or m[SM.heel_margin] < 0
+                   or (fl is not None and m[SM.friction_ratio] > fl))
+        ended = out["clearance_next"][kk, 0] <= 0
+        if problem:
             # A problem at a tick's start ends the run there.
             self.x, self.t = starts[kk].copy(), ts[kk]
-            kind, detail = self._cause(mar[kk], finite[kk])
+            kind, detail = self._cause(m, finite)
             self._fail(kind, ts[kk], detail)
             return Outcome.FAIL
-        if ended[kk] and not lifted[kk]:
+        if ended and not m[SM.clearance] > GROUND_TOL:
             self.x, self.t = starts[kk].copy(), ts[kk]
             self._fail(FailureKind.SCUFF, ts[kk], "the swing ankle is on or below the ground without a "
                                                   "landing (it did not lift off, or started below the ground)")
             return Outcome.FAIL
-        if ended[kk]:
+        if ended:
             # An impact inside tick kk: locate it.
             self._locate(seg, starts[kk].copy(), taus[kk], dts[kk], w[kk].copy(), U[kk].copy())
             return Outcome.EVENT
