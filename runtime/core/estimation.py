@@ -243,33 +243,43 @@ class Estimator:
         for i, j, md in runs:
             last = self._last
             self._last = (t[j - 1], x[j - 1].copy(), u[j - 1].copy(), md)
-            self._add_block(t[i:j], x[i:j], u[i:j], md, last if last is not None and last[3] == md else None)
+            self._add_block(t[i:j], x[i:j], u[i:j], md, last if last is not None and last[3] == md else None,
+                            len(runs) == 1)
         if self._pend_n >= self.chunk:
             self.flush()
 
-    def _add_block(self, t, x, u, md, last) -> None:
+    def _add_block(self, t, x, u, md, last, alone) -> None:
         """add's rows of one mode (`last`: the measurement before, in that mode, or None): their
-        samples' raw rows formed in one C call (codegen/batch.c gbmpc_raw_pairs), pending."""
+        samples' raw rows formed in one C call (codegen/batch.c gbmpc_raw_pairs), pending; or, when
+        they are add's only block (alone), nothing else is pending and they fill a chunk, linearized
+        from where they were formed (add's flush of them, the same call, without the copy)."""
         t, x, u = (np.ascontiguousarray(a, dtype=np.float64) for a in (t, x, u))
         K = t.size
         c = self._pairs_call
-        if c is None or c[0].shape[0] < K:
-            rows, prev = np.empty((max(K, 64), RAW.size)), np.empty(16)
-            vp = ctypes.c_void_p
-            c = self._pairs_call = (rows, prev, vp(rows.ctypes.data), vp(prev.ctypes.data),
-                                    vp(self._row_offsets.ctypes.data))
-        rows, prev, rows_p, prev_p, row_p = c
+        if c is None or c[0].rows.shape[0] < K:
+            raw, prev = _Raw(np.empty((max(K, 64), RAW.size))), np.empty(16)
+            it, vp, f64 = self._it, ctypes.c_void_p, ctypes.c_double
+            count = it(0)
+            # the arguments that do not change between calls, built once
+            c = self._pairs_call = (raw, prev, vp(prev.ctypes.data), vp(self._row_offsets.ctypes.data),
+                                    {"L": f64(0.0), "R": f64(1.0)}, f64(DT_MIN), f64(DT_MAX), it(self.every),
+                                    count, ctypes.byref(count))
+        raw, prev, prev_p, row_p, right, dt_min, dt_max, every, count, count_p = c
         if last is not None:
             prev[0], prev[1:11], prev[11:] = last[0], last[1], last[2]
-        it, vp, f64 = self._it, ctypes.c_void_p, ctypes.c_double
-        count = it(self._count)
+        it, vp = self._it, ctypes.c_void_p
+        count.value = self._count
         n = self.m.raw_pairs_driver(it(K), vp(t.ctypes.data), vp(x.ctypes.data), vp(u.ctypes.data),
-                                    prev_p if last is not None else vp(None), f64(1.0 if md == "R" else 0.0),
-                                    f64(DT_MIN), f64(DT_MAX), it(self.every), ctypes.byref(count), row_p, rows_p)
+                                    prev_p if last is not None else vp(None), right[md], dt_min, dt_max,
+                                    every, count_p, row_p, raw.ptr)
         self._count = int(count.value)
-        if n:
-            self._pend.append(rows[:n].copy())
-            self._pend_n += n
+        if not n:
+            return
+        if alone and not self._pend and n >= self.chunk:
+            self._store_and_linearize(raw, n)
+            return
+        self._pend.append(raw.rows[:n].copy())
+        self._pend_n += n
 
     def flush(self) -> None:
         """Linearize the pending samples (and re-linearize `refresh` stored ones per new one)."""
