@@ -71,6 +71,15 @@
  * is flagged; *flagged says whether the last one was), -2 - k when tick k fails, or -1 when the
  * function has more inputs or outputs than GBMPC_MAP_MAX_ARG.
  *
+ * gbmpc_locate is the impact's time inside one tick (runtime/sim/simulator.py, TickLoop.locate):
+ * Illinois on the tick's length s in (0, dt], the tick's torque held, of the clearance at the tick's
+ * end (res[col[1]]) from the clearance margin at its start (res[col[0]], entry mc) at s = 0. f's
+ * inputs are arg (one tick's) with the length read from *s, which is written here; x_out receives
+ * the end state (res[col[2]], nx entries) of the accepted length, *b_out that length. It stops when
+ * the bracket is shorter than tol, a clearance is within 1e-13 of zero or after 100 steps, in the
+ * order of operations of the Python it replaced. It returns the steps taken, or -1 when an
+ * evaluation fails.
+ *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
 #include <limits.h>
@@ -127,6 +136,10 @@ casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_r
                        casadi_real* dt, casadi_real* hold, casadi_real tau, casadi_real step,
                        casadi_real last, const casadi_int* col, casadi_int nx, casadi_int nu, casadi_int nm,
                        const casadi_int* mi, casadi_real fl, casadi_real hip_min, int* flagged);
+
+casadi_int gbmpc_locate(gbmpc_fn f, const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
+                        casadi_real* s, casadi_real dt, const casadi_int* col, casadi_int mc, casadi_int nx,
+                        casadi_real tol, casadi_real* x_out, casadi_real* b_out);
 
 int gbmpc_call(const gbmpc_call_t* c) { return c->f(c->arg, c->res, c->iw, c->w, c->mem); }
 
@@ -460,4 +473,52 @@ casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_r
     }
   }
   return n;
+}
+
+static void gbmpc_copy(const casadi_real* from, casadi_int n, casadi_real* to) {
+  casadi_int i;
+  for (i = 0; i < n; ++i) to[i] = from[i];
+}
+
+casadi_int gbmpc_locate(gbmpc_fn f, const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
+                        casadi_real* s, casadi_real dt, const casadi_int* col, casadi_int mc, casadi_int nx,
+                        casadi_real tol, casadi_real* x_out, casadi_real* b_out) {
+  casadi_real a = 0, b = dt, fa, fb, c, fc;
+  const casadi_real* clr = res[col[1]];
+  casadi_int it;
+  int side = 0;
+  *s = 0;
+  if (f(arg, res, iw, w, 0)) return -1;
+  fa = res[col[0]][mc];
+  *s = b;
+  if (f(arg, res, iw, w, 0)) return -1;
+  fb = clr[0];
+  gbmpc_copy(res[col[2]], nx, x_out);
+  for (it = 0; it < 100; ++it) {
+    if (b - a < tol) break;
+    c = fb != fa ? b - fb * (b - a) / (fb - fa) : 0.5 * (a + b);
+    if (!(a < c && c < b)) c = 0.5 * (a + b);
+    *s = c;
+    if (f(arg, res, iw, w, 0)) return -1;
+    fc = clr[0];
+    if (fabs(fc) < 1e-13) {
+      b = c;
+      gbmpc_copy(res[col[2]], nx, x_out);
+      break;
+    }
+    if (fc <= 0) {
+      b = c;
+      fb = fc;
+      gbmpc_copy(res[col[2]], nx, x_out);
+      if (side == -1) fa *= 0.5;
+      side = -1;
+    } else {
+      a = c;
+      fa = fc;
+      if (side == 1) fb *= 0.5;
+      side = 1;
+    }
+  }
+  *b_out = b;
+  return it;
 }

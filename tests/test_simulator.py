@@ -263,6 +263,62 @@ def test_checked_ticks_stop_at_the_first_row_numpy_flags(model, graphs, case):
     assert np.array_equal(checked.S[:ran + 1], plain.S[:ran + 1], equal_nan=True)
 
 
+def _illinois(lp, k, tol):
+    """The impact's length inside tick k of TickLoop lp's last run, by Illinois in Python on the
+    compiled tick (the reference for gbmpc_locate): (length, end state)."""
+    inputs = dict(lp._fixed, x=lp.S[k].copy(), t=lp.per["t"][k], hold=lp.per["hold"][k], w=lp.per["w"][k].copy())
+
+    def tick(s):
+        out = lp.f(*[inputs[n] if n != "dt" else s for n in lp.f.in_names])
+        return dict(zip(lp.f.out_names, out))
+    a, b = 0.0, float(lp.per["dt"][k])
+    fa = float(tick(0.0)["margins"][STANCE_MARGINS.clearance])
+    out = tick(b)
+    fb, side = float(out["clearance_next"]), 0
+    for _ in range(100):
+        if b - a < tol:
+            break
+        c = b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)
+        if not a < c < b:
+            c = 0.5 * (a + b)
+        oc = tick(c)
+        fc = float(oc["clearance_next"])
+        if abs(fc) < 1e-13:
+            b, out = c, oc
+            break
+        if fc <= 0:
+            b, fb, out = c, fc, oc
+            if side == -1:
+                fa *= 0.5
+            side = -1
+        else:
+            a, fa = c, fc
+            if side == 1:
+                fb *= 0.5
+            side = 1
+    return b, np.array(out["x_next"], dtype=np.float64)
+
+
+def test_impacts_are_located_in_c_as_by_the_root_finding_in_python(model, graphs, monkeypatch):
+    """Every landing of a noisy level-2 run and of a level-1 fall: gbmpc_locate's length and state
+    are those of Illinois in Python on the same compiled tick, bit for bit."""
+    from runtime.sim import loop
+    from runtime.sim.simulator import ROOT_TOL
+    seen, located = [], loop.TickLoop.locate
+
+    def both(self, k, tol):
+        got = located(self, k, tol)
+        seen.append((got, _illinois(self, k, tol)))
+        return got
+    monkeypatch.setattr(loop.TickLoop, "locate", both)
+    runtime.simulate(model=model, graphs=graphs, law="level2", noise=0.05, seed=3)
+    runtime.simulate(model=model, graphs=graphs, law="level1", noise=0.05, seed=7)
+    assert len(seen) >= 15
+    for (b, x), (rb, rx) in seen:
+        assert 0 < b <= 1e-3 and b == rb and np.array_equal(x, rx)
+    assert ROOT_TOL == 1e-12
+
+
 def test_controller_step_matches_the_compiled_loop(nominal, model, graphs):
     """Controller.step, fed the logged states, gives the torques the compiled loop applied."""
     r = nominal

@@ -30,6 +30,7 @@ class TickLoop:
     def __init__(self, model, mode: str, capacity: int = 1024, variant: str = ""):
         # variant: a specialized tick (contract.layouts.law_variant of the controller's feedback).
         self.key = (mode, variant)
+        self._locate_driver = model.locate_driver   # not the model: the pool's keys are weak
         self.f = model.function("tick_" + variant + mode)
         if self.f.in_names != TICK_INPUTS or self.f.out_names != TICK_OUTPUTS:
             raise EvaluationError(f"tick_{mode} has inputs {self.f.in_names}, outputs {self.f.out_names}; "
@@ -80,6 +81,17 @@ class TickLoop:
         vp = ctypes.c_void_p
         self._per_p = tuple(vp(self.per[nm].ctypes.data) for nm in ("t", "dt", "hold"))
         self._flagged = ctypes.c_int(0)
+        # locate(): one tick's inputs (tick k's rows, its length from _s) and outputs of its own
+        self._s, self._b, self._x_out = np.zeros(1), ctypes.c_double(0.0), np.zeros(nx)
+        self._one_out = {nm: np.zeros(k) for nm, k in self.out_size.items()}
+        self._one_arg = (ctypes.c_void_p * len(args))(*args)
+        self._one_arg[self.f.in_names.index("dt")] = self._s.ctypes.data
+        self._one_res = (ctypes.c_void_p * len(res))(*(self._one_out[nm].ctypes.data for nm in self.f.out_names))
+        self._one_rows = {nm: (self.f.in_names.index(nm), base, 8 * (nx if nm == STATE else self.in_size[nm]))
+                          for nm, base in ((STATE, self.S.ctypes.data), ("t", self.per["t"].ctypes.data),
+                                           ("hold", self.per["hold"].ctypes.data), ("w", self.per["w"].ctypes.data))}
+        self._locate_col = (self._int_t * 3)(*(self.f.out_names.index(n) for n in ("margins", "clearance_next",
+                                                                                    STATE_NEXT)))
 
     def reserve(self, n: int):
         if n > self.capacity:
@@ -125,6 +137,24 @@ class TickLoop:
             raise EvaluationError(f"{self.f.name}: tick {-2 - rc} failed" if rc < -1
                                   else f"{self.f.name}: the batch driver refused the call ({rc})")
         return int(rc), bool(self._flagged.value)
+
+    def locate(self, k: int, tol: float) -> tuple:
+        """The impact inside tick k of the last run (its clearance at the end <= 0): the tick's
+        length b in (0, dt[k]] at which the swing ankle reaches the ground, by Illinois root finding
+        to `tol` in one C call (codegen/batch.c gbmpc_locate), the tick's state, time, torque hold
+        and noise as the run had them. Returns (b, the state at the end of the shortened tick)."""
+        arg = self._one_arg
+        for i, base, size in self._one_rows.values():
+            arg[i] = base + size * k
+        it = self._int_t
+        rc = self._locate_driver(self._fp, arg, self._one_res, self._iw, self._w,
+                                      ctypes.c_void_p(self._s.ctypes.data), ctypes.c_double(float(self.per["dt"][k])),
+                                      self._locate_col, it(STANCE_MARGINS.clearance), it(self.nx),
+                                      ctypes.c_double(tol), ctypes.c_void_p(self._x_out.ctypes.data),
+                                      ctypes.byref(self._b))
+        if rc < 0:
+            raise EvaluationError(f"{self.f.name}: an evaluation failed while locating the impact in tick {k}")
+        return self._b.value, self._x_out.copy()
 
 
 _FREE = weakref.WeakKeyDictionary()   # model -> {(mode, variant): [loops no run holds]}

@@ -410,8 +410,10 @@ class Simulator:
                                                   "landing (it did not lift off, or started below the ground)")
             return Outcome.FAIL
         if ended:
-            # An impact inside tick kk: locate it.
-            self._locate(seg, starts[kk].copy(), taus[kk], dts[kk], w[kk].copy(), U[kk].copy())
+            # An impact inside tick kk: located in C, by the swing ankle's height (never the schedule).
+            b, self.x = lp.locate(kk, ROOT_TOL)
+            self.t = seg.t0 + taus[kk] + b
+            self.u_at_event = U[kk].copy()
             return Outcome.EVENT
         self.x, self.t = X[kk].copy(), ts[kk] + dts[kk]
         self._fail(FailureKind.HIP_LOW, self.t, f"the hip dropped below {self.cfg.hip_min} m above the stance ankle")
@@ -423,39 +425,6 @@ class Simulator:
         out = f(x0, seg.xs, seg.xf, seg.h, tau, s, hold, w, self.ctrl.fb, self.ctrl.params, self.pp,
                 self.ctrl.final_torque(seg, self.mode))
         return dict(zip(f.out_names, out))
-
-    def _locate(self, seg, x0, tau, dt, w, u):
-        """Illinois root finding of the clearance over the tick's length s in (0, dt], the tick's torque
-        held (its hold stays dt)."""
-        a, b = 0.0, dt
-        fa = float(self._tick_at(seg, x0, tau, 0.0, dt, w)["margins"][SM.clearance])
-        out = self._tick_at(seg, x0, tau, b, dt, w)
-        fb = float(out["clearance_next"])
-        side = 0
-        for _ in range(100):
-            if b - a < ROOT_TOL:
-                break
-            c = b - fb * (b - a) / (fb - fa) if fb != fa else 0.5 * (a + b)
-            if not a < c < b:
-                c = 0.5 * (a + b)
-            oc = self._tick_at(seg, x0, tau, c, dt, w)
-            fc = float(oc["clearance_next"])
-            if abs(fc) < 1e-13:
-                b, out = c, oc
-                break
-            if fc <= 0:
-                b, fb, out = c, fc, oc
-                if side == -1:
-                    fa *= 0.5
-                side = -1
-            else:
-                a, fa = c, fc
-                if side == 1:
-                    fb *= 0.5
-                side = 1
-        self.x = np.array(out["x_next"], dtype=np.float64)
-        self.t = seg.t0 + tau + b
-        self.u_at_event = np.array(u, dtype=np.float64)
 
     def _log_state(self, u):
         """One row at (t, x) under torque u, with the plant's contact and margins there."""
