@@ -619,8 +619,9 @@ class Simulator:
             t1 = self.phase_marks[i + 1].t if i + 1 < len(self.phase_marks) else t_end
             completed = i + 1 < len(self.phase_marks) or self.failure is None
             ph = self.sc.phases[pi]
-            sel = (t >= t0) & (t <= t1)
-            rows = np.flatnonzero(sel)
+            # the rows t0 <= t <= t1 (the log's times never decrease)
+            rows = slice(int(np.searchsorted(t, t0, "left")), int(np.searchsorted(t, t1, "right")))
+            some = rows.stop > rows.start
             hx = np.interp([t0, t1], t, hip[:, 0]) if len(t) else np.zeros(2)
             dur = t1 - t0
             travel = hx[1] - hx[0]
@@ -639,14 +640,14 @@ class Simulator:
                     s_stride, s_period = float(strides[-1]), float(periods[-1])
                     ha, hb = np.interp([ev_t[a], ev_t[b]], t, hip[:, 0])
                     steady = float((hb - ha) / (ev_t[b] - ev_t[a]))
-            work = float((power[rows] * dtk[rows]).sum()) if len(rows) else 0.0
+            work = float((power[rows] * dtk[rows]).sum()) if some else 0.0
             out.append(PhaseResult(
                 graph=ph.graph, start=float(t0), end=float(t1), strides=int(len(ie)),
                 mean_speed=float(travel / dur) if dur > 0 else 0.0, stride=stride, period=period,
                 steady_speed=steady, steady_stride=s_stride, steady_period=s_period,
                 energy_per_m=work / travel if walking and travel > 1e-6 else None,
-                cop_use=float(np.nanmax(cop_use[rows])) if len(rows) else 0.0,
-                friction=float(np.nanmax(mar[rows, SM.friction_ratio])) if len(rows) else 0.0,
+                cop_use=float(np.nanmax(cop_use[rows])) if some else 0.0,
+                friction=float(np.nanmax(mar[rows, SM.friction_ratio])) if some else 0.0,
                 completed=bool(completed)))
         return out
 
