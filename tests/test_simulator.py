@@ -82,9 +82,13 @@ def test_positions_and_energy_are_those_of_the_logged_states(model, graphs, fns)
         np.testing.assert_allclose(r.ankles[i] - r.hip[i], feet, rtol=0, atol=1e-12)
         kin, _ = fns["energy_" + r.mode[i]](r.x[i, :5], r.x[i, 5:], p)
         assert kinetic[i] == pytest.approx(float(kin), rel=1e-12, abs=1e-12)
-    # given as an array, the field is that array
+    # given as an array, the field is that array; pickled, the energy goes along (not the model)
     from dataclasses import replace
+    import pickle
     assert replace(r, kinetic=np.zeros(len(r.t))).kinetic.shape == (len(r.t),)
+    fresh = runtime.simulate(model=model, graphs=graphs, law="level1")
+    back = pickle.loads(pickle.dumps(fresh))
+    assert callable(fresh.__dict__["_lazy_kinetic"]) and np.array_equal(back.kinetic, fresh.kinetic)
 
 
 def test_runs_reuse_their_tick_loops(model, graphs):

@@ -175,6 +175,14 @@ class SimResult:
     command: Optional[object] = None   # runtime.core.command.OnCommand: the user's task, judged
     kinetic: np.ndarray = Lazy()   # (K,) J; a function of no arguments is called when first read
 
+    def __getstate__(self):
+        # pickled (or deep-copied) with its lazy fields computed: their functions hold the model
+        state = dict(self.__dict__)
+        for k, v in state.items():
+            if k.startswith("_lazy_") and callable(v):
+                state[k] = v()
+        return state
+
     @property
     def on_command(self) -> bool:
         """Completed, and every walking phase's last step at its gait's speed on its gait's waypoints
