@@ -232,8 +232,11 @@ class Estimator:
         K = t.size
         if K == 0:
             return
-        x = np.asarray(x, float).reshape(K, 10)
-        u = np.asarray(u, float).reshape(K, 5)
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        if x.shape != (K, 10):
+            x = x.reshape(K, 10)
+        if u.shape != (K, 5):
+            u = u.reshape(K, 5)
         if isinstance(mode, str):   # one mode for every row (the simulator's blocks)
             runs = [(0, K, str(getattr(mode, "value", mode)))]
         else:   # runs of one mode: a pair across a change of mode is no sample

@@ -385,7 +385,7 @@ class Simulator:
         S, out = lp.S, lp.out
         starts, X = S[:n], S[1:n + 1]
         U, LAM, mar = out["u"][:n], out["lam"][:n], out["margins"][:n]
-        feet = out["feet"][:n].reshape(n, 2, 2).transpose(0, 2, 1)   # column-major (2, 2) per tick
+        feet = lp.feet[:n]
         ts = seg.t0 + taus
         self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx, feet)
         if not flagged:
