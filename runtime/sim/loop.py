@@ -3,7 +3,9 @@
 codegen/batch.c's gbmpc_map evaluates a function n times with strided inputs and outputs, in order. With
 the state input at column k of one buffer and the state output at column k + 1 of the same buffer,
 call k reads what call k - 1 wrote: an accumulating loop, no padding, any n. Python fills the per-tick
-inputs (segment times, tick lengths, noise) and reads the outputs as numpy views.
+inputs (segment times, tick lengths, noise) and reads the outputs as numpy views. The simulator's
+chunk is gbmpc_ticks, the same loop that also writes the ticks' times and checks each row as it comes
+(run_checked), and the impact inside a tick is located by gbmpc_locate on that tick's inputs (locate).
 """
 from __future__ import annotations
 
@@ -150,10 +152,9 @@ class TickLoop:
             arg[i] = base + size * k
         it = self._int_t
         rc = self._locate_driver(self._fp, arg, self._one_res, self._iw, self._w,
-                                      ctypes.c_void_p(self._s.ctypes.data), ctypes.c_double(float(self.per["dt"][k])),
-                                      self._locate_col, it(STANCE_MARGINS.clearance), it(self.nx),
-                                      ctypes.c_double(tol), ctypes.c_void_p(self._x_out.ctypes.data),
-                                      ctypes.byref(self._b))
+                                 ctypes.c_void_p(self._s.ctypes.data), ctypes.c_double(float(self.per["dt"][k])),
+                                 self._locate_col, it(STANCE_MARGINS.clearance), it(self.nx),
+                                 ctypes.c_double(tol), ctypes.c_void_p(self._x_out.ctypes.data), ctypes.byref(self._b))
         if rc < 0:
             raise EvaluationError(f"{self.f.name}: an evaluation failed while locating the impact in tick {k}")
         return self._b.value, self._x_out.copy()
