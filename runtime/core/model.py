@@ -215,7 +215,11 @@ class CFunction:
             env[f"o{j}"] = self._out_views[j]
             outs.append(f"o{j}.item()" if shape == () else f"o{j}.copy()")
         lines.append("    return " + (outs[0] if len(outs) == 1 else "(" + ", ".join(outs) + ")"))
-        exec("\n".join(lines), env)
+        src = "\n".join(lines)
+        code = _CALL_CODE.get(src)
+        if code is None:   # compiled once per source: a bound call per controller, each its own buffers
+            code = _CALL_CODE[src] = compile(src, "<gbmpc call>", "exec")
+        exec(code, env)
         return env["call"]
 
     def _raise_nonfinite(self):
@@ -226,6 +230,9 @@ class CFunction:
 
     def __call__(self, *args):
         return self._call(*args)
+
+
+_CALL_CODE: dict = {}   # CFunction._compile_call's code objects by their source
 
 
 class BoundCall:
