@@ -105,6 +105,25 @@ typedef struct {
 
 int gbmpc_call(const gbmpc_call_t* c);
 int gbmpc_map_max_arg(void);
+/* The pointer arrays of a strided call, all null to start: entries past n_in / n_out stay null
+ * (CasADi reads a null input as zeros and skips a null output). */
+static void gbmpc_clear(const casadi_real** a, casadi_real** r) {
+  casadi_int i;
+  for (i = 0; i < GBMPC_MAP_MAX_ARG; ++i) {
+    a[i] = 0;
+    r[i] = 0;
+  }
+}
+
+/* Call k's inputs and outputs: arg[i] + k arg_stride[i], res[j] + k res_stride[j] (null stays null). */
+static void gbmpc_strided(casadi_int k, casadi_int n_in, const casadi_real** arg, const casadi_int* arg_stride,
+                          casadi_int n_out, casadi_real** res, const casadi_int* res_stride, const casadi_real** a,
+                          casadi_real** r) {
+  casadi_int i;
+  for (i = 0; i < n_in; ++i) a[i] = arg[i] ? arg[i] + k * arg_stride[i] : 0;
+  for (i = 0; i < n_out; ++i) r[i] = res[i] ? res[i] + k * res_stride[i] : 0;
+}
+
 int gbmpc_map(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg,
               const casadi_int* arg_stride, casadi_int n_out, casadi_real** res,
               const casadi_int* res_stride, casadi_int* iw, casadi_real* w);
@@ -150,16 +169,11 @@ int gbmpc_map(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg
               const casadi_int* res_stride, casadi_int* iw, casadi_real* w) {
   const casadi_real* a[GBMPC_MAP_MAX_ARG];
   casadi_real* r[GBMPC_MAP_MAX_ARG];
-  casadi_int i, k;
+  casadi_int k;
   if (n_in < 0 || n_out < 0 || n_in > GBMPC_MAP_MAX_ARG || n_out > GBMPC_MAP_MAX_ARG) return -1;
-  /* Entries past n_in/n_out stay null: CasADi reads a null input as zeros and skips a null output. */
-  for (i = 0; i < GBMPC_MAP_MAX_ARG; ++i) {
-    a[i] = 0;
-    r[i] = 0;
-  }
+  gbmpc_clear(a, r);
   for (k = 0; k < n; ++k) {
-    for (i = 0; i < n_in; ++i) a[i] = arg[i] ? arg[i] + k * arg_stride[i] : 0;
-    for (i = 0; i < n_out; ++i) r[i] = res[i] ? res[i] + k * res_stride[i] : 0;
+    gbmpc_strided(k, n_in, arg, arg_stride, n_out, res, res_stride, a, r);
     if (f(a, r, iw, w, 0)) return k < INT_MAX ? (int)(k + 1) : INT_MAX;
   }
   return 0;
@@ -176,15 +190,11 @@ casadi_int gbmpc_map_until(gbmpc_fn f, casadi_int start, casadi_int n, casadi_in
   if (n_in < 0 || n_out < 0 || n_in > GBMPC_MAP_MAX_ARG || n_out > GBMPC_MAP_MAX_ARG || out < 0 ||
       out >= n_out || !res[out] || start < 0)
     return -1;
-  for (i = 0; i < GBMPC_MAP_MAX_ARG; ++i) {
-    a[i] = 0;
-    r[i] = 0;
-  }
+  gbmpc_clear(a, r);
   for (k = start; k < n; ++k) {
     const casadi_real* y;
     int ok = 1;
-    for (i = 0; i < n_in; ++i) a[i] = arg[i] ? arg[i] + k * arg_stride[i] : 0;
-    for (i = 0; i < n_out; ++i) r[i] = res[i] ? res[i] + k * res_stride[i] : 0;
+    gbmpc_strided(k, n_in, arg, arg_stride, n_out, res, res_stride, a, r);
     if (f(a, r, iw, w, 0)) return -2 - k;
     y = r[out];
     for (i = 0; i < m && ok; ++i)
@@ -447,20 +457,16 @@ casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_r
                        const casadi_int* mi, casadi_real fl, casadi_real hip_min, int* flagged) {
   const casadi_real* a[GBMPC_MAP_MAX_ARG];
   casadi_real* r[GBMPC_MAP_MAX_ARG];
-  casadi_int i, k;
+  casadi_int k;
   *flagged = 0;
   if (n_in < 0 || n_out < 0 || n_in > GBMPC_MAP_MAX_ARG || n_out > GBMPC_MAP_MAX_ARG) return -1;
-  for (i = 0; i < GBMPC_MAP_MAX_ARG; ++i) {
-    a[i] = 0;
-    r[i] = 0;
-  }
+  gbmpc_clear(a, r);
   for (k = 0; k < n; ++k) {
     const casadi_real *x1, *u, *m;
     /* numpy's tau + step * arange(n): the product, then the sum */
     t[k] = tau + step * (casadi_real)k;
     dt[k] = hold[k] = (k == n - 1 && last >= 0) ? last : step;
-    for (i = 0; i < n_in; ++i) a[i] = arg[i] ? arg[i] + k * arg_stride[i] : 0;
-    for (i = 0; i < n_out; ++i) r[i] = res[i] ? res[i] + k * res_stride[i] : 0;
+    gbmpc_strided(k, n_in, arg, arg_stride, n_out, res, res_stride, a, r);
     if (f(a, r, iw, w, 0)) return -2 - k;
     x1 = r[col[0]];
     u = r[col[1]];
