@@ -106,13 +106,15 @@ typedef struct {
 int gbmpc_call(const gbmpc_call_t* c);
 int gbmpc_map_max_arg(void);
 /* The pointer arrays of a strided call, all null to start: entries past n_in / n_out stay null
- * (CasADi reads a null input as zeros and skips a null output). */
-static void gbmpc_clear(const casadi_real** a, casadi_real** r) {
+ * (CasADi reads a null input as zeros and skips a null output). -1 when the counts do not fit. */
+static int gbmpc_start(casadi_int n_in, casadi_int n_out, const casadi_real** a, casadi_real** r) {
   casadi_int i;
+  if (n_in < 0 || n_out < 0 || n_in > GBMPC_MAP_MAX_ARG || n_out > GBMPC_MAP_MAX_ARG) return -1;
   for (i = 0; i < GBMPC_MAP_MAX_ARG; ++i) {
     a[i] = 0;
     r[i] = 0;
   }
+  return 0;
 }
 
 /* Call k's inputs and outputs: arg[i] + k arg_stride[i], res[j] + k res_stride[j] (null stays null). */
@@ -170,8 +172,7 @@ int gbmpc_map(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg
   const casadi_real* a[GBMPC_MAP_MAX_ARG];
   casadi_real* r[GBMPC_MAP_MAX_ARG];
   casadi_int k;
-  if (n_in < 0 || n_out < 0 || n_in > GBMPC_MAP_MAX_ARG || n_out > GBMPC_MAP_MAX_ARG) return -1;
-  gbmpc_clear(a, r);
+  if (gbmpc_start(n_in, n_out, a, r)) return -1;
   for (k = 0; k < n; ++k) {
     gbmpc_strided(k, n_in, arg, arg_stride, n_out, res, res_stride, a, r);
     if (f(a, r, iw, w, 0)) return k < INT_MAX ? (int)(k + 1) : INT_MAX;
@@ -187,10 +188,7 @@ casadi_int gbmpc_map_until(gbmpc_fn f, casadi_int start, casadi_int n, casadi_in
   const casadi_real* a[GBMPC_MAP_MAX_ARG];
   casadi_real* r[GBMPC_MAP_MAX_ARG];
   casadi_int i, k;
-  if (n_in < 0 || n_out < 0 || n_in > GBMPC_MAP_MAX_ARG || n_out > GBMPC_MAP_MAX_ARG || out < 0 ||
-      out >= n_out || !res[out] || start < 0)
-    return -1;
-  gbmpc_clear(a, r);
+  if (gbmpc_start(n_in, n_out, a, r) || out < 0 || out >= n_out || !res[out] || start < 0) return -1;
   for (k = start; k < n; ++k) {
     const casadi_real* y;
     int ok = 1;
@@ -459,8 +457,7 @@ casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_r
   casadi_real* r[GBMPC_MAP_MAX_ARG];
   casadi_int k;
   *flagged = 0;
-  if (n_in < 0 || n_out < 0 || n_in > GBMPC_MAP_MAX_ARG || n_out > GBMPC_MAP_MAX_ARG) return -1;
-  gbmpc_clear(a, r);
+  if (gbmpc_start(n_in, n_out, a, r)) return -1;
   for (k = 0; k < n; ++k) {
     const casadi_real *x1, *u, *m;
     /* numpy's tau + step * arange(n): the product, then the sum */

@@ -11,6 +11,7 @@ Pure standard library (codegen and the runtime both read it).
 """
 from __future__ import annotations
 
+import functools
 import os
 import platform
 from pathlib import Path
@@ -30,8 +31,14 @@ def cpu_features(cpuinfo: Path = CPUINFO) -> Optional[frozenset]:
     """The running CPU's feature flags, or None where they cannot be read (not Linux on x86-64)."""
     if platform.machine() not in ("x86_64", "AMD64"):
         return None
+    return _flags(str(cpuinfo))
+
+
+@functools.lru_cache(maxsize=8)
+def _flags(cpuinfo: str) -> Optional[frozenset]:
+    """The flags line of cpuinfo, read once per process (every load_model asks)."""
     try:
-        text = cpuinfo.read_text()
+        text = Path(cpuinfo).read_text()
     except OSError:
         return None
     for line in text.splitlines():
