@@ -15,7 +15,9 @@ Rows, each beside a named alternative measured in the same run:
 - the worst Controller.step over a 100-seed +-3 % model-error sweep per searching law (wall time and
   the thread's CPU time, which leaves out the time the OS gave other processes), against 500 us:
   step alone beside step with Controller.idle() after it (the estimator's work out of step), and
-  level 2 with idle on robots whose legs differ (its target corrections at waypoints).
+  level 2 with idle on robots whose legs differ (its target corrections at waypoints); each seed
+  replayed three times, and beside the first replay's maximum the maximum over steps of each step's
+  least CPU time in the three (the controller's own worst step, without the machine's noise).
 The machine's load (os.getloadavg) is printed with the rows: on a shared machine the wall-time maxima
 are the scheduler's.
 """
@@ -240,26 +242,34 @@ def _replay(m, g, r, law, fast=True, idle=False):
     return wall * 1e-9, cpu * 1e-9, c
 
 
-def _worst_case_sweep(m, g, output, seeds=100, level=0.03):
+def _worst_case_sweep(m, g, output, seeds=100, level=0.03, replays=3):
     """The worst Controller.step of the searching laws over a model-error sweep (each seed's run
-    replayed twice: step alone, and step with idle() after it)."""
+    replayed `replays` times with step alone, and as many with idle() after each step).
+
+    A step's work is the same in every replay; the machine's noise (an interrupt or the hypervisor
+    charged to the thread) is not, and lands on other steps each time. So beside the first replay's
+    maximum, the row reports the maximum over steps of each step's least CPU time over the replays:
+    the controller's own worst step (docs/performance.md, "The worst step")."""
     print(f"  worst Controller.step over {seeds} seeds at +-{level:.0%} model error (us; {_load()}):", file=output)
     print("    (step alone: it runs the estimator's queued work on quiet ticks; with idle: the loop calls "
-          "Controller.idle() after each step, as a robot's would once the torque is out)", file=output)
+          "Controller.idle() after each step, as a robot's would once the torque is out; "
+          f"'worst work': the maximum over steps of a step's least CPU time in {replays} replays)", file=output)
     rows = [(law, idle, "alike") for law in ("level2", "level3") for idle in (False, True)]
     for law, idle, legs in rows + [("level2", True, "apart")]:
-        walls, cpus, searches = [], [], 0
+        walls, cpus, least, searches = [], [], [], 0
         for seed in range(seeds):
             r = runtime.simulate(model=m, graphs=g, law=law, model_error=level, model_error_legs=legs, seed=seed)
-            w, c, ctrl = _replay(m, g, r, law, idle=idle)
+            reps = [_replay(m, g, r, law, idle=idle) for _ in range(replays)]
+            w, c, ctrl = reps[0]
             walls.append(w)
             cpus.append(c)
+            least.append(np.min([rc for _, rc, _ in reps], axis=0))
             searches += sum(1 for h in ctrl.history if h[2].startswith(("level", "no-alt")))
-        w, c = np.concatenate(walls) * 1e6, np.concatenate(cpus) * 1e6
+        w, c, lc = (np.concatenate(a) * 1e6 for a in (walls, cpus, least))
         name = law + (" with idle" if idle else "") + (", legs apart" if legs == "apart" else "")
         print(f"    {name:<29} median {np.median(w):5.2f}, p99 {np.percentile(w, 99):6.2f}, p99.99 "
-              f"{np.percentile(w, 99.99):7.1f}, max wall {w.max():7.1f}, max CPU {c.max():6.1f} "
-              f"over {w.size} steps ({searches} searches)  budget 500", file=output)
+              f"{np.percentile(w, 99.99):7.1f}, max wall {w.max():7.1f}, max CPU {c.max():6.1f}, "
+              f"worst work {lc.max():6.1f} over {w.size} steps ({searches} searches)  budget 500", file=output)
 
 
 def run(output: TextIO = sys.stdout) -> None:

@@ -66,6 +66,27 @@ def test_log_contract(nominal):
     assert len(s["phases"]) == 5
 
 
+def test_phase_energy_per_metre_is_the_joint_work_over_the_travel(nominal):
+    """Each walking phase's energy_per_m against its definition, recomputed from the logged rows:
+    sum of |u_j omega_j| dt over the phase's rows over the hip's travel, with the joint rates in the
+    torque order and the stance ankle's the rate of the stance shank's absolute angle."""
+    r = nominal
+    K = len(r.t)
+    stance = (r.mode == "R").astype(int)
+    rates = np.empty((K, 5))
+    rates[:, :4] = r.x[:, 6:10]
+    rates[:, 4] = r.x[:, 5] + r.x[np.arange(K), 6 + stance] + r.x[np.arange(K), 8 + stance]
+    dt = np.append(r.t[1:] - r.t[:-1], 0.0)
+    walking = [p for p in r.phases if p.energy_per_m is not None]
+    assert len(walking) == 3
+    for p in walking:
+        rows = (r.t >= p.start) & (r.t <= p.end)
+        work = float(np.sum(np.abs(r.u[rows] * rates[rows]).sum(axis=1) * dt[rows]))
+        travel = float(np.diff(np.interp([p.start, p.end], r.t, r.hip[:, 0]))[0])
+        assert work > 0 and travel > 0
+        assert p.energy_per_m == pytest.approx(work / travel, rel=1e-12), p
+
+
 def test_positions_and_energy_are_those_of_the_logged_states(model, graphs, fns):
     """The ankles come from the compiled tick's feet (computed there for the clearance) and from the
     impact rows' own call; the kinetic energy is computed when first read. Both are the symbolic

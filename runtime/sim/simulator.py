@@ -203,8 +203,11 @@ class _Log:
 
     def _alloc(self, widths):
         c = self._capacity
-        self._cols = _Rows(np.zeros(c), np.zeros((c, widths[0])), np.zeros(c, np.int8), np.zeros((c, widths[1])),
-                           np.zeros((c, widths[2])), np.zeros((c, widths[3])), np.zeros(c), np.zeros((c, 2, 2)))
+        # Uninitialized: rows past n are never read (arrays() and last stop at n), and zeroing the
+        # 2 MB of a run's log cost more than its writes.
+        e = np.empty
+        self._cols = _Rows(e(c), e((c, widths[0])), e(c, np.int8), e((c, widths[1])), e((c, widths[2])),
+                           e((c, widths[3])), e(c), e((c, 2, 2)))
 
     def add(self, t, x, mode, u, lam, mar, sx, feet):
         k = len(t)
@@ -280,13 +283,12 @@ class Simulator:
         the controller."""
         self.m, self.g, self.sc, self.cfg = model, graphs, scenario, config
         self.pc = np.array(graphs.params, dtype=np.float64)
-        rng_p = np.random.default_rng([config.seed, 1])
         self.rng = np.random.default_rng([config.seed, 2])
         if config.plant_params is not None:
             self.pp = np.array(config.plant_params, dtype=np.float64)
         elif config.model_error > 0:
-            self.pp = perturbed_params(self.pc, graphs.param_layout, config.model_error, rng_p,
-                                       config.model_error_legs)
+            self.pp = perturbed_params(self.pc, graphs.param_layout, config.model_error,
+                                       np.random.default_rng([config.seed, 1]), config.model_error_legs)
         else:
             self.pp = self.pc.copy()
         self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, config=config.controller)
@@ -586,8 +588,10 @@ class Simulator:
         t, x, mode, u, lam, mar, sx, feet = rows
         m, pp = self.m, self.pp
         K = len(t)
-        st = stance_legs(mode)
-        hip = np.stack([sx - feet[np.arange(K), st, 0], -feet[np.arange(K), st, 1]], axis=1)
+        stance = np.where((stance_legs(mode) == 0)[:, None], feet[:, 0], feet[:, 1])   # (K, 2)
+        hip = np.empty((K, 2))
+        np.subtract(sx, stance[:, 0], out=hip[:, 0])
+        np.negative(stance[:, 1], out=hip[:, 1])
         ankles = hip[:, None, :] + feet
         phases = self._phases(t, x, mode, u, mar, hip, ankles)
         return SimResult(t=t, x=x, mode=mode, u=u, lam=lam, margins=mar, hip=hip, ankles=ankles,
@@ -606,13 +610,17 @@ class Simulator:
             i = int(np.searchsorted(t, e.t, side="left"))
             land_x.append(ankles[i, Mode(e.event[1]).leg, 0])
         land_x = np.array(land_x)
-        dtk = np.diff(t, append=t[-1]) if len(t) else t
+        dtk = np.zeros_like(t)
+        np.subtract(t[1:], t[:-1], out=dtk[:-1])   # np.diff, the last row's 0 appended
         st = stance_legs(mode)
         v = x[:, 5:]
         # Joint rates in the torque order; the stance ankle's is the sole's rate relative to the shank.
-        omega = np.stack([v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 0] + np.where(st == 0, v[:, 1] + v[:, 3],
-                                                                                 v[:, 2] + v[:, 4])], axis=1)
-        power = np.abs(u * omega).sum(axis=1)
+        omega = (v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 0] + np.where(st == 0, v[:, 1] + v[:, 3], v[:, 2] + v[:, 4]))
+        # |u_j omega_j| summed over the joints in order, column by column: a row sum's numbers (numpy
+        # adds a short row left to right) without its per-row loop.
+        power = np.abs(u[:, 0] * omega[0])
+        for j in range(1, len(omega)):
+            power += np.abs(u[:, j] * omega[j])
         cop = mar[:, SM.cop]
         cop_use = np.where(cop >= 0, cop / self.w_toe, -cop / self.w_heel)
         for i, (pi, t0) in enumerate(self.phase_marks):
