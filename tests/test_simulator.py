@@ -288,10 +288,51 @@ def test_checked_ticks_stop_at_the_first_row_numpy_flags(model, graphs, case):
     assert np.array_equal(checked.S[:ran + 1], plain.S[:ran + 1], equal_nan=True)
 
 
+def test_bound_ticks_write_the_callers_rows_and_nothing_else(model, graphs):
+    """TickLoop.bind (the simulator's log): run_checked at row `at` writes the states and the bound
+    outputs there, as the unbound loop writes them into its own buffers, touches no other row, and
+    locate reads the bound states; rows past the arrays and an offset without them are refused."""
+    from runtime.core.errors import EvaluationError
+    from runtime.sim.loop import BOUND, TickLoop
+    x0, xf = np.array(graphs.waypoints[graphs.index("b1")]), np.array(graphs.waypoints[graphs.index("c1")])
+    ctrl = runtime.Controller(model, graphs, law="level1")
+    n, dt, tau, at, rows = 120, 1e-3, 0.0123, 11, 160
+    own, bound = (TickLoop(model, "L") for _ in range(2))
+    for lp in (own, bound):
+        lp.set_segment(xs=x0, xf=xf, h=0.19, fb=ctrl.fb, pc=model.params, pp=model.params, u_end=np.zeros(5))
+        lp.reserve(n)
+        lp.per["w"][:n] = 0.0
+    arrays = {nm: np.full((rows, own.nx if nm == "x" else own.out_size[nm]), -7.0) for nm in ("x",) + BOUND}
+    bound.bind(**arrays)
+    want = own.run_checked(x0, n, tau, dt, None, None, 0.2)
+    assert bound.run_checked(x0, n, tau, dt, None, None, 0.2, at) == want == (n, False)
+    written = {"x": slice(at, at + n + 1)} | {nm: slice(at, at + n) for nm in BOUND}
+    for nm, a in arrays.items():
+        ref = own.S[:n + 1] if nm == "x" else own.out[nm][:n]
+        assert np.array_equal(a[written[nm]], ref), nm
+        rest = np.ones(rows, bool)
+        rest[written[nm]] = False
+        assert (a[rest] == -7.0).all(), nm
+    for k in (0, n // 2, n - 1):
+        assert np.array_equal(bound.start_state(k), own.start_state(k)) and bound.start_state(k).base is not None
+        b0, x_own = own.locate(k, 1e-12)
+        b1, x_bound = bound.locate(k, 1e-12)
+        assert b0 == b1 and np.array_equal(x_own, x_bound)
+    with pytest.raises(EvaluationError, match="outside the bound arrays"):
+        bound.run_checked(x0, n, tau, dt, None, None, 0.2, rows - n)
+    bound.unbind()
+    with pytest.raises(EvaluationError, match="needs bound arrays"):
+        bound.run_checked(x0, n, tau, dt, None, None, 0.2, at)
+    assert bound.run_checked(x0, n, tau, dt, None, None, 0.2) == want
+    assert np.array_equal(bound.S[:n + 1], own.S[:n + 1])
+    with pytest.raises(EvaluationError, match="C-contiguous float64"):
+        bound.bind(**dict(arrays, u=arrays["u"][:, :4]))
+
+
 def _illinois(lp, k, tol):
     """The impact's length inside tick k of TickLoop lp's last run, by Illinois in Python on the
     compiled tick (the reference for gbmpc_locate): (length, end state)."""
-    inputs = dict(lp._fixed, x=lp.S[k].copy(), t=lp.per["t"][k], hold=lp.per["hold"][k], w=lp.per["w"][k].copy())
+    inputs = dict(lp._fixed, x=lp.start_state(k).copy(), t=lp.per["t"][k], hold=lp.per["hold"][k], w=lp.per["w"][k].copy())
 
     def tick(s):
         out = lp.f(*[inputs[n] if n != "dt" else s for n in lp.f.in_names])

@@ -6,6 +6,8 @@ call k reads what call k - 1 wrote: an accumulating loop, no padding, any n. Pyt
 inputs (segment times, tick lengths, noise) and reads the outputs as numpy views. The simulator's
 chunk is gbmpc_ticks, the same loop that also writes the ticks' times and checks each row as it comes
 (run_checked), and the impact inside a tick is located by gbmpc_locate on that tick's inputs (locate).
+A caller that keeps the rows (the simulator's log) binds its own arrays (bind): the ticks then write
+their states and the outputs in BOUND there, and nothing is copied afterwards.
 """
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ PER_TICK = ("t", "dt", "hold", "w")   # inputs that change every tick; the other
 STATE, STATE_NEXT = "x", "x_next"     # the state input and the output chained into it
 CHECKED = ("x_next", "u", "margins", "clearance_next", "hip_height_next")   # what run_checked reads
 CHECKED_MARGINS = ("lambda_y", "toe_margin", "heel_margin", "friction_ratio")
+BOUND = ("u", "lam", "margins", "feet")   # the outputs bind() sends to a caller's rows
 
 
 class TickLoop:
@@ -49,6 +52,9 @@ class TickLoop:
         self._sizes = tuple(it(self.out_size[n]) for n in CHECKED[:3])
         self._iw, self._w = self.f._iw_p, self.f._w_p
         self._fixed = {n: np.zeros(k) for n, k in self.in_size.items() if n not in PER_TICK and n != STATE}
+        self._ix_state, self._ix_next = self.f.in_names.index(STATE), self.f.out_names.index(STATE_NEXT)
+        self._ix_bound = tuple(self.f.out_names.index(n) for n in BOUND)
+        self._bound = None   # (arrays, rows, x's base address, the outputs' base addresses) from bind()
         self._alloc(capacity)
 
     def _alloc(self, capacity: int):
@@ -96,6 +102,50 @@ class TickLoop:
                                            ("hold", self.per["hold"].ctypes.data), ("w", self.per["w"].ctypes.data))}
         self._locate_col = (self._int_t * 3)(*(self.f.out_names.index(n) for n in ("margins", "clearance_next",
                                                                                     STATE_NEXT)))
+        self._own = (self.S.ctypes.data, tuple(self.out[n].ctypes.data for n in BOUND))
+        self._x_at = self._own[0]   # the address of the last run's first state row (locate)
+        self._x_rows = (self.S, 0)  # the same as (array, row)
+
+    def bind(self, x: np.ndarray, **outs: np.ndarray) -> None:
+        """From now on run_checked writes into these arrays at the row it is given (`at`): x (rows,
+        nx) the states (row at is the chunk's start, rows at + 1 .. at + n the ticks' ends) and each
+        output of BOUND (rows, its size, CasADi's column-major order for a matrix), all C-contiguous
+        float64. The loop keeps them alive until unbind()."""
+        if set(outs) != set(BOUND):
+            raise EvaluationError(f"bind takes x and {', '.join(BOUND)}, got {', '.join(sorted(outs))}")
+        arrays = dict(outs, x=x)
+        rows = None
+        for nm, a in arrays.items():
+            size = self.nx if nm == STATE else self.out_size[nm]
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous and a.ndim == 2
+                    and a.shape[1] == size):
+                raise EvaluationError(f"bind: {nm} must be a C-contiguous float64 array of shape (rows, {size})")
+            rows = a.shape[0] if rows is None else min(rows, a.shape[0])
+        self._bound = (arrays, rows, x.ctypes.data, tuple(outs[n].ctypes.data for n in BOUND))
+
+    def start_state(self, k: int) -> np.ndarray:
+        """Tick k's start state in the last run (a view of the rows it wrote, bound or its own)."""
+        rows, at = self._x_rows
+        return rows[at + k]
+
+    def unbind(self) -> None:
+        """Back to the loop's own buffers (S, out), which run_checked then fills from row 0."""
+        self._bound = None
+
+    def _point(self, at: int) -> None:
+        """The state and BOUND pointers at row `at` of the bound arrays, or at the loop's own buffers."""
+        nx = self.nx
+        if self._bound is None:
+            xb, bases, at = self._own[0], self._own[1], 0
+            self._x_rows = (self.S, 0)
+        else:
+            arrays, _, xb, bases = self._bound
+            self._x_rows = (arrays[STATE], at)
+        self._x_at = xb + 8 * nx * at
+        self._arg[self._ix_state] = self._x_at
+        self._res[self._ix_next] = xb + 8 * nx * (at + 1)
+        for i, b, nm in zip(self._ix_bound, bases, BOUND):
+            self._res[i] = b + 8 * self.out_size[nm] * at
 
     def reserve(self, n: int):
         if n > self.capacity:
@@ -113,7 +163,11 @@ class TickLoop:
 
     def run(self, x, n: int) -> None:
         """Run ticks 0..n-1 from state x; per-tick inputs must be in self.per[...][:n] already.
-        Afterwards S[k] is tick k's start state (S[n] the end) and out[...][k] its outputs."""
+        Afterwards S[k] is tick k's start state (S[n] the end) and out[...][k] its outputs (the loop's
+        own buffers, bound or not)."""
+        bound, self._bound = self._bound, None
+        self._point(0)
+        self._bound = bound
         self.S[0] = x
         rc = self._driver(self._fp, self._int_t(n), self._n_in, self._arg, self._arg_s, self._n_out,
                           self._res, self._res_s, self._iw, self._w)
@@ -122,15 +176,24 @@ class TickLoop:
                                   else f"{self.f.name}: the batch driver refused the call ({rc})")
 
     def run_checked(self, x, n: int, tau: float, step: float, last: Optional[float],
-                    friction_limit: Optional[float], hip_min: float) -> tuple:
+                    friction_limit: Optional[float], hip_min: float, at: int = 0) -> tuple:
         """run() of the simulator's chunk in one C call (codegen/batch.c gbmpc_ticks) that writes the
         ticks' times tau + step k and lengths (step; `last` for the last tick, None: step) into
         per["t"], per["dt"], per["hold"] (per["w"] must be filled), checks each tick's row as it
         comes and stops after the first flagged one: a state, torque or margin not finite, lambda_y
         <= 0, a toe or heel margin < 0, the friction ratio over friction_limit (None: no limit), the
         clearance at the tick's end <= 0 or the hip below hip_min. Returns (ticks run, whether the
-        last of them is flagged)."""
-        self.S[0] = x
+        last of them is flagged). at: the first row in the bound arrays (bind); unbound, 0."""
+        if self._bound is None:
+            if at:
+                raise EvaluationError("run_checked: a row offset needs bound arrays (bind)")
+            self.S[0] = x
+        else:
+            if not 0 <= at or at + n + 1 > self._bound[1]:
+                raise EvaluationError(f"run_checked: rows {at}..{at + n} are outside the bound arrays "
+                                      f"({self._bound[1]} rows)")
+            self._bound[0][STATE][at] = x
+        self._point(at)
         it, f64 = self._int_t, ctypes.c_double
         nx, nu, nm = self._sizes
         fl = -1.0 if friction_limit is None else friction_limit
@@ -150,6 +213,7 @@ class TickLoop:
         arg = self._one_arg
         for i, base, size in self._one_rows.values():
             arg[i] = base + size * k
+        arg[self._ix_state] = self._x_at + 8 * self.nx * k   # the state rows the last run read
         it = self._int_t
         rc = self._locate_driver(self._fp, arg, self._one_res, self._iw, self._w,
                                  ctypes.c_void_p(self._s.ctypes.data), ctypes.c_double(float(self.per["dt"][k])),
@@ -174,6 +238,7 @@ def take(model, mode: str, variant: str = "") -> TickLoop:
 
 def give_back(model, loop: TickLoop) -> None:
     """The run holding `loop` is over: the next take() of its kind may have it."""
+    loop.unbind()   # the run's arrays are its own
     free = _FREE.setdefault(model, {}).setdefault(loop.key, [])
     if len(free) < KEEP and loop not in free:
         free.append(loop)

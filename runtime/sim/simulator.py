@@ -172,7 +172,7 @@ class Outcome(enum.Enum):
 
 
 class _Rows(NamedTuple):
-    """A block of logged rows (copies: the hot loop's buffers are reused by the next chunk)."""
+    """The log's columns, or a block of its rows (views)."""
 
     t: np.ndarray
     x: np.ndarray
@@ -190,15 +190,18 @@ class _PhaseMark(NamedTuple):
 
 
 class _Log:
-    """Rows written into preallocated columns (doubled when full): a chunk's rows are one slice
-    assignment per column, no per-chunk arrays; `arrays` copies them out once at the end."""
+    """Rows written into preallocated columns (doubled when full). A chunk's ticks write their rows
+    into the columns themselves (`columns`, bound to the tick loop; `commit` then fills the rest of
+    the rows); single rows are added (`add`). `arrays` gives views of the rows at the end."""
 
     _MODES = np.array([m.value for m in Mode])
 
     def __init__(self, capacity: int = 8192):
         self.listener = None   # called with (t, x, u, mode) of every row: the controller's measurements
         self.n = 0
+        self.generation = 0   # counts the allocations: columns bound elsewhere are stale when it moves
         self._cols = None
+        self._feet_cm = None
         self._capacity = capacity
 
     def _alloc(self, widths):
@@ -206,15 +209,19 @@ class _Log:
         # Uninitialized: rows past n are never read (arrays() and last stop at n), and zeroing the
         # 2 MB of a run's log cost more than its writes.
         e = np.empty
+        # The feet as the tick writes them (CasADi's column-major (2, 2): coordinate, then leg); the
+        # rows' `feet` is its (leg, coordinate) view.
+        self._feet_cm = e((c, 2, 2))
         self._cols = _Rows(e(c), e((c, widths[0])), e(c, np.int8), e((c, widths[1])), e((c, widths[2])),
-                           e((c, widths[3])), e(c), e((c, 2, 2)))
+                           e((c, widths[3])), e(c), self._feet_cm.transpose(0, 2, 1))
+        self.generation += 1
 
-    def add(self, t, x, mode, u, lam, mar, sx, feet):
-        k = len(t)
-        if self.listener is not None:
-            self.listener(t, x, u, str(mode))
+    def reserve(self, k: int, widths) -> int:
+        """Room for k more rows (widths: of x, u, lam, margins); the first of them."""
         if self._cols is None:
-            self._alloc([np.shape(a)[-1] for a in (x, u, lam, mar)])
+            while k > self._capacity:
+                self._capacity *= 2
+            self._alloc(widths)
         elif self.n + k > self._capacity:
             while self.n + k > self._capacity:
                 self._capacity *= 2
@@ -222,6 +229,34 @@ class _Log:
             self._alloc([a.shape[1] for a in (old.x, old.u, old.lam, old.margins)])
             for a, b in zip(self._cols, old):
                 a[:self.n] = b[:self.n]
+        return self.n
+
+    @property
+    def cols(self) -> _Rows:
+        """Every column, rows past n included (views)."""
+        return self._cols
+
+    def columns(self) -> dict:
+        """The columns a tick loop writes (TickLoop.bind), valid until `generation` moves."""
+        c = self._cols
+        return dict(x=c.x, u=c.u, lam=c.lam, margins=c.margins, feet=self._feet_cm.reshape(len(c.t), 4))
+
+    def commit(self, t, mode, sx) -> None:
+        """The k rows from n that a bound tick loop wrote: their times t (k,), mode and sx."""
+        c, i = self._cols, self.n
+        j = i + len(t)
+        c.t[i:j] = t
+        c.mode[i:j] = Mode(mode).leg
+        c.sx[i:j] = sx
+        self.n = j
+        if self.listener is not None:
+            self.listener(c.t[i:j], c.x[i:j], c.u[i:j], str(mode))
+
+    def add(self, t, x, mode, u, lam, mar, sx, feet):
+        k = len(t)
+        if self.listener is not None:
+            self.listener(t, x, u, str(mode))
+        self.reserve(k, [np.shape(a)[-1] for a in (x, u, lam, mar)])
         c, i, j = self._cols, self.n, self.n + k
         c.t[i:j] = t
         c.x[i:j] = x
@@ -259,6 +294,7 @@ class Simulator:
         self.loops = {m: loop.take(model, m, var) for m in Mode}   # given back when run() ends
         self.tick = {m: model.function("tick_" + var + m) for m in Mode}
         self._loaded = {m: None for m in Mode}   # the segment whose fixed inputs each loop holds
+        self._bound = {m: None for m in Mode}    # the log's generation each loop writes into
         self.log = _Log()
         if self.ctrl.estimator is not None:   # the controller measures what the log records
             self.log.listener = self.ctrl.observe
@@ -368,6 +404,13 @@ class Simulator:
             else min(k_need, max(int(math.ceil(to_h / dt - 1e-9)), LATE_CHUNK))
         lp = self.loops[self.mode]
         lp.reserve(k)
+        # The ticks write their rows straight into the log (and the state after the last one into
+        # the row after them, which the next row written replaces).
+        log = self.log
+        at = log.reserve(k + 1, (lp.nx, lp.out_size["u"], lp.out_size["lam"], lp.out_size["margins"]))
+        if self._bound[self.mode] != log.generation:
+            lp.bind(**log.columns())
+            self._bound[self.mode] = log.generation
         per = lp.per
         w = per["w"][:k]
         if self.cfg.noise > 0:
@@ -382,14 +425,13 @@ class Simulator:
         # problem at its start, an impact or a stuck foot at its end, or the hip low.
         fl = self.cfg.friction_limit
         n, flagged = lp.run_checked(self.x, k, tau, dt, left - dt * (k - 1) if k == k_need else None, fl,
-                                    self.cfg.hip_min)
+                                    self.cfg.hip_min, at)
         taus, dts = per["t"][:n], per["dt"][:n]
-        S, out = lp.S, lp.out
-        starts, X = S[:n], S[1:n + 1]
-        U, LAM, mar = out["u"][:n], out["lam"][:n], out["margins"][:n]
-        feet = lp.feet[:n]
+        c, out = log.cols, lp.out
+        starts, X = c.x[at:at + n], c.x[at + 1:at + n + 1]
+        U, mar = c.u[at:at + n], c.margins[at:at + n]
         ts = seg.t0 + taus
-        self.log.add(ts, starts, self.mode, U, LAM, mar, self.sx, feet)
+        log.commit(ts, self.mode, self.sx)
         if not flagged:
             self.x = X[n - 1].copy()
             self.t = seg.t0 + taus[n - 1] + dts[n - 1]
