@@ -696,8 +696,9 @@ class Simulator:
                 mean_speed=float(travel / dur) if dur > 0 else 0.0, stride=stride, period=period,
                 steady_speed=steady, steady_stride=s_stride, steady_period=s_period,
                 energy_per_m=work / travel if walking and travel > 1e-6 else None,
-                cop_use=float(np.nanmax(cop_use[rows])) if some else 0.0,
-                friction=float(np.nanmax(mar[rows, SM.friction_ratio])) if some else 0.0,
+                # fmax.reduce: nanmax's answer (NaNs skipped, NaN when all are) without its copies
+                cop_use=float(np.fmax.reduce(cop_use[rows])) if some else 0.0,
+                friction=float(np.fmax.reduce(mar[rows, SM.friction_ratio])) if some else 0.0,
                 completed=bool(completed)))
         return out
 
