@@ -103,8 +103,7 @@ class TickLoop:
         self._locate_col = (self._int_t * 3)(*(self.f.out_names.index(n) for n in ("margins", "clearance_next",
                                                                                     STATE_NEXT)))
         self._own = (self.S.ctypes.data, tuple(self.out[n].ctypes.data for n in BOUND))
-        self._x_at = self._own[0]   # the address of the last run's first state row (locate)
-        self._x_rows = (self.S, 0)  # the same as (array, row)
+        self._x_rows = (self.S, 0)   # the last run's states: (array, its first row) (locate, start_state)
 
     def bind(self, x: np.ndarray, **outs: np.ndarray) -> None:
         """From now on run_checked writes into these arrays at the row it is given (`at`): x (rows,
@@ -132,17 +131,17 @@ class TickLoop:
         """Back to the loop's own buffers (S, out), which run_checked then fills from row 0."""
         self._bound = None
 
-    def _point(self, at: int) -> None:
-        """The state and BOUND pointers at row `at` of the bound arrays, or at the loop's own buffers."""
+    def _point(self, at: int, own: bool = False) -> None:
+        """The state and BOUND pointers at row `at` of the bound arrays, or (unbound, or own) at row 0
+        of the loop's own buffers."""
         nx = self.nx
-        if self._bound is None:
+        if own or self._bound is None:
             xb, bases, at = self._own[0], self._own[1], 0
             self._x_rows = (self.S, 0)
         else:
             arrays, _, xb, bases = self._bound
             self._x_rows = (arrays[STATE], at)
-        self._x_at = xb + 8 * nx * at
-        self._arg[self._ix_state] = self._x_at
+        self._arg[self._ix_state] = xb + 8 * nx * at
         self._res[self._ix_next] = xb + 8 * nx * (at + 1)
         for i, b, nm in zip(self._ix_bound, bases, BOUND):
             self._res[i] = b + 8 * self.out_size[nm] * at
@@ -165,9 +164,7 @@ class TickLoop:
         """Run ticks 0..n-1 from state x; per-tick inputs must be in self.per[...][:n] already.
         Afterwards S[k] is tick k's start state (S[n] the end) and out[...][k] its outputs (the loop's
         own buffers, bound or not)."""
-        bound, self._bound = self._bound, None
-        self._point(0)
-        self._bound = bound
+        self._point(0, own=True)
         self.S[0] = x
         rc = self._driver(self._fp, self._int_t(n), self._n_in, self._arg, self._arg_s, self._n_out,
                           self._res, self._res_s, self._iw, self._w)
@@ -213,7 +210,8 @@ class TickLoop:
         arg = self._one_arg
         for i, base, size in self._one_rows.values():
             arg[i] = base + size * k
-        arg[self._ix_state] = self._x_at + 8 * self.nx * k   # the state rows the last run read
+        rows, at = self._x_rows   # the state rows the last run read
+        arg[self._ix_state] = rows.ctypes.data + 8 * self.nx * (at + k)
         it = self._int_t
         rc = self._locate_driver(self._fp, arg, self._one_res, self._iw, self._w,
                                  ctypes.c_void_p(self._s.ctypes.data), ctypes.c_double(float(self.per["dt"][k])),
