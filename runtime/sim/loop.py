@@ -63,8 +63,6 @@ class TickLoop:
         self.S = np.zeros((n + 1, nx))                      # states: row k is tick k's start
         self.per = {nm: np.zeros((n, self.in_size[nm]) if self.in_size[nm] > 1 else n) for nm in PER_TICK}
         self.out = {nm: np.zeros((n, k)) for nm, k in self.out_size.items() if nm != STATE_NEXT}
-        # out["feet"] per tick as (leg, coordinate): CasADi's (2, 2) is column-major
-        self.feet = self.out["feet"].reshape(n, 2, 2).transpose(0, 2, 1)
         args, strides = [], []
         for nm in self.f.in_names:
             if nm == STATE:

@@ -218,15 +218,13 @@ class _Log:
 
     def reserve(self, k: int, widths) -> int:
         """Room for k more rows (widths: of x, u, lam, margins); the first of them."""
-        if self._cols is None:
-            while k > self._capacity:
-                self._capacity *= 2
-            self._alloc(widths)
-        elif self.n + k > self._capacity:
-            while self.n + k > self._capacity:
-                self._capacity *= 2
-            old = self._cols
-            self._alloc([a.shape[1] for a in (old.x, old.u, old.lam, old.margins)])
+        if self._cols is not None and self.n + k <= self._capacity:
+            return self.n
+        while self.n + k > self._capacity:
+            self._capacity *= 2
+        old = self._cols
+        self._alloc(widths)
+        if old is not None:
             for a, b in zip(self._cols, old):
                 a[:self.n] = b[:self.n]
         return self.n
