@@ -175,21 +175,22 @@ def _ankle_clamp(u, q, v, p, frac, mode):
 def _lambda_y(mode):
     """The stance dynamics' normal force lambda_y for torque u, as a Function."""
     q, v, u, p = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("u", 5), ca.SX.sym("p", NP)
-    return ca.Function("lam_y_" + mode, [q, v, u, p], [stance.forward_reduced(q, v, u, p, mode)[1][1]])
+    return ca.Function("lam_y_" + mode, [q, v, u, p], [stance.forward_chain(q, v, u, p, mode)[1][1]])
 
 
 def _inverse_dynamics(mode):
-    """Inverse dynamics as a Function, so it can be applied to expressions (it differentiates in q)."""
+    """The law's inverse dynamics as a Function, so it can be applied to expressions: the closed form
+    (stance.inverse_chain), a third of the floating-base form's operations, which the tests compare."""
     q, v, w, p = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("w", 5), ca.SX.sym("p", NP)
-    u, lam = stance.inverse_dynamics(q, v, w, p, mode)
+    u, lam = stance.inverse_chain(q, v, w, p, mode)
     return ca.Function("id_" + mode, [q, v, w, p], [u, lam])
 
 
 def _rhs(mode, solver):
-    """The plant's stance dynamics in joint coordinates (stance.forward_reduced: the same Lagrangian,
-    a 5x5 solve; 15 % fewer instructions than the constrained 7x7 form, which the tests compare)."""
+    """The plant's stance dynamics in joint coordinates: the closed form (stance.forward_chain), a
+    sixth of the floating-base form's operations, which the tests compare."""
     q, v, u, p = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("u", 5), ca.SX.sym("p", NP)
-    acc, lam = stance.forward_reduced(q, v, u, p, mode) if solver == "ldl" else stance.forward(q, v, u, p, mode, solver)
+    acc, lam = stance.forward_chain(q, v, u, p, mode) if solver == "ldl" else stance.forward(q, v, u, p, mode, solver)
     return ca.Function("rhs_" + mode, [q, v, u, p], [acc, lam])
 
 

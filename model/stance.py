@@ -51,22 +51,105 @@ def forward(q, v, u, p, mode, solver="ldl"):
     return a[2:], lam
 
 
-def forward_reduced(q, v, u, p, mode):
-    """The same stance dynamics in the 5 joint coordinates (the simulator's hot loop): with the stance
-    ankle fixed, v_hat = Z v, Z = [-J_I; I5], and Z^T J_hat^T = 0 removes lambda:
-        Z^T M Z dv/dt = Z^T (bias + N u - M [-dJ_I/dt v; 0]),
-    one 5x5 LDL^T solve instead of the 7x7 one and the contact's Schur complement. lambda then comes
-    from the x/y rows, M a_hat - bias (N has no x/y rows), as in inverse_dynamics."""
-    vh = v_hat(q, v, p, mode)
-    lag = fb.lagrangian(q, vh, p)
-    J = fb.ankle_jacobian(q, p, mode)
-    Z = ca.vertcat(-J, ca.SX.eye(5))
-    drift = ca.vertcat(-fb.constraint_drift(q, v, p, mode), ca.SX.zeros(5))
-    rhs = Z.T @ (lag.bias + fb.input_map(mode) @ u - lag.M @ drift)
-    D, LT, perm = ca.ldl(Z.T @ lag.M @ Z, False)
-    acc = ca.ldl_solve(rhs, D, LT, perm)
-    lam = (lag.M @ (Z @ acc + drift) - lag.bias)[:2]
-    return acc, lam
+def _chain(q, v, p, mode):
+    """The five links as a chain hung from the fixed stance ankle, in absolute link angles.
+
+    Links in the order body, stance thigh, stance shank, swing thigh, swing shank: angles phi = A q
+    (A constant, unit triangular), rates omega = A v. Every point is a sum over links of a length
+    times e(phi_j) = (sin phi_j, -cos phi_j), the link's downward unit vector (floating._down), so a
+    point is a dict {link: coefficient}; the stance leg is walked upward, hence its negative terms.
+    """
+    P = fb.param_dict(p)
+    k = fb.LEG[mode]
+    st, sw = ("l", "r") if k == 0 else ("r", "l")
+    hip_st, hip_sw = 1 + k, 2 - k           # q entries: hip_l, hip_r, knee_l, knee_r
+    knee_st, knee_sw = hip_st + 2, hip_sw + 2
+    phi = [q[0], q[0] + q[hip_st], q[0] + q[hip_st] + q[knee_st], q[0] + q[hip_sw],
+           q[0] + q[hip_sw] + q[knee_sw]]
+    omega = [v[0], v[0] + v[hip_st], v[0] + v[hip_st] + v[knee_st], v[0] + v[hip_sw],
+             v[0] + v[hip_sw] + v[knee_sw]]
+    lengths = [P["l_body"], P["l_thigh_" + st], P["l_shank_" + st], P["l_thigh_" + sw], P["l_shank_" + sw]]
+    masses = [P["m_body"], P["m_thigh_" + st], P["m_shank_" + st], P["m_thigh_" + sw], P["m_shank_" + sw]]
+    knee = {2: -lengths[2]}
+    hip = {**knee, 1: -lengths[1]}
+    coms = [{**hip, 0: -0.5 * lengths[0]},        # the body points up from the hip: -e(theta_body)
+            {2: -lengths[2], 1: -0.5 * lengths[1]},
+            {2: -0.5 * lengths[2]},
+            {**hip, 3: 0.5 * lengths[3]},
+            {**hip, 3: lengths[3], 4: 0.5 * lengths[4]}]
+    return phi, omega, lengths, masses, coms, (hip_st, hip_sw, knee_st, knee_sw)
+
+
+def _chain_terms(q, v, p, mode):
+    """The chain's equations of motion in the link angles (docs/method.md, "The hot loops' dynamics
+    in closed form"): with c_b = sum_j r_bj e(phi_j) the centre of mass of link b,
+        M dw/dt + b = Q,   M_ij = K_ij cos(phi_i - phi_j) + [i = j] I_i,   K_ij = sum_b m_b r_bi r_bj,
+        b_i = sum_j K_ij sin(phi_i - phi_j) w_j^2 + g R_i sin(phi_i),   R_i = sum_b m_b r_bi,
+    Q the joint torques' generalized forces on the link angles. Returns M, b, the ground force as a
+    function of dw/dt (Newton's law on the centre of mass) and the chain's index map."""
+    P = fb.param_dict(p)
+    phi, omega, lengths, masses, coms, index = _chain(q, v, p, mode)
+    sin, cos = [ca.sin(a) for a in phi], [ca.cos(a) for a in phi]
+    K, R = {}, {}
+    for m, c in zip(masses, coms):
+        for i in c:
+            R[i] = R.get(i, 0) + m * c[i]
+            for j in c:
+                if i <= j:
+                    K[i, j] = K.get((i, j), 0) + m * c[i] * c[j]
+    M = ca.SX(5, 5)
+    bias = [P["g"] * R[i] * sin[i] for i in range(5)]
+    for (i, j), kij in K.items():
+        if i == j:
+            M[i, i] = kij + masses[i] * lengths[i] ** 2 / 12
+            continue
+        M[i, j] = M[j, i] = kij * (cos[i] * cos[j] + sin[i] * sin[j])
+        s_ij = sin[i] * cos[j] - cos[i] * sin[j]
+        bias[i] = bias[i] + kij * s_ij * omega[j] ** 2
+        bias[j] = bias[j] - kij * s_ij * omega[i] ** 2
+
+    def ground_force(dw):
+        # lambda = m a_com + (0, m g), a_com m = sum_j R_j (dw_j e'(phi_j) - w_j^2 e(phi_j)).
+        lam_x = sum(R[j] * (dw[j] * cos[j] - omega[j] ** 2 * sin[j]) for j in range(5))
+        lam_y = sum(R[j] * (dw[j] * sin[j] + omega[j] ** 2 * cos[j]) for j in range(5)) + sum(masses) * P["g"]
+        return ca.vertcat(lam_x, lam_y)
+    return M, ca.vertcat(*bias), ground_force, index
+
+
+def forward_chain(q, v, u, p, mode):
+    """The stance dynamics in closed form: (dv/dt, lambda) for torques u_I, as `forward` (the same
+    Lagrangian, a sixth of its operations; the tests compare them). The simulator's plant."""
+    M, bias, ground_force, (hip_st, hip_sw, knee_st, knee_sw) = _chain_terms(q, v, p, mode)
+    k = fb.LEG[mode]
+    t_hip_st, t_hip_sw, t_knee_st, t_knee_sw, t_ankle = u[k], u[1 - k], u[2 + k], u[3 - k], u[4]
+    # Each torque's power on the link rates: a joint acts on the link below it and, opposite, above.
+    Q = ca.vertcat(-t_hip_st - t_hip_sw, t_hip_st - t_knee_st, t_knee_st + t_ankle, t_hip_sw - t_knee_sw, t_knee_sw)
+    D, LT, perm = ca.ldl(M, False)
+    dw = ca.ldl_solve(Q - bias, D, LT, perm)
+    acc = [None] * 5
+    acc[0], acc[hip_st], acc[knee_st] = dw[0], dw[1] - dw[0], dw[2] - dw[1]
+    acc[hip_sw], acc[knee_sw] = dw[3] - dw[0], dw[4] - dw[3]
+    return ca.vertcat(*acc), ground_force(dw)
+
+
+def inverse_chain(q, v, uhat, p, mode):
+    """u_I and lambda for joint accelerations uhat in closed form, as `inverse_dynamics` (the same
+    Lagrangian; the tests compare them): Q = M dw/dt + b, then the torques from Q joint by joint,
+    from the swing foot and the body inward. The control law's inverse dynamics."""
+    M, bias, ground_force, (hip_st, hip_sw, knee_st, knee_sw) = _chain_terms(q, v, p, mode)
+    a = uhat
+    dw = ca.vertcat(a[0], a[0] + a[hip_st], a[0] + a[hip_st] + a[knee_st], a[0] + a[hip_sw],
+                    a[0] + a[hip_sw] + a[knee_sw])
+    Q = M @ dw + bias
+    t_knee_sw = Q[4]
+    t_hip_sw = Q[3] + t_knee_sw
+    t_hip_st = -Q[0] - t_hip_sw
+    t_knee_st = t_hip_st - Q[1]
+    t_ankle = Q[2] - t_knee_st
+    k = fb.LEG[mode]
+    hips, knees = [None, None], [None, None]
+    hips[k], hips[1 - k], knees[k], knees[1 - k] = t_hip_st, t_hip_sw, t_knee_st, t_knee_sw
+    return ca.vertcat(hips[0], hips[1], knees[0], knees[1], t_ankle), ground_force(dw)
 
 
 def F_G(q, v, p, mode, solver="ldl"):

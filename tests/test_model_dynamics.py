@@ -4,7 +4,9 @@
 - with zero torques T + V is conserved along an integrated fall; with torques d(T+V)/dt is the
   power of the torques (pointwise, and integrated along a flow as work);
 - F u + G is the forward dynamics; inverse dynamics inverts it both ways with the same lambda;
-- the two constrained solvers ('ldl', 'qr') agree.
+- the two constrained solvers ('ldl', 'qr') agree;
+- the closed forms of the hot loops (the plant's forward dynamics, the law's inverse dynamics) agree
+  with the floating-base model and with each other.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from scipy.integrate import solve_ivp
 
 from contract.layouts import STANCE_MARGINS
 from model import functions as model_functions
+from model import stance
 from model.params import LAYOUT, Params, mirror_vector
 from helpers import assert_rel, ev
 
@@ -81,6 +84,52 @@ def test_floating_base_agrees_with_pinned_chain(fns, pinned, p_default, make_rng
         assert_rel(lam, lam_p, 1e-9, "lambda")
         assert_rel(kin, kin_p, 1e-9, "kinetic energy")
         assert_rel(pot, pot_p, 1e-9, "potential energy")
+
+
+@pytest.fixture(scope="module")
+def closed_forms():
+    """stance.forward_chain and stance.inverse_chain (the tick's plant and the law's inverse
+    dynamics, model/closed_loop.py) as Functions per mode."""
+    q, v, u, p = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("u", 5), ca.SX.sym("p", len(LAYOUT))
+    out = {}
+    for mode in MODES:
+        out["forward_" + mode] = ca.Function("fc", [q, v, u, p], list(stance.forward_chain(q, v, u, p, mode)))
+        out["inverse_" + mode] = ca.Function("ic", [q, v, u, p], list(stance.inverse_chain(q, v, u, p, mode)))
+    return out
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("which", ["nominal", "perturbed"])
+def test_closed_form_dynamics_agree_with_floating_base(fns, pinned, closed_forms, p_default, make_rng, mode,
+                                                       which):
+    rng = make_rng(131 + (mode == "R") + 10 * (which == "perturbed"))
+    for _ in range(25):
+        p = p_default if which == "nominal" else perturbed_params(rng)
+        q, v = random_state(rng)
+        u = rng.uniform(-80, 80, 5)
+        vdot, lam = ev(closed_forms["forward_" + mode], q, v, u, p)
+        vdot_f, lam_f = ev(fns["forward_" + mode], q, v, u, p)
+        assert_rel(vdot, vdot_f, 1e-11, "closed-form vdot vs floating base")
+        assert_rel(lam, lam_f, 1e-11, "closed-form lambda vs floating base")
+        vdot_p, lam_p, _, _ = ev(pinned["forward_" + mode], q, v, u, p)
+        assert_rel(vdot, vdot_p, 1e-9, "closed-form vdot vs pinned chain")
+        assert_rel(lam, lam_p, 1e-9, "closed-form lambda vs pinned chain")
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_closed_form_inverse_dynamics_agrees_and_inverts(fns, closed_forms, make_rng, mode):
+    rng = make_rng(141 + (mode == "R"))
+    for _ in range(25):
+        p = perturbed_params(rng)
+        q, v = random_state(rng)
+        w = rng.uniform(-30, 30, 5)
+        u, lam = ev(closed_forms["inverse_" + mode], q, v, w, p)
+        u_f, lam_f = ev(fns["inverse_dynamics_" + mode], q, v, w, p)
+        assert_rel(u, u_f, 1e-11, "closed-form inverse dynamics u vs floating base")
+        assert_rel(lam, lam_f, 1e-11, "closed-form inverse dynamics lambda vs floating base")
+        vdot, lam2 = ev(closed_forms["forward_" + mode], q, v, u, p)
+        assert_rel(vdot, w, 1e-10, "closed-form forward of the closed-form inverse")
+        assert_rel(lam2, lam, 1e-10, "closed-form lambda, forward vs inverse")
 
 
 @pytest.mark.parametrize("mode", MODES)
