@@ -327,7 +327,7 @@ def region_point(mode: str) -> ca.Function:
     xs, xf, h, s = ca.SX.sym("xs", 10), ca.SX.sym("xf", 10), ca.SX.sym("h"), ca.SX.sym("s")
     p = ca.SX.sym("p", NP)
     q, v, w = ca.SX.sym("q", 5), ca.SX.sym("v", 5), ca.SX.sym("w", 5)
-    u_id, lam_id = stance.inverse_dynamics(q, v, w, p, mode)
+    u_id, lam_id = stance.inverse_chain(q, v, w, p, mode)   # the closed form, as the law's
     probe = ca.Function("probe", [q, v, w, p], [u_id, lam_id, fb.feet(q, p)])
     P = fb.param_dict(p)
     k = fb.LEG[mode]
