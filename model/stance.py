@@ -3,6 +3,11 @@
 Two solvers for the constrained systems: "ldl" (default; LDL^T of the SPD mass matrix, then the
 2x2 Schur complement of the contact in closed form) and "qr" (CasADi's default symbolic QR of the
 full KKT system). They must agree; the benchmark compares their cost.
+
+The hot loops (the simulator's tick, the control law, the estimator, the online region check) use
+the same stance dynamics in closed form, written in the links' absolute angles (`forward_chain`,
+`inverse_chain`: a third to a sixth of the operations); the graph build and the compiled model
+functions keep the floating-base form. The tests hold the two against each other.
 """
 from __future__ import annotations
 
@@ -73,7 +78,7 @@ def _chain(q, v, p, mode):
     knee = {2: -lengths[2]}
     hip = {**knee, 1: -lengths[1]}
     coms = [{**hip, 0: -0.5 * lengths[0]},        # the body points up from the hip: -e(theta_body)
-            {2: -lengths[2], 1: -0.5 * lengths[1]},
+            {**knee, 1: -0.5 * lengths[1]},
             {2: -0.5 * lengths[2]},
             {**hip, 3: 0.5 * lengths[3]},
             {**hip, 3: lengths[3], 4: 0.5 * lengths[4]}]
