@@ -3,8 +3,8 @@
 The estimator sees the measured joint state x = [q; v], the torque applied over each control tick
 and the stance mode, never the plant's parameter vector. Consecutive measurements in one mode give a
 sample: the acceleration (v1 - v0) / dt averaged over the tick (the torque is held, so there is no
-jump inside), at the tick's midpoint state; inverse dynamics (the compiled `inverse_dynamics_<mode>`,
-the stance constraint inside) must reproduce the applied torque:
+jump inside), at the tick's midpoint state; inverse dynamics (the stance constraint inside, in the
+closed form the control law uses, model/stance.py inverse_chain) must reproduce the applied torque:
 
     r(p) = u_ID(q_mid, v_mid, (v1 - v0) / dt; p) - u_applied           (5 numbers per sample)
 
@@ -22,9 +22,9 @@ nominal.
 
 Cost: `observe` per tick keeps the measurement and, every EVERY ticks, the pair as a raw row (RAW);
 every TICK_CHUNK samples one C call (codegen/batch.c gbmpc_normal_update) forms the samples from
-their rows into the window and linearizes them with `refresh` stored ones each, about 1.4 us a
-sample. By default observe runs it at once; with `spread` it is a job that `work()` runs between
-ticks (Controller.step calls it on its quiet ticks), run at once whenever anything reads or changes
+their rows into the window and linearizes them with `refresh` stored ones each (its cost:
+docs/performance.md). By default observe runs it at once; with `spread` it is a job that `work()` runs
+between ticks (Controller.step calls it on its quiet ticks), run at once whenever anything reads or changes
 the sums (flush, estimate, add, the next chunk): the same C call on the same numbers in the same
 order, so the estimates are the same bit for bit. `add` (rows in bulk) linearizes once `chunk`
 samples are pending; `estimate` is a 10 x 10 solve.
