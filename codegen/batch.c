@@ -40,6 +40,15 @@
  * the counted ones whose running count (*count, updated) is a multiple of `every` become rows (mode
  * `right`: 0 L, 1 R) in out. It returns the number of rows written.
  *
+ * gbmpc_estimator_block is the estimator's add of one block of K measurements of one mode
+ * (runtime/core/estimation.py, Estimator.add's path for the simulator's blocks): gbmpc_raw_pairs
+ * into e->raw, then, when that formed at least `chunk` samples, what Estimator._store_and_linearize
+ * and _advance do with them (state: head, n, n_samples, rr, window, refresh, chunk; the new samples'
+ * slots, then the round robin's, written to e->slots, which holds (refresh + 1) min(K, window)) and
+ * gbmpc_normal_update on them. It returns the rows formed (fewer than chunk: left to the caller,
+ * which keeps them pending), or -1 - i when evaluation i fails (the state then already advanced,
+ * as Python's).
+ *
  * gbmpc_impact_scan is the landing rule's scan (runtime/core/controller.py pre_impact) over n
  * measurements in time order within one segment (xs, xf, h from t0): the plan's acceleration at
  * each (trajectory, inputs xs, xf, h, t with t = min(max(ts[k] - t0, 0), h); its third output, 5
@@ -150,6 +159,32 @@ int gbmpc_normal_update(const gbmpc_fn* f, casadi_int n_new, const casadi_real* 
 casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real* x, const casadi_real* u,
                            const casadi_real* last, casadi_real right, casadi_real dt_min, casadi_real dt_max,
                            casadi_int every, casadi_int* count, const casadi_int* row, casadi_real* out);
+
+typedef struct {
+  const casadi_real* last;   /* gbmpc_raw_pairs' measurement before the block (16 entries) */
+  casadi_real dt_min, dt_max;
+  casadi_int every;
+  casadi_int* count;
+  const casadi_int* row;
+  casadi_real* raw;
+  casadi_int* state;          /* head, n, n_samples, rr, window, refresh, chunk */
+  const gbmpc_fn* f;          /* gbmpc_normal_update's arguments from here on */
+  casadi_int* slots;
+  signed char* md;
+  casadi_real* qva;
+  casadi_real* u;
+  const casadi_real* const* shared;
+  casadi_int m;
+  casadi_real* store;
+  casadi_real* sq_store;
+  casadi_real* HB;
+  casadi_real* scratch;
+  casadi_int* iw;
+  casadi_real* w;
+} gbmpc_estimator_t;
+
+casadi_int gbmpc_estimator_block(const gbmpc_estimator_t* e, casadi_int K, const casadi_real* t,
+                                 const casadi_real* x, const casadi_real* u, int has_last, casadi_real right);
 
 casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg,
                        const casadi_int* arg_stride, casadi_int n_out, casadi_real** res,
@@ -329,6 +364,32 @@ casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real
     r[row[4]] = right;
   }
   return n;
+}
+
+casadi_int gbmpc_estimator_block(const gbmpc_estimator_t* e, casadi_int K, const casadi_real* t,
+                                 const casadi_real* x, const casadi_real* u, int has_last, casadi_real right) {
+  casadi_int* st = e->state;
+  casadi_int n = gbmpc_raw_pairs(K, t, x, u, has_last ? e->last : 0, right, e->dt_min, e->dt_max, e->every,
+                                 e->count, e->row, e->raw);
+  casadi_int S = n, first = 0, W = st[4], head = st[0], nw, nre, rr, i;
+  int rc;
+  if (n < st[6]) return n;
+  if (S > W) {   /* only the last W fit */
+    first = S - W;
+    S = W;
+  }
+  for (i = 0; i < S; ++i) e->slots[i] = (head + i) % W;
+  st[0] = (head + S) % W;
+  nw = st[1] + S < W ? st[1] + S : W;
+  st[1] = nw;
+  st[2] += S;
+  nre = st[5] * S < nw ? st[5] * S : nw;
+  rr = st[3];
+  st[3] = (rr + nre) % nw;
+  for (i = 0; i < nre; ++i) e->slots[S + i] = (rr + i) % nw;
+  rc = gbmpc_normal_update(e->f, S, e->raw + e->row[5] * first, S + nre, e->row, e->slots, e->md, e->qva,
+                           e->u, e->shared, e->m, e->store, e->sq_store, e->HB, e->scratch, e->iw, e->w);
+  return rc ? -(casadi_int)rc : n;
 }
 
 casadi_int gbmpc_impact_scan(gbmpc_fn traj, casadi_int n, const casadi_real* ts, const casadi_real* x,

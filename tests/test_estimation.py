@@ -95,6 +95,38 @@ def test_samples_are_the_pairs_of_one_mode_in_time_order(model, graphs, open_loo
         np.testing.assert_array_equal(np.concatenate(est._pend), want)
 
 
+@pytest.mark.parametrize("window", [2000, 50])
+def test_blocks_in_c_give_the_python_paths_sums(model, graphs, open_loop_run, window):
+    """add's path for the simulator's blocks (one C call, gbmpc_estimator_block) against the general
+    path on the same rows: the same window, counters, pending rows, sums and estimates, bit for bit.
+    Blocks of one mode of every length (one row, a few: fewer samples than a chunk, so pending; longer
+    than a small window), an estimate adopted between them, and a row that is not finite."""
+    r = open_loop_run
+    K = int(np.searchsorted(r.t, 3.0))
+    t, x, u, md = r.t[:K].copy(), r.x[:K].copy(), r.u[:K].copy(), r.mode[:K]
+    x[K // 3, 7] = np.nan
+    cuts = np.flatnonzero(md[1:] != md[:-1]) + 1
+    rng = np.random.default_rng(5)
+    edges = np.unique(np.r_[0, cuts, np.cumsum(rng.choice([1, 2, 3, 7, 20, 120], 400)), K])
+    edges = edges[edges <= K]
+    fast, slow = Estimator(model, graphs.params, window=window), Estimator(model, graphs.params, window=window)
+    used = []
+    original = fast._add_block_in_c
+    fast._add_block_in_c = lambda *a: (used.append(1), original(*a))
+    for n, (i, j) in enumerate(zip(edges[:-1], edges[1:])):
+        fast.add(t[i:j], x[i:j], u[i:j], str(md[i]))
+        slow.add(list(t[i:j]), x[i:j], u[i:j], md[i:j])   # a list and a mode per row: the general path
+        if n % 40 == 39:   # an estimate adopted: the next blocks linearize at it
+            np.testing.assert_array_equal(fast.estimate(), slow.estimate())
+        for name in ("_head", "_n", "_n_samples", "_rr", "_count", "_pend_n"):
+            assert getattr(fast, name) == getattr(slow, name), name
+        np.testing.assert_array_equal(fast._HB, slow._HB)
+    assert len(used) > 50 and fast._n_samples > 500
+    for name in ("_HBi", "_sqi", "_qva", "_u", "_md"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+    np.testing.assert_array_equal(fast.estimate(), slow.estimate())
+
+
 def test_a_sample_is_formed_as_the_raw_row_says(model, graphs, open_loop_run):
     """The window's sample (formed in C from the raw row, contract.layouts.ESTIMATOR_ROW): the
     midpoint state and the tick's mean acceleration of the two measurements, the torque, the mode."""

@@ -150,6 +150,10 @@ class Estimator:
         self._slots = np.zeros(64, dtype=self._it_np)   # the slots of the next linearization
         self._row_offsets = np.ascontiguousarray(RAW.offsets, dtype=self._it_np)
         self._pairs_call = None   # _add_block's buffers and their addresses
+        # gbmpc_estimator_block's window state (head, n, n_samples, rr, window, refresh, chunk) and
+        # its bound arguments (_block_call)
+        self._win = np.array([0, 0, 0, 0, self.window, self.refresh, self.chunk], dtype=self._it_np)
+        self._block = None
         self._arange = np.arange(W, dtype=self._it_np)
 
     # ---- the current estimate -----------------------------------------------------------------
@@ -226,6 +230,9 @@ class Estimator:
         """Rows of measurements in time order: t (K,), x (K, 10), u (K, 5) applied from t[k] on, mode
         a string ("L"/"R") for all rows or (K,) of them. Pairs of consecutive rows in one mode, DT_MIN..
         DT_MAX apart, form samples (an impact's rows, at one time, do not)."""
+        if type(mode) is str and not (self._jobs or self._nt or self._pend) and _in_form(t, x, u):
+            self._add_block_in_c(t, x, u, mode)   # the simulator's blocks: one C call
+            return
         self.finish()
         self._drain()   # observe's samples first: the order they came in
         t = np.asarray(t, float).ravel()
@@ -258,16 +265,7 @@ class Estimator:
         from where they were formed (add's flush of them, the same call, without the copy)."""
         t, x, u = (np.ascontiguousarray(a, dtype=np.float64) for a in (t, x, u))
         K = t.size
-        c = self._pairs_call
-        if c is None or c[0].rows.shape[0] < K:
-            raw, prev = _Raw(np.empty((max(K, 64), RAW.size))), np.empty(16)
-            it, vp, f64 = self._it, ctypes.c_void_p, ctypes.c_double
-            count = it(0)
-            # the arguments that do not change between calls, built once
-            c = self._pairs_call = (raw, prev, vp(prev.ctypes.data), vp(self._row_offsets.ctypes.data),
-                                    {"L": f64(0.0), "R": f64(1.0)}, f64(DT_MIN), f64(DT_MAX), it(self.every),
-                                    count, ctypes.byref(count))
-        raw, prev, prev_p, row_p, right, dt_min, dt_max, every, count, count_p = c
+        raw, prev, prev_p, row_p, right, dt_min, dt_max, every, count, count_p = self._pairs_buffers(K)
         if last is not None:
             prev[0], prev[1:11], prev[11:] = last[0], last[1], last[2]
         it, vp = self._it, ctypes.c_void_p
@@ -283,6 +281,74 @@ class Estimator:
             return
         self._pend.append(raw.rows[:n].copy())
         self._pend_n += n
+
+    def _pairs_buffers(self, K):
+        """The raw rows' buffer for K measurements and gbmpc_raw_pairs' arguments that do not change
+        between calls (built again only for a longer block)."""
+        c = self._pairs_call
+        if c is None or c[0].rows.shape[0] < K:
+            raw, prev = _Raw(np.empty((max(K, 64), RAW.size))), np.empty(16)
+            it, vp, f64 = self._it, ctypes.c_void_p, ctypes.c_double
+            count = it(0)
+            c = self._pairs_call = (raw, prev, vp(prev.ctypes.data), vp(self._row_offsets.ctypes.data),
+                                    {"L": f64(0.0), "R": f64(1.0)}, f64(DT_MIN), f64(DT_MAX), it(self.every),
+                                    count, ctypes.byref(count))
+        return c
+
+    def _add_block_in_c(self, t, x, u, md) -> None:
+        """add of one block of rows in form (_in_form) with nothing pending or queued: what add and
+        _add_block do (the pairs, and the samples into the window and linearized when they fill a
+        chunk, else kept pending), in one C call (codegen/batch.c gbmpc_estimator_block): the same
+        numbers in the same order."""
+        K = t.size
+        if K == 0:
+            return
+        last = self._last
+        self._last = (t[K - 1], x[K - 1].copy(), u[K - 1].copy(), md)
+        raw, prev, _, _, right, _, _, _, count, _ = self._pairs_buffers(K)
+        has = last is not None and last[3] == md
+        if has:
+            prev[0], prev[1:11], prev[11:] = last[0], last[1], last[2]
+        e = self._block_call(K)
+        st = self._win
+        st[0], st[1], st[2], st[3] = self._head, self._n, self._n_samples, self._rr
+        count.value = self._count
+        it, vp = self._it, ctypes.c_void_p
+        n = self.m.estimator_block_driver(e, it(K), vp(t.ctypes.data), vp(x.ctypes.data), vp(u.ctypes.data),
+                                          ctypes.c_int(has), right[md])
+        self._count = int(count.value)
+        self._head, self._n, self._n_samples, self._rr = (int(v) for v in st[:4])
+        if n < 0:
+            raise EvaluationError(f"normal_rows: the evaluation of slot {int(self._slots[-n - 1])} failed")
+        if n:
+            if n < self.chunk:   # too few for a chunk: pending, as _add_block leaves them
+                self._pend.append(raw.rows[:n].copy())
+                self._pend_n += n
+
+    def _block_call(self, K):
+        """gbmpc_estimator_block's arguments (a gbmpc_estimator_t) for a block of K rows, bound to the
+        current estimate: built again when the slot buffer, the raw rows or the binding change."""
+        need = (self.refresh + 1) * min(K, self.window)
+        if self._slots.size < need:   # as _advance grows it
+            self._slots = np.zeros(2 * need, dtype=self._it_np)
+            self._calls = None
+        c = self._calls
+        if c is None or c["theta"] is not self.theta:
+            c = self._bind()
+        pairs = self._pairs_call
+        b = self._block
+        if b is not None and b[0] is c and b[1] is pairs:
+            return b[2]
+        raw, _, prev_p, row_p, _, dt_min, dt_max, every, count, _ = pairs
+        row, slots, md, qva, u, ptrs, m, HBi, sqi, HB, scratch, iw, w = c["args"]
+        e = _estimator_struct(self._it)(
+            last=prev_p.value, dt_min=dt_min.value, dt_max=dt_max.value, every=every.value,
+            count=ctypes.addressof(count), row=row_p.value, raw=raw.ptr.value, state=self._win.ctypes.data,
+            f=ctypes.addressof(c["fn"]), slots=slots.value, md=md.value, qva=qva.value, u=u.value,
+            shared=ctypes.addressof(ptrs), m=m.value, store=HBi.value, sq_store=sqi.value, HB=HB.value,
+            scratch=scratch.value, iw=iw.value, w=w.value)
+        self._block = (c, pairs, ctypes.byref(e), e)
+        return self._block[2]
 
     def flush(self) -> None:
         """Linearize the pending samples (and re-linearize `refresh` stored ones per new one)."""
@@ -426,6 +492,28 @@ class Estimator:
         p[...], dp[...], th[...] = self.params(), self.nominal[self.idx], self.theta
         c["theta"] = self.theta
         return c
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _in_form(t, x, u) -> bool:
+    """Rows as the simulator's log hands them over: C-contiguous float64 t (K,), x (K, 10), u (K, 5)."""
+    return (type(t) is np.ndarray and type(x) is np.ndarray and type(u) is np.ndarray
+            and t.dtype is _F64 and x.dtype is _F64 and u.dtype is _F64 and t.ndim == 1
+            and x.shape == (t.size, 10) and u.shape == (t.size, 5)
+            and t.flags.c_contiguous and x.flags.c_contiguous and u.flags.c_contiguous)
+
+
+@functools.lru_cache(maxsize=None)
+def _estimator_struct(int_t):
+    """codegen/batch.c's gbmpc_estimator_t for the library's casadi_int type."""
+    vp, f64 = ctypes.c_void_p, ctypes.c_double
+    fields = [("last", vp), ("dt_min", f64), ("dt_max", f64), ("every", int_t), ("count", vp), ("row", vp),
+              ("raw", vp), ("state", vp), ("f", vp), ("slots", vp), ("md", vp), ("qva", vp), ("u", vp),
+              ("shared", vp), ("m", int_t), ("store", vp), ("sq_store", vp), ("HB", vp), ("scratch", vp),
+              ("iw", vp), ("w", vp)]
+    return type("gbmpc_estimator_t", (ctypes.Structure,), {"_fields_": fields})
 
 
 class _RawLayout:

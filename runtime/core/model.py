@@ -393,6 +393,7 @@ class Model:
         self.region_first_driver = driver("gbmpc_region_first", int_t, "early-exit region check")
         self.normal_update_driver = driver("gbmpc_normal_update", ctypes.c_int, "estimator driver")
         self.raw_pairs_driver = driver("gbmpc_raw_pairs", int_t, "estimator driver")
+        self.estimator_block_driver = driver("gbmpc_estimator_block", int_t, "estimator driver")
         self.impact_scan_driver = driver("gbmpc_impact_scan", int_t, "landing scan")   # Controller.pre_impact
         self.ticks_driver = driver("gbmpc_ticks", int_t, "checked tick loop")   # runtime.sim.loop
         self.locate_driver = driver("gbmpc_locate", int_t, "impact location")   # runtime.sim.loop
