@@ -312,6 +312,7 @@ class Estimator:
         e = self._block_call(K)
         st = self._win
         st[0], st[1], st[2], st[3] = self._head, self._n, self._n_samples, self._rr
+        st[5], st[6] = self.refresh, self.chunk   # read at every call, as the general path does
         count.value = self._count
         it, vp = self._it, ctypes.c_void_p
         n = self.m.estimator_block_driver(e, it(K), vp(t.ctypes.data), vp(x.ctypes.data), vp(u.ctypes.data),
