@@ -69,10 +69,8 @@ def _chain(q, v, p, mode):
     st, sw = ("l", "r") if k == 0 else ("r", "l")
     hip_st, hip_sw = 1 + k, 2 - k           # q entries: hip_l, hip_r, knee_l, knee_r
     knee_st, knee_sw = hip_st + 2, hip_sw + 2
-    phi = [q[0], q[0] + q[hip_st], q[0] + q[hip_st] + q[knee_st], q[0] + q[hip_sw],
-           q[0] + q[hip_sw] + q[knee_sw]]
-    omega = [v[0], v[0] + v[hip_st], v[0] + v[hip_st] + v[knee_st], v[0] + v[hip_sw],
-             v[0] + v[hip_sw] + v[knee_sw]]
+    index = (hip_st, hip_sw, knee_st, knee_sw)
+    phi, omega = _links(q, index), _links(v, index)
     lengths = [P["l_body"], P["l_thigh_" + st], P["l_shank_" + st], P["l_thigh_" + sw], P["l_shank_" + sw]]
     masses = [P["m_body"], P["m_thigh_" + st], P["m_shank_" + st], P["m_thigh_" + sw], P["m_shank_" + sw]]
     knee = {2: -lengths[2]}
@@ -82,7 +80,13 @@ def _chain(q, v, p, mode):
             {2: -0.5 * lengths[2]},
             {**hip, 3: 0.5 * lengths[3]},
             {**hip, 3: lengths[3], 4: 0.5 * lengths[4]}]
-    return phi, omega, lengths, masses, coms, (hip_st, hip_sw, knee_st, knee_sw)
+    return phi, omega, lengths, masses, coms, index
+
+
+def _links(a, index):
+    """A q (or A v, A dv/dt): the five links' absolute angles from the joint angles, in _chain's order."""
+    hip_st, hip_sw, knee_st, knee_sw = index
+    return [a[0], a[0] + a[hip_st], a[0] + a[hip_st] + a[knee_st], a[0] + a[hip_sw], a[0] + a[hip_sw] + a[knee_sw]]
 
 
 def _chain_terms(q, v, p, mode):
@@ -141,10 +145,8 @@ def inverse_chain(q, v, uhat, p, mode):
     """u_I and lambda for joint accelerations uhat in closed form, as `inverse_dynamics` (the same
     Lagrangian; the tests compare them): Q = M dw/dt + b, then the torques from Q joint by joint,
     from the swing foot and the body inward. The control law's inverse dynamics."""
-    M, bias, ground_force, (hip_st, hip_sw, knee_st, knee_sw) = _chain_terms(q, v, p, mode)
-    a = uhat
-    dw = ca.vertcat(a[0], a[0] + a[hip_st], a[0] + a[hip_st] + a[knee_st], a[0] + a[hip_sw],
-                    a[0] + a[hip_sw] + a[knee_sw])
+    M, bias, ground_force, index = _chain_terms(q, v, p, mode)
+    dw = ca.vertcat(*_links(uhat, index))
     Q = M @ dw + bias
     t_knee_sw = Q[4]
     t_hip_sw = Q[3] + t_knee_sw

@@ -100,8 +100,7 @@ def closed_forms():
 
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize("which", ["nominal", "perturbed"])
-def test_closed_form_dynamics_agree_with_floating_base(fns, pinned, closed_forms, p_default, make_rng, mode,
-                                                       which):
+def test_closed_forms_agree_with_floating_base(fns, pinned, closed_forms, p_default, make_rng, mode, which):
     rng = make_rng(131 + (mode == "R") + 10 * (which == "perturbed"))
     for _ in range(25):
         p = p_default if which == "nominal" else perturbed_params(rng)
@@ -114,22 +113,15 @@ def test_closed_form_dynamics_agree_with_floating_base(fns, pinned, closed_forms
         vdot_p, lam_p, _, _ = ev(pinned["forward_" + mode], q, v, u, p)
         assert_rel(vdot, vdot_p, 1e-9, "closed-form vdot vs pinned chain")
         assert_rel(lam, lam_p, 1e-9, "closed-form lambda vs pinned chain")
-
-
-@pytest.mark.parametrize("mode", MODES)
-def test_closed_form_inverse_dynamics_agrees_and_inverts(fns, closed_forms, make_rng, mode):
-    rng = make_rng(141 + (mode == "R"))
-    for _ in range(25):
-        p = perturbed_params(rng)
-        q, v = random_state(rng)
+        # the inverse: against the floating base's, and the closed-form forward of it
         w = rng.uniform(-30, 30, 5)
-        u, lam = ev(closed_forms["inverse_" + mode], q, v, w, p)
+        u_c, lam_c = ev(closed_forms["inverse_" + mode], q, v, w, p)
         u_f, lam_f = ev(fns["inverse_dynamics_" + mode], q, v, w, p)
-        assert_rel(u, u_f, 1e-11, "closed-form inverse dynamics u vs floating base")
-        assert_rel(lam, lam_f, 1e-11, "closed-form inverse dynamics lambda vs floating base")
-        vdot, lam2 = ev(closed_forms["forward_" + mode], q, v, u, p)
-        assert_rel(vdot, w, 1e-10, "closed-form forward of the closed-form inverse")
-        assert_rel(lam2, lam, 1e-10, "closed-form lambda, forward vs inverse")
+        assert_rel(u_c, u_f, 1e-11, "closed-form inverse dynamics u vs floating base")
+        assert_rel(lam_c, lam_f, 1e-11, "closed-form inverse dynamics lambda vs floating base")
+        vdot_c, lam_cf = ev(closed_forms["forward_" + mode], q, v, u_c, p)
+        assert_rel(vdot_c, w, 1e-10, "closed-form forward of the closed-form inverse")
+        assert_rel(lam_cf, lam_c, 1e-10, "closed-form lambda, forward vs inverse")
 
 
 @pytest.mark.parametrize("mode", MODES)
