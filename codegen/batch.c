@@ -80,6 +80,30 @@
  * is flagged; *flagged says whether the last one was), -2 - k when tick k fails, or -1 when the
  * function has more inputs or outputs than GBMPC_MAP_MAX_ARG.
  *
+ * gbmpc_chunk is one chunk of the simulator with what follows it in the same call (runtime/sim/
+ * simulator.py Simulator._chunk): gbmpc_ticks with the arguments in *L (the scalars in sc: tau, step,
+ * last, fl, hip_min, then t0, seg_end and right), the rows' times t0 + t[k] into tlog, then, with e,
+ * gbmpc_estimator_block on the rows run (tlog, xlog, ulog; has_last, right; *formed: its result),
+ * then, with c, no row flagged and all n run, the region check at the chunk's end: the state after
+ * the last tick (xlog + nx n) and the time left seg_end - (t0 + t[n-1] + dt[n-1]) into the bound
+ * call's inputs, the call, and the controller's decision on the margins it wrote (entries ix[0..3]:
+ * clearance, lambda_y, cop use, friction): clearance + lim[0] > 0, lambda_y >= lim[1], cop use <=
+ * lim[2], friction <= lim[3]. *checked: 1 within, 0 not, -1 not checked (or the call failed). It
+ * returns what gbmpc_ticks returns for the last chunk run.
+ * With a schedule S (levels 2/3 without re-anchoring and without noise), the check is made only
+ * when due (the time after the chunk >= S->tc - 1e-12), and the call goes on as Simulator._run
+ * would: while a chunk ran all its ticks unflagged, its due check passed and the estimator has
+ * nothing pending (0 < *formed < its chunk) or failed, the check is taken (S->tc = that time +
+ * S->period, S->checks counted, S->passed), and the next chunk is laid out as _run and _chunk lay
+ * it out (to the next check when S->tc <= S->check_end, else to S->end_cap, in ticks of sc[1], the
+ * last one shortened) and run on the next rows of the log; it stops before a chunk when the time
+ * has reached S->max_time, nothing is left, the chunk would be a late landing's short one
+ * (S->late), or it would not fit the loop's buffers (S->capacity ticks) or the rows bound
+ * (S->rows), or, with noise drawn ahead (S->noise: S->noise_rows of S->nw, the first chunk's
+ * rows first), there are too few left for it: each chunk's rows are copied into the loop's (S->w)
+ * in turn, and S->drawn counts those used. S->done: the rows before the last chunk run; S->passed:
+ * nothing ran after the last check taken.
+ *
  * gbmpc_locate is the impact's time inside one tick (runtime/sim/simulator.py, TickLoop.locate):
  * Illinois on the tick's length s in (0, dt], the tick's torque held, of the clearance at the tick's
  * end (res[col[1]]) from the clearance margin at its start (res[col[0]], entry mc) at s = 0. f's
@@ -161,7 +185,7 @@ casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real
                            casadi_int every, casadi_int* count, const casadi_int* row, casadi_real* out);
 
 typedef struct {
-  const casadi_real* last;   /* gbmpc_raw_pairs' measurement before the block (16 entries) */
+  casadi_real* last;   /* gbmpc_raw_pairs' measurement before the block (16 entries; gbmpc_chunk writes it) */
   casadi_real dt_min, dt_max;
   casadi_int every;
   casadi_int* count;
@@ -196,6 +220,52 @@ casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_r
 casadi_int gbmpc_locate(gbmpc_fn f, const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
                         casadi_real* s, casadi_real dt, const casadi_int* col, casadi_int mc, casadi_int nx,
                         casadi_real tol, casadi_real* x_out, casadi_real* b_out);
+
+typedef struct {   /* gbmpc_ticks' arguments that hold between chunks (runtime/sim/loop.py TickLoop) */
+  gbmpc_fn f;
+  casadi_int n_in;
+  const casadi_real** arg;
+  const casadi_int* arg_stride;
+  casadi_int n_out;
+  casadi_real** res;
+  const casadi_int* res_stride;
+  casadi_int* iw;
+  casadi_real* w;
+  casadi_real* t;
+  casadi_real* dt;
+  casadi_real* hold;
+  const casadi_int* col;
+  casadi_int nx, nu, nm;
+  const casadi_int* mi;
+  int* flagged;
+} gbmpc_loop_t;
+
+typedef struct {   /* the region check of levels 2/3 on a bound call (runtime/core/replanning.py) */
+  const gbmpc_call_t* call;
+  casadi_real* x;               /* the call's state input */
+  casadi_real* h;               /* its time-left input */
+  const casadi_real* margins;   /* its output */
+  casadi_int ix[4];
+  casadi_real lim[4];
+} gbmpc_check_t;
+
+typedef struct {   /* the simulator's schedule within a segment (runtime/sim/simulator.py Simulator._run) */
+  casadi_real h, end_cap, check_end, period, max_time;
+  casadi_real tc;               /* in: the controller's next check; out: after the checks passed here */
+  casadi_int late, capacity, rows;
+  casadi_int ix[6];             /* arg index of the state; res indices of x_next, u and the other bound outputs */
+  casadi_real* w;               /* the loop's per-tick noise rows (nw entries each) */
+  const casadi_real* noise;     /* null, or noise rows drawn ahead: the first chunk's first */
+  casadi_int nw, noise_rows;
+  casadi_int done, checks;      /* out: rows before the last chunk; checks passed */
+  casadi_int drawn;             /* out: noise rows the chunks run took (each its ticks asked for) */
+  int passed;                   /* out: the last thing done was a check passed */
+} gbmpc_schedule_t;
+
+casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* sc, casadi_real* tlog,
+                       const casadi_real* xlog, const casadi_real* ulog, const gbmpc_estimator_t* e,
+                       int has_last, casadi_int* formed, const gbmpc_check_t* c, int* checked,
+                       gbmpc_schedule_t* S);
 
 int gbmpc_call(const gbmpc_call_t* c) { return c->f(c->arg, c->res, c->iw, c->w, c->mem); }
 
@@ -537,6 +607,95 @@ casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_r
     }
   }
   return n;
+}
+
+/* One chunk: the ticks, the rows' times, the estimator's block, the region check (gbmpc_chunk).
+ * due >= 0: check only if the time after the chunk has reached due - 1e-12 (a negative due: always). */
+static casadi_int gbmpc_one_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* sc, casadi_real* tlog,
+                                  const casadi_real* xlog, const casadi_real* ulog, const gbmpc_estimator_t* e,
+                                  int has_last, casadi_int* formed, const gbmpc_check_t* c, int* checked,
+                                  casadi_real due, casadi_real* t_end) {
+  casadi_int k, i;
+  const casadi_real* m;
+  *checked = -1;
+  k = gbmpc_ticks(L->f, n, L->n_in, L->arg, L->arg_stride, L->n_out, L->res, L->res_stride, L->iw, L->w,
+                  L->t, L->dt, L->hold, sc[0], sc[1], sc[2], L->col, L->nx, L->nu, L->nm, L->mi, sc[3], sc[4],
+                  L->flagged);
+  if (k < 0) return k;
+  for (i = 0; i < k; ++i) tlog[i] = sc[5] + L->t[i];
+  if (e) *formed = gbmpc_estimator_block(e, k, tlog, xlog, ulog, has_last, sc[7]);
+  /* the simulator's time after the chunk, t0 + t + dt */
+  *t_end = (sc[5] + L->t[k - 1]) + L->dt[k - 1];
+  if (!c || *L->flagged || k != n || (e && *formed < 0) || (due >= 0 && !(*t_end >= due - 1e-12))) return k;
+  *c->h = sc[6] - *t_end;
+  for (i = 0; i < L->nx; ++i) c->x[i] = xlog[L->nx * n + i];
+  if (gbmpc_call(c->call)) return k;
+  m = c->margins;
+  *checked = m[c->ix[0]] + c->lim[0] > 0 && m[c->ix[1]] >= c->lim[1] && m[c->ix[2]] <= c->lim[2] &&
+             m[c->ix[3]] <= c->lim[3];
+  return k;
+}
+
+casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* sc, casadi_real* tlog,
+                       const casadi_real* xlog, const casadi_real* ulog, const gbmpc_estimator_t* e,
+                       int has_last, casadi_int* formed, const gbmpc_check_t* c, int* checked,
+                       gbmpc_schedule_t* S) {
+  casadi_real t = 0, tau, end, left, last, q[8];
+  casadi_int k, kneed, kh, kk, i, nu = L->nu;
+  k = gbmpc_one_chunk(L, n, sc, tlog, xlog, ulog, e, has_last, formed, c, checked, S && c ? S->tc : -1.0, &t);
+  if (!S) return k;
+  S->done = S->checks = 0;
+  S->drawn = n;
+  S->passed = 0;
+  for (i = 0; i < 8; ++i) q[i] = sc[i];
+  /* Simulator._run's loop while each chunk ends at a due check its plan passes */
+  while (k == n && !*L->flagged && *checked == 1 && !(e && (*formed < 0 || (*formed > 0 && *formed < e->state[6])))) {
+    S->tc = t + S->period;   /* Controller.recheck: the next check */
+    S->checks++;
+    S->passed = 1;
+    tau = t - q[5];
+    end = S->end_cap;
+    if (S->tc <= S->check_end && S->tc - q[5] < end) end = S->tc - q[5];
+    if (t >= S->max_time) break;
+    left = end - tau;
+    if (left <= 1e-12) break;
+    kneed = (casadi_int)ceil(left / q[1] - 1e-9);
+    if (S->h - tau <= 1e-12 && kneed <= S->late) {
+      kk = kneed;
+    } else {
+      kh = (casadi_int)ceil((S->h - tau) / q[1] - 1e-9);
+      kk = kh > S->late ? kh : S->late;
+      if (kneed < kk) kk = kneed;
+    }
+    if (kk != kneed || kk > S->capacity || S->done + n + kk + 1 > S->rows ||
+        (S->noise && S->drawn + kk > S->noise_rows))
+      break;
+    if (S->noise) {   /* the chunk's noise rows, next in the order they were drawn */
+      for (i = 0; i < S->nw * kk; ++i) S->w[i] = S->noise[S->nw * S->drawn + i];
+      S->drawn += kk;
+    }
+    /* the next rows of the log: the state input at the last one written, the outputs after them */
+    S->done += n;
+    L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * n;
+    for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * n;
+    if (e) {   /* the block's last row is the next one's measurement before (Estimator.block_start) */
+      casadi_real* prev = e->last;
+      prev[0] = tlog[n - 1];
+      for (i = 0; i < 10; ++i) prev[1 + i] = xlog[L->nx * (n - 1) + i];
+      for (i = 0; i < 5; ++i) prev[11 + i] = ulog[nu * (n - 1) + i];
+    }
+    tlog += n;
+    xlog += L->nx * n;
+    ulog += nu * n;
+    last = left - q[1] * (casadi_real)(kk - 1);
+    q[0] = tau;
+    q[2] = last;
+    n = kk;
+    S->passed = 0;
+    k = gbmpc_one_chunk(L, n, q, tlog, xlog, ulog, e, 1, formed, S->tc <= S->check_end ? c : 0, checked, S->tc,
+                        &t);
+  }
+  return k;
 }
 
 static void gbmpc_copy(const casadi_real* from, casadi_int n, casadi_real* to) {

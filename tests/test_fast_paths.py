@@ -519,3 +519,57 @@ def test_idle_takes_the_background_work_out_of_step_with_the_same_numbers(model,
         queued.append(len(c.estimator._jobs))
     assert max(queued[:100]) <= 1 < queued[-1] and queued[101:] == sorted(queued[101:])
     assert runtime.Controller(model, graphs, law="level1").idle()   # no estimator: nothing to do
+
+
+_ONE_CALL_CASES = {
+    "level2": dict(law="level2"),
+    "level2-model-error": dict(law="level2", model_error=0.03, seed=1),
+    "level3-noise": dict(law="level3", noise=0.05, seed=4),
+    "level2-push": dict(law="level2", pushes=(runtime.Push(2.0, 15.0),), noise=0.01, seed=2),
+    "level2-fall": dict(law="level2", model_error=0.10, model_error_legs="apart", friction_limit=0.25, seed=0),
+    "replan": dict(law="replan", noise=0.02, seed=3),
+}
+
+
+@pytest.mark.parametrize("case", sorted(_ONE_CALL_CASES))
+def test_chunks_in_one_call_give_the_chunk_at_a_time_run(model, graphs, case, monkeypatch):
+    """Simulator._chunk's one C call (the estimator's block, the region check at the chunk's end and
+    the chunks after checks that pass: codegen/batch.c gbmpc_chunk) against a chunk at a time with
+    the estimator fed by the log's listener and the checks in Python: the same run, bit for bit."""
+    from runtime.sim import loop
+    from runtime.sim.simulator import Simulator, prepare, sim_config
+
+    calls = []
+    run_chunk = loop.TickLoop.run_chunk
+
+    def counted(self, *a, **kw):
+        calls.append(kw.get("check", a[13] if len(a) > 13 else None) is not None)
+        return run_chunk(self, *a, **kw)
+
+    monkeypatch.setattr(loop.TickLoop, "run_chunk", counted)
+    runs = {}
+    for one_call in (False, True):
+        monkeypatch.setattr(Simulator, "ONE_CALL", one_call)
+        calls.clear()
+        m, g, sc = prepare(model, graphs, None, sim_config(**_ONE_CALL_CASES[case]))
+        sim = Simulator(m, g, sc, sim_config(**_ONE_CALL_CASES[case]))
+        runs[one_call] = (sim.run(), sim, len(calls), sum(calls))
+    (r0, s0, n0, _), (r1, s1, n1, checked) = runs[False], runs[True]
+    for f in ("t", "x", "u", "lam", "margins", "mode", "hip", "ankles"):
+        assert np.array_equal(np.asarray(getattr(r0, f)), np.asarray(getattr(r1, f))), f
+    for f in ("events", "segments", "waypoints", "phases"):
+        assert repr(getattr(r0, f)) == repr(getattr(r1, f)), f
+    assert repr(r0.failure) == repr(r1.failure) and r0.success == r1.success
+    assert s0.ctrl.history == s1.ctrl.history
+    assert s0.rng.bit_generator.state == s1.rng.bit_generator.state   # the same draws, no more
+    rp0, rp1 = s0.ctrl.replanner, s1.ctrl.replanner
+    if rp0 is not None:
+        assert rp0.stats == rp1.stats and rp0.stats["checks"] > 0
+        assert checked > 0   # the region check went into the call
+    e0, e1 = s0.ctrl.estimator, s1.ctrl.estimator
+    if e0 is not None:
+        assert e0.n_samples == e1.n_samples > 0
+        assert np.array_equal(e0.theta, e1.theta) and np.array_equal(e0.information()[0], e1.information()[0])
+    if case in ("level2", "level2-model-error", "level3-noise"):
+        # the checks that pass no longer end a call: several chunks in each
+        assert n1 < n0 / 3, (n0, n1)

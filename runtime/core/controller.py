@@ -443,28 +443,54 @@ class Controller:
             return None
         return self._next_check
 
+    def check_plan(self) -> Optional[tuple]:
+        """(the next check's time, the period, the latest time a check may come) of levels 2/3 in the
+        current segment, for a caller that makes the checks that pass itself (the simulator's chunk,
+        codegen/batch.c gbmpc_chunk; checks_passed); None when check_time is."""
+        tc = self.check_time()
+        if tc is None:
+            return None
+        seg = self.segment
+        return tc, CHECK_PERIOD, seg.t0 + seg.h - CHECK_TAIL
+
+    def checks_passed(self, n: int, next_check: float) -> None:
+        """n re-checks made by such a caller (check_plan) found the plan within the region, as recheck
+        would (nothing changes but the count and the time of the next one, next_check)."""
+        self._next_check = float(next_check)
+        self.replanner.stats["checks"] += int(n)
+
     def check_due(self, t) -> bool:
         tc = self.check_time()
         return tc is not None and t >= tc - 1e-12
 
-    def recheck(self, t: float, x) -> Segment:
+    def recheck(self, t: float, x, within: Optional[bool] = None) -> Segment:
         """Levels 2/3 during a segment: the plan from the measured state to the same target and arrival
-        time; when it would leave the region, continue now toward the best feasible alternative."""
+        time; when it would leave the region, continue now toward the best feasible alternative.
+        within: the region check of that plan already made by a caller (the simulator's chunk, on
+        Replanner.bound_check), whose margins the replanner holds (bound_margins)."""
         seg = self._need()
         self._next_check = float(t) + CHECK_PERIOD
         choice = self._search(t, x, seg.mode, seg.xf, seg.t0 + seg.h - t, "-mid", seg.source,
-                              (seg.target, seg.t0 + seg.h - t))
+                              (seg.target, seg.t0 + seg.h - t), within)
         if choice is None:
             return seg
         return self._set_segment(-1, seg.source, choice.target, seg.mode, choice.h, t, x, choice.xf)
 
-    def _search(self, t, x, mode, xf, h, tag, node=None, no_later=None):
+    def _search(self, t, x, mode, xf, h, tag, node=None, no_later=None, within=None):
         """Level 2/3: None when the plan from the measured state to xf in h stays in the region, else
         the continuation found (module runtime.core.replanning), or None when there is none. History
-        entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment)."""
+        entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment). within:
+        that check made already (recheck)."""
         rp = self.replanner
         x = np.asarray(x, dtype=np.float64)
-        ok, mg = rp.check_margins(mode, x, xf, float(h))
+        if within is None:
+            ok, mg = rp.check_margins(mode, x, xf, float(h))
+        else:
+            rp.count_check()
+            ok = within
+            if ok:
+                return None
+            mg = rp.bound_margins(mode)
         if ok:
             return None
         allowed = None

@@ -303,9 +303,29 @@ class Estimator:
         K = t.size
         if K == 0:
             return
+        e, has = self._block_start(K, md)
+        n = self.m.estimator_block_driver(e, self._it(K), ctypes.c_void_p(t.ctypes.data),
+                                          ctypes.c_void_p(x.ctypes.data), ctypes.c_void_p(u.ctypes.data),
+                                          ctypes.c_int(has), self._pairs_call[4][md])
+        self._block_end(n, t[K - 1], x[K - 1], u[K - 1], md)
+
+    def block_start(self, K: int, md: str):
+        """For a C caller that hands gbmpc_estimator_block a block of K rows of mode md itself (the
+        simulator's chunk, codegen/batch.c gbmpc_chunk): None when add would not take the block's
+        C path (something pending or queued), else (its gbmpc_estimator_t reference, has_last, right).
+        block_end must follow the call."""
+        if self._jobs or self._nt or self._pend or K == 0:
+            return None
+        e, has = self._block_start(K, md)
+        return e, has, self._pairs_call[4][md].value
+
+    def block_end(self, n: int, t_last, x_last, u_last, md: str) -> None:
+        """After block_start's call: its result n and the block's last row (t, x (10,), u (5,))."""
+        self._block_end(n, t_last, x_last, u_last, md)
+
+    def _block_start(self, K, md):
         last = self._last
-        self._last = (t[K - 1], x[K - 1].copy(), u[K - 1].copy(), md)
-        raw, prev, _, _, right, _, _, _, count, _ = self._pairs_buffers(K)
+        _, prev, _, _, _, _, _, _, count, _ = self._pairs_buffers(K)
         has = last is not None and last[3] == md
         if has:
             prev[0], prev[1:11], prev[11:] = last[0], last[1], last[2]
@@ -314,17 +334,17 @@ class Estimator:
         st[0], st[1], st[2], st[3] = self._head, self._n, self._n_samples, self._rr
         st[5], st[6] = self.refresh, self.chunk   # read at every call, as the general path does
         count.value = self._count
-        it, vp = self._it, ctypes.c_void_p
-        n = self.m.estimator_block_driver(e, it(K), vp(t.ctypes.data), vp(x.ctypes.data), vp(u.ctypes.data),
-                                          ctypes.c_int(has), right[md])
-        self._count = int(count.value)
-        self._head, self._n, self._n_samples, self._rr = (int(v) for v in st[:4])
+        return e, has
+
+    def _block_end(self, n, t_last, x_last, u_last, md) -> None:
+        self._last = (t_last, x_last.copy(), u_last.copy(), md)
+        self._count = int(self._pairs_call[8].value)
+        self._head, self._n, self._n_samples, self._rr = self._win[:4].tolist()
         if n < 0:
             raise EvaluationError(f"normal_rows: the evaluation of slot {int(self._slots[-n - 1])} failed")
-        if n:
-            if n < self.chunk:   # too few for a chunk: pending, as _add_block leaves them
-                self._pend.append(raw.rows[:n].copy())
-                self._pend_n += n
+        if 0 < n < self.chunk:   # too few for a chunk: pending, as _add_block leaves them
+            self._pend.append(self._pairs_call[0].rows[:n].copy())
+            self._pend_n += n
 
     def _block_call(self, K):
         """gbmpc_estimator_block's arguments (a gbmpc_estimator_t) for a block of K rows, bound to the

@@ -396,6 +396,7 @@ class Model:
         self.estimator_block_driver = driver("gbmpc_estimator_block", int_t, "estimator driver")
         self.impact_scan_driver = driver("gbmpc_impact_scan", int_t, "landing scan")   # Controller.pre_impact
         self.ticks_driver = driver("gbmpc_ticks", int_t, "checked tick loop")   # runtime.sim.loop
+        self.chunk_driver = driver("gbmpc_chunk", int_t, "simulator chunk")   # runtime.sim.loop
         self.locate_driver = driver("gbmpc_locate", int_t, "impact location")   # runtime.sim.loop
         self.place_swing_driver = driver("gbmpc_place_swing", int_t, "target placement")   # core/targets.py
         for w in WRAPPERS:

@@ -20,6 +20,7 @@ random stream, so the runs, do not depend on how many are checked) and checks th
 """
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -129,6 +130,7 @@ class Replanner:
                                    ptr(self._h_rows), ptr(self._p_buf), ptr(self._clr), ptr(grid), it(grid.size),
                                    ptr(lim), ptr(ix), pf._iw_p, pf._w_p)
         self._int_t, self._driver = it, model.region_first_driver
+        self._c_checks = {}   # bound_check's structs by mode
         for m in Mode:
             self._pairs_of(m)   # built now, not in the first search (about 0.5 ms)
 
@@ -177,6 +179,42 @@ class Replanner:
         self.stats["checks"] += 1
         mg = self._check[mode].call(x, xf, h, self.params)
         return self._ok(mg), mg[None]
+
+    def bound_check(self, mode, xf):
+        """check_margins of the segment to xf for a C caller that writes the measured state and the
+        time left itself (codegen/batch.c gbmpc_check_t; the simulator's chunk, gbmpc_chunk): a
+        reference to it, with xf, the parameters and the limits written in. The same compiled call
+        and the same comparisons as check_margins; a caller that acts on its decision counts it
+        (count_check), and bound_margins are the margins it decided on."""
+        c = self._c_checks.get(mode)
+        if c is None:
+            c = self._c_checks[mode] = self._c_check(mode)
+        st, xf_in, p_in, _ = c
+        xf_in[...] = xf
+        p_in[...] = self.params
+        L = self.limits
+        st.lim[0], st.lim[1], st.lim[2], st.lim[3] = self.clearance_tol, L.lambda_y_min, L.cop_fraction, \
+            L.friction_max
+        return c[3]
+
+    def bound_margins(self, mode) -> np.ndarray:
+        """(1, 4): the margins bound_check's last evaluation wrote."""
+        return self._check[mode]._f._out_views[0].copy()[None]
+
+    def count_check(self) -> None:
+        self.stats["checks"] += 1
+
+    def _c_check(self, mode):
+        import ctypes
+        f = self._check[mode]._f
+        views = dict(zip(f.in_names, f._in_views))
+        vp, it = ctypes.c_void_p, self._int_t
+        cls = _check_struct(it)
+        st = cls(call=ctypes.addressof(f._closure), x=views["xs"].ctypes.data, h=views["h"].ctypes.data,
+                 margins=f._out_views[0].ctypes.data)
+        for i, j in enumerate(self._lim):
+            st.ix[i] = j
+        return st, views["xf"], views["p"], ctypes.byref(st)
 
     def _impact_ok(self, mode, xf) -> bool:
         ok, _ = fz.impact_ok(self.m, Mode.of(mode).event, xf[:5], xf[5:], self.params)
@@ -383,3 +421,12 @@ class _OneSearch:
     def __exit__(self, *exc):
         self.rp._searching = False
         return False
+
+
+@functools.lru_cache(maxsize=None)
+def _check_struct(int_t):
+    """codegen/batch.c's gbmpc_check_t for the library's casadi_int type."""
+    import ctypes
+    vp = ctypes.c_void_p
+    fields = [("call", vp), ("x", vp), ("h", vp), ("margins", vp), ("ix", int_t * 4), ("lim", ctypes.c_double * 4)]
+    return type("gbmpc_check_t", (ctypes.Structure,), {"_fields_": fields})

@@ -3,15 +3,18 @@
 codegen/batch.c's gbmpc_map evaluates a function n times with strided inputs and outputs, in order. With
 the state input at column k of one buffer and the state output at column k + 1 of the same buffer,
 call k reads what call k - 1 wrote: an accumulating loop, no padding, any n. Python fills the per-tick
-inputs (segment times, tick lengths, noise) and reads the outputs as numpy views. The simulator's
-chunk is gbmpc_ticks, the same loop that also writes the ticks' times and checks each row as it comes
-(run_checked), and the impact inside a tick is located by gbmpc_locate on that tick's inputs (locate).
+inputs (segment times, tick lengths, noise) and reads the outputs as numpy views. gbmpc_ticks is the
+same loop that also writes the ticks' times and checks each row as it comes (run_checked); the
+simulator's chunk is gbmpc_chunk (run_chunk), which adds the estimator's block, the region check at
+the chunk's end and the chunks after checks that pass, and the impact inside a tick is located by
+gbmpc_locate on that tick's inputs (locate).
 A caller that keeps the rows (the simulator's log) binds its own arrays (bind): the ticks then write
 their states and the outputs in BOUND there, and nothing is copied afterwards.
 """
 from __future__ import annotations
 
 import ctypes
+import functools
 import weakref
 from typing import Optional
 
@@ -46,6 +49,7 @@ class TickLoop:
         self.nx = self.in_size[STATE]
         self._driver, self._int_t = model.map_driver
         self._ticks = model.ticks_driver
+        self._chunk = model.chunk_driver
         it = self._int_t
         self._col = (it * len(CHECKED))(*(self.f.out_names.index(n) for n in CHECKED))
         self._mi = (it * len(CHECKED_MARGINS))(*(getattr(STANCE_MARGINS, n) for n in CHECKED_MARGINS))
@@ -55,6 +59,7 @@ class TickLoop:
         self._ix_state, self._ix_next = self.f.in_names.index(STATE), self.f.out_names.index(STATE_NEXT)
         self._ix_bound = tuple(self.f.out_names.index(n) for n in BOUND)
         self._bound = None   # (arrays, rows, x's base address, the outputs' base addresses) from bind()
+        self._times = None   # the t column's base address (bind)
         self._alloc(capacity)
 
     def _alloc(self, capacity: int):
@@ -89,6 +94,22 @@ class TickLoop:
         vp = ctypes.c_void_p
         self._per_p = tuple(vp(self.per[nm].ctypes.data) for nm in ("t", "dt", "hold"))
         self._flagged = ctypes.c_int(0)
+        # run_chunk's gbmpc_loop_t: run_checked's arguments that hold between calls
+        self._loop = _loop_struct(it)(
+            f=self.f.address, n_in=len(args), arg=ctypes.addressof(self._arg), arg_stride=ctypes.addressof(self._arg_s),
+            n_out=len(res), res=ctypes.addressof(self._res), res_stride=ctypes.addressof(self._res_s),
+            iw=self._iw.value, w=self._w.value, t=self.per["t"].ctypes.data, dt=self.per["dt"].ctypes.data,
+            hold=self.per["hold"].ctypes.data, col=ctypes.addressof(self._col), nx=nx, nu=self.out_size["u"],
+            nm=self.out_size["margins"], mi=ctypes.addressof(self._mi), flagged=ctypes.addressof(self._flagged))
+        self._loop_ref = ctypes.byref(self._loop)
+        self._sc = np.zeros(8)
+        self._sc_p = ctypes.c_void_p(self._sc.ctypes.data)
+        self._formed, self._checked = self._int_t(0), ctypes.c_int(-1)
+        self._chunk_out = (ctypes.byref(self._formed), ctypes.byref(self._checked))
+        self._sched = _schedule_struct(it)(capacity=capacity, w=self.per["w"].ctypes.data, nw=self.in_size["w"])
+        for i, j in enumerate((self._ix_state, self._ix_next, *self._ix_bound)):
+            self._sched.ix[i] = j
+        self._sched_ref = ctypes.byref(self._sched)
         # locate(): one tick's inputs (tick k's rows, its length from _s) and outputs of its own
         self._s, self._b, self._x_out = np.zeros(1), ctypes.c_double(0.0), np.zeros(nx)
         self._one_out = {nm: np.zeros(k) for nm, k in self.out_size.items()}
@@ -103,11 +124,15 @@ class TickLoop:
         self._own = (self.S.ctypes.data, tuple(self.out[n].ctypes.data for n in BOUND))
         self._x_rows = (self.S, 0)   # the last run's states: (array, its first row) (locate, start_state)
 
-    def bind(self, x: np.ndarray, **outs: np.ndarray) -> None:
+    def bind(self, x: np.ndarray, t: Optional[np.ndarray] = None, **outs: np.ndarray) -> None:
         """From now on run_checked writes into these arrays at the row it is given (`at`): x (rows,
         nx) the states (row at is the chunk's start, rows at + 1 .. at + n the ticks' ends) and each
         output of BOUND (rows, its size, CasADi's column-major order for a matrix), all C-contiguous
-        float64. The loop keeps them alive until unbind()."""
+        float64; run_chunk also the rows' times into t (rows,). The loop keeps them alive until
+        unbind()."""
+        if t is not None and not (isinstance(t, np.ndarray) and t.dtype == np.float64 and t.flags.c_contiguous
+                                  and t.ndim == 1 and t.shape[0] >= x.shape[0]):
+            raise EvaluationError(f"bind: t must be a C-contiguous float64 array of at least {x.shape[0]} rows")
         if set(outs) != set(BOUND):
             raise EvaluationError(f"bind takes x and {', '.join(BOUND)}, got {', '.join(sorted(outs))}")
         arrays = dict(outs, x=x)
@@ -119,6 +144,7 @@ class TickLoop:
                 raise EvaluationError(f"bind: {nm} must be a C-contiguous float64 array of shape (rows, {size})")
             rows = a.shape[0] if rows is None else min(rows, a.shape[0])
         self._bound = (arrays, rows, x.ctypes.data, tuple(outs[n].ctypes.data for n in BOUND))
+        self._times = None if t is None else t.ctypes.data
 
     def start_state(self, k: int) -> np.ndarray:
         """Tick k's start state in the last run (a view of the rows it wrote, bound or its own)."""
@@ -127,7 +153,7 @@ class TickLoop:
 
     def unbind(self) -> None:
         """Back to the loop's own buffers (S, out), which run_checked then fills from row 0."""
-        self._bound = None
+        self._bound = self._times = None
 
     def _point(self, at: int, own: bool = False) -> None:
         """The state and BOUND pointers at row `at` of the bound arrays, or (unbound, or own) at row 0
@@ -200,6 +226,60 @@ class TickLoop:
                                   else f"{self.f.name}: the batch driver refused the call ({rc})")
         return int(rc), bool(self._flagged.value)
 
+    def run_chunk(self, x, n: int, tau: float, step: float, last: Optional[float],
+                  friction_limit: Optional[float], hip_min: float, at: int, t0: float, seg_end: float,
+                  est=None, has_last: bool = False, right: float = 0.0, check=None,
+                  schedule: Optional[tuple] = None, noise: Optional[np.ndarray] = None) -> tuple:
+        """run_checked on bound arrays with a t column (bind), and what follows the chunk in the same
+        C call (codegen/batch.c gbmpc_chunk): the rows' times t0 + tau + step k into t; with `est`
+        (a gbmpc_estimator_t reference, runtime/core/estimation.py Estimator.block_start) the
+        estimator's block of the rows run (has_last, right as gbmpc_estimator_block takes them);
+        with `check` (a gbmpc_check_t reference, runtime/core/replanning.py Replanner.bound_check)
+        and every tick run unflagged, the region check at the chunk's end, seg_end - (the time after
+        the chunk) left. Returns (ticks run, whether the last of them is flagged, the rows the
+        estimator formed or its failure (gbmpc_estimator_block's result; None without est), the
+        check: 1 within the region, 0 not, -1 not checked).
+
+        schedule: (h, end_cap, check_end, period, max_time, next_check, late) of the segment (the
+        simulator's, Simulator._chunk), with `check`: the call goes on with the chunks that follow
+        while each one's check is due and passes (gbmpc_chunk's schedule; per["w"] must be zero up
+        to the capacity, or `noise` (rows, nw) holds the noise rows drawn ahead, the first chunk's
+        first, C-contiguous float64). The return then describes the last chunk run, and `chunked`
+        its start (rows before it), the checks passed and the controller's next check time after
+        them, whether nothing ran after the last of them, and the noise rows the chunks took."""
+        b = self._bound
+        if b is None or self._times is None:
+            raise EvaluationError("run_chunk: bind the arrays and a t column first")
+        if not 0 <= at or at + n + 1 > b[1]:
+            raise EvaluationError(f"run_chunk: rows {at}..{at + n} are outside the bound arrays ({b[1]} rows)")
+        b[0][STATE][at] = x
+        self._point(at)
+        self._sc[:] = (tau, step, -1.0 if last is None else last, -1.0 if friction_limit is None else friction_limit,
+                       hip_min, t0, seg_end, right)
+        vp, nx = ctypes.c_void_p, self.nx
+        S = None
+        if schedule is not None:
+            S, sc = self._sched_ref, self._sched
+            sc.h, sc.end_cap, sc.check_end, sc.period, sc.max_time, sc.tc, sc.late = schedule
+            sc.rows = b[1] - at
+            if noise is None:
+                sc.noise, sc.noise_rows = None, 0
+            else:
+                sc.noise, sc.noise_rows = noise.ctypes.data, noise.shape[0]
+        rc = self._chunk(self._loop_ref, self._int_t(n), self._sc_p, vp(self._times + 8 * at),
+                         vp(b[2] + 8 * nx * at), vp(b[3][0] + 8 * self.out_size["u"] * at), est,
+                         ctypes.c_int(has_last), self._chunk_out[0], check, self._chunk_out[1], S)
+        if rc < 0:
+            raise EvaluationError(f"{self.f.name}: tick {-2 - rc} failed" if rc < -1
+                                  else f"{self.f.name}: the batch driver refused the call ({rc})")
+        if S is not None:
+            sc = self._sched
+            self.chunked = (sc.done, sc.checks, sc.tc, bool(sc.passed), sc.drawn)
+            if sc.done:
+                self._x_rows = (b[0][STATE], at + sc.done)   # the last chunk's rows (locate)
+        return int(rc), bool(self._flagged.value), (None if est is None else int(self._formed.value)), \
+            int(self._checked.value)
+
     def locate(self, k: int, tol: float) -> tuple:
         """The impact inside tick k of the last run (its clearance at the end <= 0): the tick's
         length b in (0, dt[k]] at which the swing ankle reaches the ground, by Illinois root finding
@@ -218,6 +298,27 @@ class TickLoop:
         if rc < 0:
             raise EvaluationError(f"{self.f.name}: an evaluation failed while locating the impact in tick {k}")
         return self._b.value, self._x_out.copy()
+
+
+@functools.lru_cache(maxsize=None)
+def _loop_struct(int_t):
+    """codegen/batch.c's gbmpc_loop_t for the library's casadi_int type."""
+    vp = ctypes.c_void_p
+    fields = [("f", vp), ("n_in", int_t), ("arg", vp), ("arg_stride", vp), ("n_out", int_t), ("res", vp),
+              ("res_stride", vp), ("iw", vp), ("w", vp), ("t", vp), ("dt", vp), ("hold", vp), ("col", vp),
+              ("nx", int_t), ("nu", int_t), ("nm", int_t), ("mi", vp), ("flagged", vp)]
+    return type("gbmpc_loop_t", (ctypes.Structure,), {"_fields_": fields})
+
+
+@functools.lru_cache(maxsize=None)
+def _schedule_struct(int_t):
+    """codegen/batch.c's gbmpc_schedule_t for the library's casadi_int type."""
+    f64 = ctypes.c_double
+    fields = [("h", f64), ("end_cap", f64), ("check_end", f64), ("period", f64), ("max_time", f64), ("tc", f64),
+              ("late", int_t), ("capacity", int_t), ("rows", int_t), ("ix", int_t * 6), ("w", ctypes.c_void_p),
+              ("noise", ctypes.c_void_p), ("nw", int_t), ("noise_rows", int_t), ("done", int_t),
+              ("checks", int_t), ("drawn", int_t), ("passed", ctypes.c_int)]
+    return type("gbmpc_schedule_t", (ctypes.Structure,), {"_fields_": fields})
 
 
 _FREE = weakref.WeakKeyDictionary()   # model -> {(mode, variant): [loops no run holds]}

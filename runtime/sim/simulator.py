@@ -237,17 +237,17 @@ class _Log:
     def columns(self) -> dict:
         """The columns a tick loop writes (TickLoop.bind), valid until `generation` moves."""
         c = self._cols
-        return dict(x=c.x, u=c.u, lam=c.lam, margins=c.margins, feet=self._feet_cm.reshape(len(c.t), 4))
+        return dict(x=c.x, t=c.t, u=c.u, lam=c.lam, margins=c.margins, feet=self._feet_cm.reshape(len(c.t), 4))
 
-    def commit(self, t, mode, sx) -> None:
-        """The k rows from n that a bound tick loop wrote: their times t (k,), mode and sx."""
+    def commit(self, k, mode, sx, heard: bool = False) -> None:
+        """The k rows from n that a bound tick loop wrote, their times included: their mode and sx;
+        heard: the listener has had them (the chunk's C call gave them to the estimator)."""
         c, i = self._cols, self.n
-        j = i + len(t)
-        c.t[i:j] = t
+        j = i + k
         c.mode[i:j] = Mode(mode).leg
         c.sx[i:j] = sx
         self.n = j
-        if self.listener is not None:
+        if self.listener is not None and not heard:
             self.listener(c.t[i:j], c.x[i:j], c.u[i:j], str(mode))
 
     def add(self, t, x, mode, u, lam, mar, sx, feet):
@@ -285,6 +285,11 @@ class _Log:
 class Simulator:
     """One run of `scenario` under `config`. Use `simulate()`; this class holds the loop's state."""
 
+    # The chunk's C call also takes the estimator's block, the region check at its end and the chunks
+    # after checks that pass (_chunk). False: a chunk at a time, the estimator through the log's
+    # listener and the checks in Python, the reference the tests compare the one call with.
+    ONE_CALL = True
+
     def __init__(self, model, graphs, scenario, config: SimConfig):
         self._plant_and_controller(model, graphs, scenario, config)
         # The tick specialized to the controller's law (the same numbers as the general tick_<mode>).
@@ -309,6 +314,8 @@ class Simulator:
         self.t, self.sx = 0.0, 0.0     # time, and the stance ankle's world x
         self.phase, self.phase_impacts, self.rest_since = 0, 0, None
         self.u_at_event = np.zeros(len(TORQUES))
+        self._within = None   # the region check the last chunk made at its end (_chunk)
+        self._w_zero = {m: None for m in Mode}   # the noise rows known to be zero (_chunk)
         self._start = node
 
     def _plant_and_controller(self, model, graphs, scenario, config: SimConfig):
@@ -348,6 +355,7 @@ class Simulator:
             end = seg.h if not seg.impact else seg.h + cfg.late_limit
             if push_i < len(pushes):
                 end = min(end, pushes[push_i].t - seg.t0)
+            cap = end
             for tc in (ctrl.anchor_time(), ctrl.check_time()):
                 if tc is not None:
                     end = min(end, tc - seg.t0)
@@ -355,7 +363,7 @@ class Simulator:
                 self._fail(FailureKind.MAX_TIME, self.t,
                            f"the scenario did not finish within max_time = {cfg.max_time} s")
                 break
-            outcome = self._chunk(seg, tau, end)
+            outcome = self._chunk(seg, tau, end, cap)
             if outcome is Outcome.CONTINUE:
                 continue
             if outcome is Outcome.EVENT:
@@ -369,7 +377,7 @@ class Simulator:
                 ctrl.reanchor(self.t, self.x)
                 continue
             if ctrl.check_due(self.t):
-                self._recheck(seg)
+                self._recheck(seg, self._within)
                 continue
             if push_i < len(pushes) and abs(self.t - pushes[push_i].t) < 1e-12:
                 self._push(pushes[push_i])
@@ -388,10 +396,14 @@ class Simulator:
         self._final_row()
         return self.judged(self.result())
 
-    def _chunk(self, seg, tau, end) -> Outcome:
+    def _chunk(self, seg, tau, end, cap=None) -> Outcome:
         """Run the ticks from segment time tau toward `end` in one C call (past the planned end of an
-        impact edge, LATE_CHUNK at a time); log them; detect problems and the impact."""
+        impact edge, LATE_CHUNK at a time); log them; detect problems and the impact. cap: the end
+        before the controller's checks and anchor (the segment's, or a push): for levels 2/3 without
+        noise or re-anchoring the same C call goes on to the chunks after checks that pass, toward
+        cap, as _run would (codegen/batch.c gbmpc_chunk's schedule)."""
         dt = self.cfg.dt
+        self._within = None
         left = end - tau
         if left <= 1e-12:
             return Outcome.END
@@ -402,38 +414,79 @@ class Simulator:
             else min(k_need, max(int(math.ceil(to_h / dt - 1e-9)), LATE_CHUNK))
         lp = self.loops[self.mode]
         lp.reserve(k)
+        ctrl, md = self.ctrl, str(self.mode)
+        chk = sched = None
+        if self.ONE_CALL and k == k_need and ctrl.replanner is not None and ctrl.check_time() is not None:
+            chk = ctrl.replanner.bound_check(md, seg.xf)
+            if cap is not None and ctrl.anchor_time() is None:
+                tc, period, check_end = ctrl.check_plan()
+                sched = (seg.h, cap, check_end, period, self.cfg.max_time, tc, LATE_CHUNK)
         # The ticks write their rows straight into the log (and the state after the last one into
-        # the row after them, which the next row written replaces).
+        # the row after them, which the next row written replaces); the schedule's chunks after it.
         log = self.log
-        at = log.reserve(k + 1, (lp.nx, lp.out_size["u"], lp.out_size["lam"], lp.out_size["margins"]))
+        rows = k + 1 if sched is None else k + 1 + int((cap - tau) / dt) + 2 * int((cap - tau) / period) + 8
+        at = log.reserve(rows, (lp.nx, lp.out_size["u"], lp.out_size["lam"], lp.out_size["margins"]))
         if self._bound[self.mode] != log.generation:
             lp.bind(**log.columns())
             self._bound[self.mode] = log.generation
         per = lp.per
-        w = per["w"][:k]
-        if self.cfg.noise > 0:
-            w[:] = self.rng.uniform(-self.cfg.noise, self.cfg.noise, size=(k, len(TORQUES)))
-        else:
-            w[:] = 0.0
+        noise = None
+        if self.cfg.noise > 0 and sched is not None:
+            # Drawn ahead for the schedule's chunks; the generator then goes back and on by the rows
+            # they took, so that every later draw is the one a chunk at a time would see.
+            bg = self.rng.bit_generator
+            saved = bg.state
+            noise = self.rng.uniform(-self.cfg.noise, self.cfg.noise, size=(rows, len(TORQUES)))
+            per["w"][:k] = noise[:k]
+        elif self.cfg.noise > 0:
+            per["w"][:k] = self.rng.uniform(-self.cfg.noise, self.cfg.noise, size=(k, len(TORQUES)))
+        elif self._w_zero[self.mode] is not per["w"]:   # zero up to the capacity once (the schedule's chunks)
+            per["w"][:] = 0.0
+            self._w_zero[self.mode] = per["w"]
         if self._loaded[self.mode] is not seg:
             lp.set_segment(xs=seg.xs, xf=seg.xf, h=seg.h, fb=self.ctrl.fb, pc=self.ctrl.params, pp=self.pp,
                            u_end=self.ctrl.final_torque(seg, self.mode))
             self._loaded[self.mode] = seg
         # The ticks and the checks of their rows in one C call, which stops after the first row with a
-        # problem at its start, an impact or a stuck foot at its end, or the hip low.
+        # problem at its start, an impact or a stuck foot at its end, or the hip low; in the same call
+        # the estimator's block of the rows (what the log's listener would do with them) and, when the
+        # chunk ends at a time levels 2/3 may re-check, their region check there (_run decides
+        # whether it is due and passes the decision on: self._within).
         fl = self.cfg.friction_limit
-        n, flagged = lp.run_checked(self.x, k, tau, dt, left - dt * (k - 1) if k == k_need else None, fl,
-                                    self.cfg.hip_min, at)
+        est = blk = None
+        if self.ONE_CALL and self.log.listener is not None:
+            blk = ctrl.estimator.block_start(lp.capacity if sched is not None else k, md)
+            if blk is not None:
+                est = blk[0]
+        n, flagged, formed, within = lp.run_chunk(
+            self.x, k, tau, dt, left - dt * (k - 1) if k == k_need else None, fl, self.cfg.hip_min, at, seg.t0,
+            seg.t0 + seg.h, est, False if blk is None else blk[1], 0.0 if blk is None else blk[2], chk, sched,
+            noise)
+        done, passed = 0, False
+        if sched is not None:
+            done, checks, tc, passed, drawn = lp.chunked
+            if noise is not None:
+                bg.state = saved
+                bg.advance(drawn * len(TORQUES))
+            if checks:
+                ctrl.checks_passed(checks, tc)
+            at += done   # the last chunk's rows
         taus, dts = per["t"][:n], per["dt"][:n]
         c, out = log.cols, lp.out
         starts, X = c.x[at:at + n], c.x[at + 1:at + n + 1]
         U, mar = c.u[at:at + n], c.margins[at:at + n]
-        ts = seg.t0 + taus
-        log.commit(ts, self.mode, self.sx)
+        ts = c.t[at:at + n]
+        if blk is not None:
+            ctrl.estimator.block_end(formed, ts[n - 1], starts[n - 1], U[n - 1], md)
+        log.commit(done + n, self.mode, self.sx, heard=blk is not None)
+        if within >= 0:
+            self._within = bool(within)
         if not flagged:
             self.x = X[n - 1].copy()
             self.t = seg.t0 + taus[n - 1] + dts[n - 1]
-            return Outcome.END if k == k_need else Outcome.CONTINUE
+            if passed:   # its check passed and was taken: _run goes on from the top
+                return Outcome.CONTINUE
+            return Outcome.END if done or k == k_need else Outcome.CONTINUE
         kk = n - 1
         m = mar[kk]
         finite = bool(np.isfinite(X[kk]).all() and np.isfinite(U[kk]).all() and np.isfinite(m).all())
@@ -577,9 +630,10 @@ class Simulator:
                        f"the push ({push.impulse_x:g}, {push.impulse_y:g}) N s lifts the stance foot")
         self.x = np.concatenate([q, v_plus])
 
-    def _recheck(self, seg):
-        """Levels 2/3 re-check now; a new continuation is logged as a segment."""
-        if self.ctrl.recheck(self.t, self.x) is not seg:
+    def _recheck(self, seg, within=None):
+        """Levels 2/3 re-check now (within: the region check at this state made already); a new
+        continuation is logged as a segment."""
+        if self.ctrl.recheck(self.t, self.x, within) is not seg:
             self._note_segment(self.ctrl.segment)
 
     def _note_segment(self, seg):
