@@ -485,14 +485,13 @@ class Controller:
         x = np.asarray(x, dtype=np.float64)
         if within is None:
             ok, mg = rp.check_margins(mode, x, xf, float(h))
-        else:
-            rp.count_check()
-            ok = within
             if ok:
                 return None
+        else:
+            rp.count_check()
+            if within:
+                return None
             mg = rp.bound_margins(mode)
-        if ok:
-            return None
         allowed = None
         if self.scope in ("path", "prefer") and node is not None:
             allowed = path_targets(self, self.active, node)

@@ -27,7 +27,8 @@ docs/performance.md). By default observe runs it at once; with `spread` it is a 
 between ticks (Controller.step calls it on its quiet ticks), run at once whenever anything reads or changes
 the sums (flush, estimate, add, the next chunk): the same C call on the same numbers in the same
 order, so the estimates are the same bit for bit. `add` (rows in bulk) linearizes once `chunk`
-samples are pending; `estimate` is a 10 x 10 solve.
+samples are pending; `estimate` is a 10 x 10 solve. The simulator hands its blocks to the same C
+block call inside its own (block_start, block_end).
 """
 from __future__ import annotations
 

@@ -20,6 +20,7 @@ random stream, so the runs, do not depend on how many are checked) and checks th
 """
 from __future__ import annotations
 
+import ctypes
 import functools
 import math
 import time
@@ -112,7 +113,6 @@ class Replanner:
         self._lim = (M_.clearance_min, M_.lambda_y_min, M_.cop_use_max, M_.friction_max)
         # Candidates checked in rank order in one C call, point by point with an early exit
         # (codegen/batch.c gbmpc_region_first: the same decision as feasible() of region_'s margins).
-        import ctypes
         it = model.map_driver[1]
         cap = max(self.candidates, self.batch, 1)
         self._xf_rows, self._h_rows = np.zeros((cap, layouts.NX)), np.zeros(cap)
@@ -205,12 +205,9 @@ class Replanner:
         self.stats["checks"] += 1
 
     def _c_check(self, mode):
-        import ctypes
         f = self._check[mode]._f
         views = dict(zip(f.in_names, f._in_views))
-        vp, it = ctypes.c_void_p, self._int_t
-        cls = _check_struct(it)
-        st = cls(call=ctypes.addressof(f._closure), x=views["xs"].ctypes.data, h=views["h"].ctypes.data,
+        st = _check_struct(self._int_t)(call=ctypes.addressof(f._closure), x=views["xs"].ctypes.data, h=views["h"].ctypes.data,
                  margins=f._out_views[0].ctypes.data)
         for i, j in enumerate(self._lim):
             st.ix[i] = j
@@ -426,7 +423,6 @@ class _OneSearch:
 @functools.lru_cache(maxsize=None)
 def _check_struct(int_t):
     """codegen/batch.c's gbmpc_check_t for the library's casadi_int type."""
-    import ctypes
     vp = ctypes.c_void_p
     fields = [("call", vp), ("x", vp), ("h", vp), ("margins", vp), ("ix", int_t * 4), ("lim", ctypes.c_double * 4)]
     return type("gbmpc_check_t", (ctypes.Structure,), {"_fields_": fields})
