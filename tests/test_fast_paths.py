@@ -534,19 +534,25 @@ _ONE_CALL_CASES = {
 @pytest.mark.parametrize("case", sorted(_ONE_CALL_CASES))
 def test_chunks_in_one_call_give_the_chunk_at_a_time_run(model, graphs, case, monkeypatch):
     """Simulator._chunk's one C call (the estimator's block, the region check at the chunk's end and
-    the chunks after checks that pass: codegen/batch.c gbmpc_chunk) against a chunk at a time with
-    the estimator fed by the log's listener and the checks in Python: the same run, bit for bit."""
+    the chunks after checks that pass: codegen/batch.c gbmpc_chunk) against a chunk at a time
+    (TickLoop.run_checked, the rows' times in numpy) with the estimator fed by the log's listener
+    and the checks in Python: the same run, bit for bit."""
     from runtime.sim import loop
     from runtime.sim.simulator import Simulator, prepare, sim_config
 
     calls = []
-    run_chunk = loop.TickLoop.run_chunk
+    run_chunk, run_checked = loop.TickLoop.run_chunk, loop.TickLoop.run_checked
 
     def counted(self, *a, **kw):
         calls.append(kw.get("check", a[13] if len(a) > 13 else None) is not None)
         return run_chunk(self, *a, **kw)
 
+    def counted_checked(self, *a, **kw):
+        calls.append(False)
+        return run_checked(self, *a, **kw)
+
     monkeypatch.setattr(loop.TickLoop, "run_chunk", counted)
+    monkeypatch.setattr(loop.TickLoop, "run_checked", counted_checked)
     runs = {}
     for one_call in (False, True):
         monkeypatch.setattr(Simulator, "ONE_CALL", one_call)

@@ -458,10 +458,15 @@ class Simulator:
             blk = ctrl.estimator.block_start(lp.capacity if sched is not None else k, md)
             if blk is not None:
                 est = blk[0]
-        n, flagged, formed, within = lp.run_chunk(
-            self.x, k, tau, dt, left - dt * (k - 1) if k == k_need else None, fl, self.cfg.hip_min, at, seg.t0,
-            seg.t0 + seg.h, est, False if blk is None else blk[1], 0.0 if blk is None else blk[2], chk, sched,
-            noise)
+        last = left - dt * (k - 1) if k == k_need else None
+        if self.ONE_CALL:
+            n, flagged, formed, within = lp.run_chunk(
+                self.x, k, tau, dt, last, fl, self.cfg.hip_min, at, seg.t0, seg.t0 + seg.h, est,
+                False if blk is None else blk[1], 0.0 if blk is None else blk[2], chk, sched, noise)
+        else:   # the reference: the ticks alone, their times in numpy
+            n, flagged = lp.run_checked(self.x, k, tau, dt, last, fl, self.cfg.hip_min, at)
+            formed, within = None, -1
+            log.cols.t[at:at + n] = seg.t0 + per["t"][:n]
         done, passed = 0, False
         if sched is not None:
             done, checks, tc, passed, drawn = lp.chunked
