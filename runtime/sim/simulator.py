@@ -400,8 +400,8 @@ class Simulator:
         """Run the ticks from segment time tau toward `end` in one C call (past the planned end of an
         impact edge, LATE_CHUNK at a time); log them; detect problems and the impact. cap: the end
         before the controller's checks and anchor (the segment's, or a push): for levels 2/3 without
-        noise or re-anchoring the same C call goes on to the chunks after checks that pass, toward
-        cap, as _run would (codegen/batch.c gbmpc_chunk's schedule)."""
+        re-anchoring the same C call goes on to the chunks after checks that pass, toward cap, as
+        _run would (codegen/batch.c gbmpc_chunk's schedule; the noise drawn ahead)."""
         dt = self.cfg.dt
         self._within = None
         left = end - tau
