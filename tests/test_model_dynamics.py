@@ -86,6 +86,23 @@ def test_floating_base_agrees_with_pinned_chain(fns, pinned, p_default, make_rng
         assert_rel(pot, pot_p, 1e-9, "potential energy")
 
 
+def assert_inverts(forward, inverse, q, v, p, rng, rtol, what):
+    """inverse(q, v, acceleration) -> (u, lambda) undoes forward(q, v, u) -> (acceleration, lambda)
+    both ways, u -> vdot -> u and u_hat -> u -> vdot = u_hat, with the same ground force. Returns
+    (u_hat, the inverse's u and lambda there)."""
+    u = rng.uniform(-80, 80, 5)
+    vdot, lam = ev(forward, q, v, u, p)
+    u_back, lam_id = ev(inverse, q, v, vdot, p)
+    assert_rel(u_back, u, rtol, f"{what}: u -> vdot -> u")
+    assert_rel(lam_id, lam, rtol, f"{what}: the inverse's lambda vs the forward's")
+    u_hat = rng.uniform(-20, 20, 5)
+    u_id, lam_id = ev(inverse, q, v, u_hat, p)
+    vdot2, lam2 = ev(forward, q, v, u_id, p)
+    assert_rel(vdot2, u_hat, rtol, f"{what}: u_hat -> u -> vdot")
+    assert_rel(lam_id, lam2, rtol, f"{what}: lambda of u_hat")
+    return u_hat, u_id, lam_id
+
+
 @pytest.fixture(scope="module")
 def closed_forms():
     """stance.forward_chain and stance.inverse_chain (the tick's plant and the law's inverse
@@ -113,15 +130,12 @@ def test_closed_forms_agree_with_floating_base(fns, pinned, closed_forms, p_defa
         vdot_p, lam_p, _, _ = ev(pinned["forward_" + mode], q, v, u, p)
         assert_rel(vdot, vdot_p, 1e-9, "closed-form vdot vs pinned chain")
         assert_rel(lam, lam_p, 1e-9, "closed-form lambda vs pinned chain")
-        # the inverse: against the floating base's, and the closed-form forward of it
-        w = rng.uniform(-30, 30, 5)
-        u_c, lam_c = ev(closed_forms["inverse_" + mode], q, v, w, p)
+        # the inverse: the closed-form forward's, and the floating base's
+        w, u_c, lam_c = assert_inverts(closed_forms["forward_" + mode], closed_forms["inverse_" + mode], q, v, p,
+                                       rng, 1e-10, "closed forms")
         u_f, lam_f = ev(fns["inverse_dynamics_" + mode], q, v, w, p)
         assert_rel(u_c, u_f, 1e-11, "closed-form inverse dynamics u vs floating base")
         assert_rel(lam_c, lam_f, 1e-11, "closed-form inverse dynamics lambda vs floating base")
-        vdot_c, lam_cf = ev(closed_forms["forward_" + mode], q, v, u_c, p)
-        assert_rel(vdot_c, w, 1e-10, "closed-form forward of the closed-form inverse")
-        assert_rel(lam_cf, lam_c, 1e-10, "closed-form lambda, forward vs inverse")
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -246,18 +260,7 @@ def test_inverse_dynamics_inverts_forward(fns, make_rng, mode):
     for _ in range(20):
         p = perturbed_params(rng)
         q, v = random_state(rng)
-        # u -> vdot -> u
-        u = rng.uniform(-80, 80, 5)
-        vdot, lam = ev(fns["forward_" + mode], q, v, u, p)
-        u_back, lam_id = ev(fns["inverse_dynamics_" + mode], q, v, vdot, p)
-        assert_rel(u_back, u, 1e-9, "u -> vdot -> u")
-        assert_rel(lam_id, lam, 1e-9, "inverse dynamics lambda vs forward lambda")
-        # u_hat -> u -> vdot = u_hat
-        u_hat = rng.uniform(-20, 20, 5)
-        u_id, lam_id = ev(fns["inverse_dynamics_" + mode], q, v, u_hat, p)
-        vdot2, lam2 = ev(fns["forward_" + mode], q, v, u_id, p)
-        assert_rel(vdot2, u_hat, 1e-9, "u_hat -> u -> vdot")
-        assert_rel(lam_id, lam2, 1e-9, "lambda of u_hat")
+        assert_inverts(fns["forward_" + mode], fns["inverse_dynamics_" + mode], q, v, p, rng, 1e-9, "floating base")
 
 
 @pytest.mark.parametrize("mode", MODES)

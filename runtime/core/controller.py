@@ -488,7 +488,7 @@ class Controller:
             if ok:
                 return None
         else:
-            rp.count_check()
+            rp.stats["checks"] += 1
             if within:
                 return None
             mg = rp.bound_margins(mode)

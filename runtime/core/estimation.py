@@ -304,27 +304,19 @@ class Estimator:
         K = t.size
         if K == 0:
             return
-        e, has = self._block_start(K, md)
+        e, has, right = self.block_start(K, md)
         n = self.m.estimator_block_driver(e, self._it(K), ctypes.c_void_p(t.ctypes.data),
                                           ctypes.c_void_p(x.ctypes.data), ctypes.c_void_p(u.ctypes.data),
-                                          ctypes.c_int(has), self._pairs_call[4][md])
-        self._block_end(n, t[K - 1], x[K - 1], u[K - 1], md)
+                                          ctypes.c_int(has), right)
+        self.block_end(n, t[K - 1], x[K - 1], u[K - 1], md)
 
     def block_start(self, K: int, md: str):
-        """For a C caller that hands gbmpc_estimator_block a block of K rows of mode md itself (the
-        simulator's chunk, codegen/batch.c gbmpc_chunk): None when add would not take the block's
-        C path (something pending or queued), else (its gbmpc_estimator_t reference, has_last, right).
-        block_end must follow the call."""
+        """gbmpc_estimator_block's arguments for a block of K rows of mode md (add's C path, and the
+        simulator's chunk, codegen/batch.c gbmpc_chunk, which makes the call itself): None when add
+        would not take that path (something pending or queued), else (the gbmpc_estimator_t
+        reference, has_last, right as a ctypes double). block_end must follow the call."""
         if self._jobs or self._nt or self._pend or K == 0:
             return None
-        e, has = self._block_start(K, md)
-        return e, has, self._pairs_call[4][md].value
-
-    def block_end(self, n: int, t_last, x_last, u_last, md: str) -> None:
-        """After block_start's call: its result n and the block's last row (t, x (10,), u (5,))."""
-        self._block_end(n, t_last, x_last, u_last, md)
-
-    def _block_start(self, K, md):
         last = self._last
         _, prev, _, _, _, _, _, _, count, _ = self._pairs_buffers(K)
         has = last is not None and last[3] == md
@@ -335,9 +327,10 @@ class Estimator:
         st[0], st[1], st[2], st[3] = self._head, self._n, self._n_samples, self._rr
         st[5], st[6] = self.refresh, self.chunk   # read at every call, as the general path does
         count.value = self._count
-        return e, has
+        return e, has, self._pairs_call[4][md]
 
-    def _block_end(self, n, t_last, x_last, u_last, md) -> None:
+    def block_end(self, n: int, t_last, x_last, u_last, md: str) -> None:
+        """After block_start's call: its result n and the block's last row (t, x (10,), u (5,))."""
         self._last = (t_last, x_last.copy(), u_last.copy(), md)
         self._count = int(self._pairs_call[8].value)
         self._head, self._n, self._n_samples, self._rr = self._win[:4].tolist()

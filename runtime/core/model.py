@@ -255,6 +255,12 @@ class BoundCall:
         for k, v in fixed.items():
             self._views[k][...] = v
 
+    def for_c(self) -> tuple:
+        """What a C caller needs to make this call itself: the address of its prebound gbmpc_call_t
+        (codegen/batch.c gbmpc_call), its input buffers by name and its output buffers (views that
+        the call reads and writes)."""
+        return ctypes.addressof(self._f._closure), dict(self._views), tuple(self._f._out_views)
+
     def __call__(self, *args):
         return self.call(*args)
 

@@ -184,12 +184,12 @@ class Replanner:
         """check_margins of the segment to xf for a C caller that writes the measured state and the
         time left itself (codegen/batch.c gbmpc_check_t; the simulator's chunk, gbmpc_chunk): a
         reference to it, with xf, the parameters and the limits written in. The same compiled call
-        and the same comparisons as check_margins; a caller that acts on its decision counts it
-        (count_check), and bound_margins are the margins it decided on."""
+        and the same comparisons as check_margins; a caller that acts on its decision counts it in
+        stats, and bound_margins are the margins it decided on."""
         c = self._c_checks.get(mode)
         if c is None:
             c = self._c_checks[mode] = self._c_check(mode)
-        st, xf_in, p_in, _ = c
+        st, xf_in, p_in, _, _ = c
         xf_in[...] = xf
         p_in[...] = self.params
         L = self.limits
@@ -199,19 +199,15 @@ class Replanner:
 
     def bound_margins(self, mode) -> np.ndarray:
         """(1, 4): the margins bound_check's last evaluation wrote."""
-        return self._check[mode]._f._out_views[0].copy()[None]
-
-    def count_check(self) -> None:
-        self.stats["checks"] += 1
+        return self._c_checks[mode][4].copy()[None]
 
     def _c_check(self, mode):
-        f = self._check[mode]._f
-        views = dict(zip(f.in_names, f._in_views))
-        st = _check_struct(self._int_t)(call=ctypes.addressof(f._closure), x=views["xs"].ctypes.data, h=views["h"].ctypes.data,
-                 margins=f._out_views[0].ctypes.data)
+        call, ins, outs = self._check[mode].for_c()
+        st = _check_struct(self._int_t)(call=call, x=ins["xs"].ctypes.data, h=ins["h"].ctypes.data,
+                                        margins=outs[0].ctypes.data)
         for i, j in enumerate(self._lim):
             st.ix[i] = j
-        return st, views["xf"], views["p"], ctypes.byref(st)
+        return st, ins["xf"], ins["p"], ctypes.byref(st), outs[0]
 
     def _impact_ok(self, mode, xf) -> bool:
         ok, _ = fz.impact_ok(self.m, Mode.of(mode).event, xf[:5], xf[5:], self.params)

@@ -196,6 +196,15 @@ class TickLoop:
             raise EvaluationError(f"{self.f.name}: tick {rc - 1} failed" if rc > 0
                                   else f"{self.f.name}: the batch driver refused the call ({rc})")
 
+    def _start_at(self, who, x, n, at) -> None:
+        """A run of n ticks on the bound arrays from row `at`: the rows checked, x written there, the
+        pointers set."""
+        arrays, rows = self._bound[:2]
+        if not 0 <= at or at + n + 1 > rows:
+            raise EvaluationError(f"{who}: rows {at}..{at + n} are outside the bound arrays ({rows} rows)")
+        arrays[STATE][at] = x
+        self._point(at)
+
     def run_checked(self, x, n: int, tau: float, step: float, last: Optional[float],
                     friction_limit: Optional[float], hip_min: float, at: int = 0) -> tuple:
         """run() of the simulator's chunk in one C call (codegen/batch.c gbmpc_ticks) that writes the
@@ -209,12 +218,9 @@ class TickLoop:
             if at:
                 raise EvaluationError("run_checked: a row offset needs bound arrays (bind)")
             self.S[0] = x
+            self._point(0)
         else:
-            if not 0 <= at or at + n + 1 > self._bound[1]:
-                raise EvaluationError(f"run_checked: rows {at}..{at + n} are outside the bound arrays "
-                                      f"({self._bound[1]} rows)")
-            self._bound[0][STATE][at] = x
-        self._point(at)
+            self._start_at("run_checked", x, n, at)
         it, f64 = self._int_t, ctypes.c_double
         nx, nu, nm = self._sizes
         fl = -1.0 if friction_limit is None else friction_limit
@@ -250,10 +256,7 @@ class TickLoop:
         b = self._bound
         if b is None or self._times is None:
             raise EvaluationError("run_chunk: bind the arrays and a t column first")
-        if not 0 <= at or at + n + 1 > b[1]:
-            raise EvaluationError(f"run_chunk: rows {at}..{at + n} are outside the bound arrays ({b[1]} rows)")
-        b[0][STATE][at] = x
-        self._point(at)
+        self._start_at("run_chunk", x, n, at)
         self._sc[:] = (tau, step, -1.0 if last is None else last, -1.0 if friction_limit is None else friction_limit,
                        hip_min, t0, seg_end, right)
         vp, nx = ctypes.c_void_p, self.nx

@@ -462,7 +462,7 @@ class Simulator:
         if self.ONE_CALL:
             n, flagged, formed, within = lp.run_chunk(
                 self.x, k, tau, dt, last, fl, self.cfg.hip_min, at, seg.t0, seg.t0 + seg.h, est,
-                False if blk is None else blk[1], 0.0 if blk is None else blk[2], chk, sched, noise)
+                False if blk is None else blk[1], 0.0 if blk is None else blk[2].value, chk, sched, noise)
         else:   # the reference: the ticks alone, their times in numpy
             n, flagged = lp.run_checked(self.x, k, tau, dt, last, fl, self.cfg.hip_min, at)
             formed, within = None, -1
