@@ -3,7 +3,8 @@ controller's per-tick cost from Python for every variant.
 
 Rows, each beside a named alternative measured in the same run:
 - real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz for every law, and the
-  default law at 500 Hz;
+  default law at 500 Hz; for the laws with the online estimator, beside its linearizations in line
+  instead of on the second thread;
 - per tick: the chained C loop (runtime.sim.loop, one C call per segment) for the specialized ticks of
   level 1 and level 2 (contract.layouts.law_variant) and the general tick_L, the specialized ones
   also from the library built for the x86-64 baseline (build/baseline) when the default one is built
@@ -52,6 +53,9 @@ def _median(fn, trials=TRIALS):
 
 
 def _rtf(m, g, dt, output, law=None):
+    """The real-time factor; for a law with the online estimator, also with its linearizations in
+    line instead of on the second thread (runtime/sim/worker.py), the named alternative."""
+    from runtime.sim import worker
     kw = dict(model=m, graphs=g, dt=dt, **({} if law is None else {"law": law}))
     r = runtime.simulate(**kw)
     wall, _ = _median(lambda: runtime.simulate(**kw))
@@ -59,6 +63,12 @@ def _rtf(m, g, dt, output, law=None):
     print(f"  paper scenario, {r.settings['law']:>8}, control at {1 / dt:>5.0f} Hz: {r.duration:.2f} s simulated in {wall * 1e3:6.2f} ms "
           f"-> real-time factor {r.duration / wall:6.0f}x  ({ticks} ticks, {wall / ticks * 1e6:.2f} us per tick "
           f"all in; success {r.success})", file=output)
+    if runtime.Controller(m, g, **({} if law is None else {"law": law})).estimator is not None \
+            and worker.estimator_thread(m, 1) is not None:
+        with worker.threads_off():
+            alone, _ = _median(lambda: runtime.simulate(**kw))
+        print(f"  {'':>24}estimator in line (no second thread): {alone * 1e3:6.2f} ms -> {r.duration / alone:6.0f}x; "
+              f"the thread's gain {alone / wall:.2f}x", file=output)
     return r.duration / wall
 
 

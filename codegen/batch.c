@@ -113,10 +113,18 @@
  * order of operations of the Python it replaced. It returns the steps taken, or -1 when an
  * evaluation fails.
  *
+ * gbmpc_worker_new / _wait / _free / _jobs are the estimator's linearizations on a second thread
+ * (gbmpc_chunk with e->worker queues them; the section before gbmpc_worker_new says how).
+ *
  * casadi_int and casadi_real come from the generated header, so the types always match.
  */
+#define _POSIX_C_SOURCE 200809L   /* pthreads and sched_yield under -std=c99 */
+
 #include <limits.h>
 #include <math.h>
+#include <pthread.h>
+#include <sched.h>
+#include <stdlib.h>
 
 #include "gbmpc_model.h"
 
@@ -205,7 +213,15 @@ typedef struct {
   casadi_real* scratch;
   casadi_int* iw;
   casadi_real* w;
+  struct gbmpc_worker* worker;   /* gbmpc_chunk only: the linearizations on its thread (null: in the call) */
 } gbmpc_estimator_t;
+
+typedef struct gbmpc_worker gbmpc_worker_t;
+gbmpc_worker_t* gbmpc_worker_new(casadi_int jobs, casadi_int rows, casadi_int row_size, casadi_int slots,
+                                 casadi_int spin, int start);
+void gbmpc_worker_free(gbmpc_worker_t* W);
+int gbmpc_worker_wait(gbmpc_worker_t* W);
+casadi_int gbmpc_worker_jobs(const gbmpc_worker_t* W, int which);
 
 casadi_int gbmpc_estimator_block(const gbmpc_estimator_t* e, casadi_int K, const casadi_real* t,
                                  const casadi_real* x, const casadi_real* u, int has_last, casadi_real right);
@@ -436,8 +452,12 @@ casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real
   return n;
 }
 
-casadi_int gbmpc_estimator_block(const gbmpc_estimator_t* e, casadi_int K, const casadi_real* t,
-                                 const casadi_real* x, const casadi_real* u, int has_last, casadi_real right) {
+static int gbmpc_worker_submit(gbmpc_worker_t* W, const gbmpc_estimator_t* e, casadi_int n_new,
+                               const casadi_real* raw, casadi_int n);
+
+static casadi_int gbmpc_estimator_block_on(const gbmpc_estimator_t* e, gbmpc_worker_t* worker, casadi_int K,
+                                           const casadi_real* t, const casadi_real* x, const casadi_real* u,
+                                           int has_last, casadi_real right) {
   casadi_int* st = e->state;
   casadi_int n = gbmpc_raw_pairs(K, t, x, u, has_last ? e->last : 0, right, e->dt_min, e->dt_max, e->every,
                                  e->count, e->row, e->raw);
@@ -457,9 +477,18 @@ casadi_int gbmpc_estimator_block(const gbmpc_estimator_t* e, casadi_int K, const
   rr = st[3];
   st[3] = (rr + nre) % nw;
   for (i = 0; i < nre; ++i) e->slots[S + i] = (rr + i) % nw;
-  rc = gbmpc_normal_update(e->f, S, e->raw + e->row[5] * first, S + nre, e->row, e->slots, e->md, e->qva,
-                           e->u, e->shared, e->m, e->store, e->sq_store, e->HB, e->scratch, e->iw, e->w);
+  if (worker) {
+    rc = gbmpc_worker_submit(worker, e, S, e->raw + e->row[5] * first, S + nre);
+  } else {
+    rc = gbmpc_normal_update(e->f, S, e->raw + e->row[5] * first, S + nre, e->row, e->slots, e->md, e->qva,
+                             e->u, e->shared, e->m, e->store, e->sq_store, e->HB, e->scratch, e->iw, e->w);
+  }
   return rc ? -(casadi_int)rc : n;
+}
+
+casadi_int gbmpc_estimator_block(const gbmpc_estimator_t* e, casadi_int K, const casadi_real* t,
+                                 const casadi_real* x, const casadi_real* u, int has_last, casadi_real right) {
+  return gbmpc_estimator_block_on(e, 0, K, t, x, u, has_last, right);
 }
 
 casadi_int gbmpc_impact_scan(gbmpc_fn traj, casadi_int n, const casadi_real* ts, const casadi_real* x,
@@ -623,7 +652,7 @@ static casadi_int gbmpc_one_chunk(const gbmpc_loop_t* L, casadi_int n, const cas
                   L->flagged);
   if (k < 0) return k;
   for (i = 0; i < k; ++i) tlog[i] = sc[5] + L->t[i];
-  if (e) *formed = gbmpc_estimator_block(e, k, tlog, xlog, ulog, has_last, sc[7]);
+  if (e) *formed = gbmpc_estimator_block_on(e, e->worker, k, tlog, xlog, ulog, has_last, sc[7]);
   /* the simulator's time after the chunk, t0 + t + dt */
   *t_end = (sc[5] + L->t[k - 1]) + L->dt[k - 1];
   if (!c || *L->flagged || k != n || (e && *formed < 0) || (due >= 0 && !(*t_end >= due - 1e-12))) return k;
@@ -698,6 +727,7 @@ casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* s
   return k;
 }
 
+
 static void gbmpc_copy(const casadi_real* from, casadi_int n, casadi_real* to) {
   casadi_int i;
   for (i = 0; i < n; ++i) to[i] = from[i];
@@ -744,4 +774,187 @@ casadi_int gbmpc_locate(gbmpc_fn f, const casadi_real** arg, casadi_real** res, 
   }
   *b_out = b;
   return it;
+}
+
+/* The estimator's linearizations on a second thread (gbmpc_worker_*; runtime/sim/worker.py). With
+ * e->worker, a chunk's block (gbmpc_estimator_block_on) forms its samples and advances the window's
+ * state in the calling thread, then queues gbmpc_normal_update on copies of the block's raw rows and
+ * slots; the worker runs the queue in order while the caller goes on (the next chunks' ticks, then
+ * Python's work between calls). gbmpc_worker_wait returns when the queue is empty: the caller makes
+ * it before anything reads or changes the estimator's window, sums or shared inputs, or frees them
+ * (runtime/core/estimation.py Estimator._wait). The same calls on the same numbers in the same
+ * order as in line, so the sums are the same bit for bit.
+ * Whoever finds the next job queued and none running runs it: the worker, or the caller while it
+ * waits (for the queue to empty, or for room in it), so a worker the machine gives no CPU to delays
+ * nothing but itself. One job runs at a time: completed <= claimed <= completed + 1, and a job is
+ * taken by moving `claimed` from `completed` on (compare and swap). While idle the worker yields
+ * `spin` times, then sleeps until the next job. One caller thread per worker: `submitted` is
+ * written by it only (GCC's __atomic builtins, sequentially consistent: with `sleeping`, no lost
+ * wake-up). gbmpc_worker_wait returns the first failure since the last wait (1 + i,
+ * gbmpc_normal_update's), else 0. */
+typedef struct {
+  const gbmpc_estimator_t* e;
+  casadi_int n_new, n;
+} gbmpc_job_t;
+
+struct gbmpc_worker {
+  pthread_t thread;
+  pthread_mutex_t mu;
+  pthread_cond_t cv;
+  int started, sleeping, quit;
+  int rc;                                  /* the first failure since the last wait (1 + i), else 0 */
+  casadi_int jobs, rows, row_size, slots;  /* the ring's jobs; raw rows and slots a job holds */
+  casadi_int spin;                         /* yields while idle before the worker sleeps */
+  casadi_int submitted, claimed, completed;
+  casadi_int by_caller;                    /* jobs the caller ran itself */
+  gbmpc_job_t* job;
+  casadi_real* raw;
+  casadi_int* slot;
+};
+
+#define GBMPC_LOAD(p) __atomic_load_n(p, __ATOMIC_SEQ_CST)
+#define GBMPC_STORE(p, v) __atomic_store_n(p, v, __ATOMIC_SEQ_CST)
+
+/* The next job, if one is queued and none is running: 1 when this thread ran it. */
+static int gbmpc_worker_run_next(gbmpc_worker_t* W) {
+  casadi_int c = GBMPC_LOAD(&W->completed), expect = c, i;
+  const gbmpc_job_t* j;
+  const gbmpc_estimator_t* e;
+  int rc;
+  if (c == GBMPC_LOAD(&W->submitted) ||
+      !__atomic_compare_exchange_n(&W->claimed, &expect, c + 1, 0, __ATOMIC_SEQ_CST, __ATOMIC_SEQ_CST))
+    return 0;
+  i = c % W->jobs;
+  j = W->job + i;
+  e = j->e;
+  rc = gbmpc_normal_update(e->f, j->n_new, W->raw + i * W->rows * W->row_size, j->n, e->row,
+                           W->slot + i * W->slots, e->md, e->qva, e->u, e->shared, e->m, e->store,
+                           e->sq_store, e->HB, e->scratch, e->iw, e->w);
+  if (rc && !W->rc) W->rc = rc;
+  GBMPC_STORE(&W->completed, c + 1);
+  return 1;
+}
+
+static void* gbmpc_worker_main(void* arg) {
+  gbmpc_worker_t* W = (gbmpc_worker_t*)arg;
+  casadi_int spins = 0;
+  for (;;) {
+    if (gbmpc_worker_run_next(W)) {
+      spins = 0;
+      continue;
+    }
+    if (GBMPC_LOAD(&W->quit)) return 0;
+    if (++spins < W->spin) {
+      sched_yield();
+      continue;
+    }
+    pthread_mutex_lock(&W->mu);
+    GBMPC_STORE(&W->sleeping, 1);
+    while (GBMPC_LOAD(&W->claimed) == GBMPC_LOAD(&W->submitted) && !GBMPC_LOAD(&W->quit))
+      pthread_cond_wait(&W->cv, &W->mu);
+    GBMPC_STORE(&W->sleeping, 0);
+    pthread_mutex_unlock(&W->mu);
+    spins = 0;
+  }
+}
+
+/* The caller waits until fewer than `left` jobs are queued or running, running the next ones itself
+ * whenever none is running. */
+static void gbmpc_worker_until(gbmpc_worker_t* W, casadi_int left) {
+  while (W->submitted - GBMPC_LOAD(&W->completed) > left) {
+    if (gbmpc_worker_run_next(W))
+      W->by_caller++;
+    else
+      sched_yield();
+  }
+}
+
+int gbmpc_worker_wait(gbmpc_worker_t* W) {
+  int rc;
+  gbmpc_worker_until(W, 0);
+  rc = W->rc;
+  W->rc = 0;
+  return rc;
+}
+
+/* Queue gbmpc_normal_update(e->f, n_new, raw, n, e->row, e->slots, e's window and sums). A job
+ * larger than the ring's (rows, slots) runs here once the queue is empty: the same order. */
+static int gbmpc_worker_submit(gbmpc_worker_t* W, const gbmpc_estimator_t* e, casadi_int n_new,
+                               const casadi_real* raw, casadi_int n) {
+  casadi_int s = W->submitted, i = s % W->jobs, j, size = e->row[5];
+  if (n_new > W->rows || n > W->slots || size > W->row_size) {
+    int rc = gbmpc_worker_wait(W);
+    if (rc) return rc;
+    return gbmpc_normal_update(e->f, n_new, raw, n, e->row, e->slots, e->md, e->qva, e->u, e->shared, e->m,
+                               e->store, e->sq_store, e->HB, e->scratch, e->iw, e->w);
+  }
+  gbmpc_worker_until(W, W->jobs - 1);   /* room for one */
+  for (j = 0; j < n_new * size; ++j) W->raw[i * W->rows * W->row_size + j] = raw[j];
+  for (j = 0; j < n; ++j) W->slot[i * W->slots + j] = e->slots[j];
+  W->job[i].e = e;
+  W->job[i].n_new = n_new;
+  W->job[i].n = n;
+  GBMPC_STORE(&W->submitted, s + 1);
+  if (GBMPC_LOAD(&W->sleeping)) {
+    pthread_mutex_lock(&W->mu);
+    pthread_cond_signal(&W->cv);
+    pthread_mutex_unlock(&W->mu);
+  }
+  return 0;
+}
+
+/* Jobs queued so far (which 0) and of them those the caller ran itself (1): counts for the tests. */
+casadi_int gbmpc_worker_jobs(const gbmpc_worker_t* W, int which) { return which ? W->by_caller : W->submitted; }
+
+/* start 0: no thread (the caller runs every job itself when it waits: the tests' check of that path). */
+gbmpc_worker_t* gbmpc_worker_new(casadi_int jobs, casadi_int rows, casadi_int row_size, casadi_int slots,
+                                 casadi_int spin, int start) {
+  gbmpc_worker_t* W;
+  if (jobs < 1 || rows < 1 || row_size < 1 || slots < 1 || spin < 0) return 0;
+  W = (gbmpc_worker_t*)calloc(1, sizeof *W);
+  if (!W) return 0;
+  W->jobs = jobs;
+  W->rows = rows;
+  W->row_size = row_size;
+  W->slots = slots;
+  W->spin = spin;
+  W->job = (gbmpc_job_t*)calloc((size_t)jobs, sizeof *W->job);
+  W->raw = (casadi_real*)calloc((size_t)(jobs * rows * row_size), sizeof *W->raw);
+  W->slot = (casadi_int*)calloc((size_t)(jobs * slots), sizeof *W->slot);
+  if (!W->job || !W->raw || !W->slot || pthread_mutex_init(&W->mu, 0)) goto fail;
+  if (pthread_cond_init(&W->cv, 0)) {
+    pthread_mutex_destroy(&W->mu);
+    goto fail;
+  }
+  if (start && pthread_create(&W->thread, 0, gbmpc_worker_main, W)) {
+    pthread_cond_destroy(&W->cv);
+    pthread_mutex_destroy(&W->mu);
+    goto fail;
+  }
+  W->started = start != 0;
+  return W;
+fail:
+  free(W->job);
+  free(W->raw);
+  free(W->slot);
+  free(W);
+  return 0;
+}
+
+void gbmpc_worker_free(gbmpc_worker_t* W) {
+  if (!W) return;
+  gbmpc_worker_wait(W);
+  if (W->started) {
+    pthread_mutex_lock(&W->mu);
+    GBMPC_STORE(&W->quit, 1);
+    pthread_cond_signal(&W->cv);
+    pthread_mutex_unlock(&W->mu);
+    pthread_join(W->thread, 0);
+  }
+  pthread_cond_destroy(&W->cv);
+  pthread_mutex_destroy(&W->mu);
+  free(W->job);
+  free(W->raw);
+  free(W->slot);
+  free(W);
 }

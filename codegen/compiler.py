@@ -34,7 +34,7 @@ WARNINGS = ("-Wall", "-Wextra", "-Wpedantic", "-Wshadow", "-Wconversion", "-Wstr
             "-Wdouble-promotion", "-Wcast-qual", "-Wundef", "-Werror", "-Wno-unused-parameter")
 CFLAGS = ("-std=c99", "-O3", "-fPIC", "-fno-semantic-interposition", "-fno-math-errno") + WARNINGS
 LDFLAGS = ("-shared",)
-LIBS = ("-lm",)
+LIBS = ("-lm", "-pthread")   # -pthread: the estimator's worker thread (batch.c gbmpc_worker_*)
 
 
 def compiler_command(cc: Optional[str] = None) -> list[str]:

@@ -127,6 +127,38 @@ def test_blocks_in_c_give_the_python_paths_sums(model, graphs, open_loop_run, wi
     np.testing.assert_array_equal(fast.estimate(), slow.estimate())
 
 
+def test_an_estimator_takes_the_window_of_one_gone_all_zero_and_estimates_as_a_fresh_one(
+        model, graphs, open_loop_run):
+    """The window's arrays come back when an estimator goes (estimation._Window) and the next one of
+    that size starts from them zeroed: the same estimate and information as from fresh arrays. Two
+    estimators alive never share them."""
+    import gc
+    from runtime.core import estimation
+    r = open_loop_run
+
+    def fed(est):
+        for a in range(0, len(r.t), 97):
+            est.add(r.t[a:a + 97], r.x[a:a + 97], r.u[a:a + 97], r.mode[a:a + 97])
+        return est.estimate(), est.information()
+
+    gc.collect()   # estimators that other tests left in cycles give theirs back first
+    estimation._Window.FREE.clear()
+    first = Estimator(model, graphs.params)
+    win = first._window
+    p1, (H1, b1) = fed(first)
+    assert first._n == first.window   # the whole window used
+    del first
+    gc.collect()
+    second = Estimator(model, graphs.params)
+    assert second._window is win and win.used == 0
+    for a in (second._qva, second._u, second._md, second._HBi, second._sqi):
+        assert not a.any()
+    other = Estimator(model, graphs.params)
+    assert other._window is not win
+    p2, (H2, b2) = fed(second)
+    assert np.array_equal(p1, p2) and np.array_equal(H1, H2) and np.array_equal(b1, b2)
+
+
 def test_a_sample_is_formed_as_the_raw_row_says(model, graphs, open_loop_run):
     """The window's sample (formed in C from the raw row, contract.layouts.ESTIMATOR_ROW): the
     midpoint state and the tick's mean acceleration of the two measurements, the torque, the mode."""

@@ -62,6 +62,7 @@ def run_one(kw: dict) -> dict:
     runs the project's own simulator with the same push, law, noise and seed (`own`: completed, on
     command, failure), with the push sweep's friction bound (runtime.analysis.sweep)."""
     from ..sim.mujoco_plant import simulate_mujoco
+    from ..sim.worker import threads_off
     m, g = _loaded()
     settings, kw = dict(kw), _push_kw(kw)
     t0 = time.perf_counter()
@@ -71,7 +72,8 @@ def run_one(kw: dict) -> dict:
     if "push" in settings:
         from ..sim.simulator import simulate
         from .sweep import FRICTION_LIMIT
-        o = simulate(model=m, graphs=g, friction_limit=FRICTION_LIMIT, **kw)
+        with threads_off():   # the sweep's processes take the cores already
+            o = simulate(model=m, graphs=g, friction_limit=FRICTION_LIMIT, **kw)
         own_push = {"success": bool(o.success), "on_command": o.on_command,
                     "failure": None if o.failure is None else [float(o.failure.t), o.failure.detail]}
     # The walking phases' last steps against their gaits' speeds (runtime.core.command); `within_5pct`

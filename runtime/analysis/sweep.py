@@ -84,6 +84,7 @@ def _loaded(build_dir, graphs_path):
 def run_task(task: Task) -> dict:
     """One run (top level, so process and Dask workers can import it)."""
     from ..sim.simulator import Push, simulate
+    from ..sim.worker import threads_off
     model, graphs = _loaded(task.build_dir, task.graphs_path)
     kw = dict(model=model, graphs=graphs, law=task.law, seed=task.seed, friction_limit=task.friction_limit)
     if task.axis == "noise":
@@ -96,7 +97,8 @@ def run_task(task: Task) -> dict:
             kw["pushes"] = [Push(task.push_time, task.push_sign * task.level)]
         # a push sweep varies the push alone; the seed then draws nothing, so one seed suffices
     t0 = time.perf_counter()
-    r = simulate(**kw)
+    with threads_off():   # the sweep's processes take the cores already
+        r = simulate(**kw)
     return {"axis": task.axis, "level": task.level, "seed": task.seed, "law": task.law,
             "success": bool(r.success), "failure": None if r.failure is None else [float(r.failure.t), r.failure.detail],
             "failure_kind": None if r.failure is None else r.failure.kind.value,

@@ -28,13 +28,16 @@ between ticks (Controller.step calls it on its quiet ticks), run at once wheneve
 the sums (flush, estimate, add, the next chunk): the same C call on the same numbers in the same
 order, so the estimates are the same bit for bit. `add` (rows in bulk) linearizes once `chunk`
 samples are pending; `estimate` is a 10 x 10 solve. The simulator hands its blocks to the same C
-block call inside its own (block_start, block_end).
+block call inside its own (block_start, block_end), which may queue their linearizations to a
+second thread (runtime/sim/worker.py): every read or change of the sums waits for that queue first
+(_wait), and the simulator waits for it before a run ends (release).
 """
 from __future__ import annotations
 
 import ctypes
 import functools
 import time
+import weakref
 from collections import deque
 
 import numpy as np
@@ -121,15 +124,19 @@ class Estimator:
         self.H0 = np.eye(n) / self.prior**2
         self.theta = np.zeros(n)
         W = self.window
-        self._qva = np.zeros((W, 15))   # q, v, a side by side: one gather for the batch inputs
+        # The window's arrays, all zero, from the arrays of estimators gone (_Window: about 2 MB, which
+        # a fresh allocation would map and fault in page by page at every run).
+        win = self._window = _Window.take(W, n)
+        weakref.finalize(self, _Window.give_back, win)
+        self._qva = win.qva   # q, v, a side by side: one gather for the batch inputs
         self._q, self._v, self._a = self._qva[:, :5], self._qva[:, 5:10], self._qva[:, 10:]
-        self._u = np.zeros((W, 5))
-        self._md = np.zeros(W, dtype=np.int8)          # 0: L, 1: R
+        self._u = win.u
+        self._md = win.md          # 0: L, 1: R
         # Each stored sample's contribution [H_i | b_i] and their running sum [H | b], side by side so
         # that one sum serves both.
-        self._HBi = np.zeros((W, n, n + 1))
+        self._HBi = win.HBi
         self._Hi, self._bi = self._HBi[:, :, :n], self._HBi[:, :, n]
-        self._sqi = np.zeros(W)
+        self._sqi = win.sqi
         self._HB = np.zeros((n, n + 1))
         self._H, self._b = self._HB[:, :n], self._HB[:, n]
         self._n = 0           # samples stored (<= W)
@@ -146,6 +153,8 @@ class Estimator:
         self.spread = False   # observe leaves its linearizations to work() (module doc)
         self._jobs = deque()  # linearizations queued, in order: callables
         self._calls = None    # the linearization's C call, bound to this estimate (_bind)
+        self._in_flight = None   # the thread whose queue may hold linearizations of ours (_wait)
+        self._failed = 0         # a failure it reported where nothing could raise (release)
         self._it = model.map_driver[1]
         self._it_np = np.dtype(self._it)
         self._slots = np.zeros(64, dtype=self._it_np)   # the slots of the next linearization
@@ -310,11 +319,12 @@ class Estimator:
                                           ctypes.c_int(has), right)
         self.block_end(n, t[K - 1], x[K - 1], u[K - 1], md)
 
-    def block_start(self, K: int, md: str):
+    def block_start(self, K: int, md: str, worker=None):
         """gbmpc_estimator_block's arguments for a block of K rows of mode md (add's C path, and the
         simulator's chunk, codegen/batch.c gbmpc_chunk, which makes the call itself): None when add
         would not take that path (something pending or queued), else (the gbmpc_estimator_t
-        reference, has_last, right as a ctypes double). block_end must follow the call."""
+        reference, has_last, right as a ctypes double). block_end must follow the call. worker: the
+        thread gbmpc_chunk queues the linearizations to (runtime/sim/worker.py), None: in line."""
         if self._jobs or self._nt or self._pend or K == 0:
             return None
         last = self._last
@@ -323,6 +333,9 @@ class Estimator:
         if has:
             prev[0], prev[1:11], prev[11:] = last[0], last[1], last[2]
         e = self._block_call(K)
+        self._block[3].worker = worker
+        if worker is not None:
+            self._in_flight = worker
         st = self._win
         st[0], st[1], st[2], st[3] = self._head, self._n, self._n_samples, self._rr
         st[5], st[6] = self.refresh, self.chunk   # read at every call, as the general path does
@@ -334,6 +347,7 @@ class Estimator:
         self._last = (t_last, x_last.copy(), u_last.copy(), md)
         self._count = int(self._pairs_call[8].value)
         self._head, self._n, self._n_samples, self._rr = self._win[:4].tolist()
+        self._window.used = self._n
         if n < 0:
             raise EvaluationError(f"normal_rows: the evaluation of slot {int(self._slots[-n - 1])} failed")
         if 0 < n < self.chunk:   # too few for a chunk: pending, as _add_block leaves them
@@ -354,6 +368,7 @@ class Estimator:
         b = self._block
         if b is not None and b[0] is c and b[1] is pairs:
             return b[2]
+        self._wait()   # the queue points at the struct this one replaces
         raw, _, prev_p, row_p, _, dt_min, dt_max, every, count, _ = pairs
         row, slots, md, qva, u, ptrs, m, HBi, sqi, HB, scratch, iw, w = c["args"]
         e = _estimator_struct(self._it)(
@@ -424,9 +439,30 @@ class Estimator:
 
     def finish(self) -> None:
         """Run the queued linearizations (before anything reads or changes the sums)."""
+        self._wait()
         jobs = self._jobs
         while jobs:
             jobs.popleft()()
+
+    def _wait(self) -> None:
+        """Wait for the linearizations the simulator's chunks queued to a thread (block_start's
+        worker, codegen/batch.c gbmpc_worker_wait): before anything reads or changes the window, the
+        sums or the shared inputs, or the struct the queue points at goes."""
+        w = self._in_flight
+        if w is not None:
+            self._in_flight = None
+            self._failed = self._failed or self.m.worker_wait_driver(w)
+        if self._failed:
+            rc, self._failed = self._failed, 0
+            raise EvaluationError(f"normal_rows: evaluation {rc - 1} of a queued block failed")
+
+    def release(self) -> None:
+        """The simulator's run ends (or stops on an error): wait for the thread's queue without raising;
+        a failure it reports is raised by the next finish."""
+        w = self._in_flight
+        if w is not None:
+            self._in_flight = None
+            self._failed = self._failed or self.m.worker_wait_driver(w)
 
     # ---- the window and the linearization --------------------------------------------------------
     def _store_and_linearize(self, raw, n=None) -> None:
@@ -449,6 +485,7 @@ class Estimator:
     def _update(self, n_new, raw_ptr, count) -> None:
         """The C call: the first n_new slots of the slot buffer receive the raw rows at raw_ptr, then
         all `count` slots are linearized at the current estimate."""
+        self._wait()
         c = self._calls
         if c is None or c["theta"] is not self.theta:   # estimate() replaces theta, never changes it in place
             c = self._bind()
@@ -463,7 +500,7 @@ class Estimator:
         count."""
         W = self.window
         self._head = int((self._head + S) % W)
-        self._n = min(self._n + S, W)
+        self._n = self._window.used = min(self._n + S, W)
         self._n_samples += S
         # Round robin over the stored samples (a slot just written may come again: harmless).
         nre = min(self.refresh * S, self._n)
@@ -485,6 +522,7 @@ class Estimator:
         """The C call's arguments for the current estimate: the shared inputs (p, dp, theta, scale)
         written once per estimate, pointers to the slots, the window and the sums (arrays that never
         move; a larger slot buffer binds again)."""
+        self._wait()   # a queued linearization reads the shared inputs
         c = self._calls
         if c is None:
             m, it, vp = self.m, self._it, ctypes.c_void_p
@@ -509,6 +547,37 @@ class Estimator:
         return c
 
 
+class _Window:
+    """An estimator's window arrays (W samples, n estimated entries), all zero when taken. An
+    estimator gone gives them back (weakref.finalize): its first `used` slots are zeroed and they
+    wait for the next estimator of that size. The simulator waits for the estimator thread's queue
+    before a run ends (Estimator.release), so nothing writes them once they are back."""
+    __slots__ = ("qva", "u", "md", "HBi", "sqi", "used")
+    FREE: dict = {}   # (W, n) -> windows given back
+    KEEP = 2          # windows kept per size
+
+    def __init__(self, W: int, n: int):
+        self.qva, self.u, self.md = np.zeros((W, 15)), np.zeros((W, 5)), np.zeros(W, dtype=np.int8)
+        self.HBi, self.sqi = np.zeros((W, n, n + 1)), np.zeros(W)
+        self.used = 0
+
+    @classmethod
+    def take(cls, W: int, n: int) -> "_Window":
+        free = cls.FREE.get((W, n))
+        return free.pop() if free else cls(W, n)
+
+    @classmethod
+    def give_back(cls, win: "_Window") -> None:
+        free = cls.FREE.setdefault((win.sqi.size, win.HBi.shape[1]), [])
+        if len(free) >= cls.KEEP:
+            return
+        k = win.used
+        for a in (win.qva, win.u, win.md, win.HBi, win.sqi):
+            a[:k] = 0
+        win.used = 0
+        free.append(win)
+
+
 _F64 = np.dtype(np.float64)
 
 
@@ -527,7 +596,7 @@ def _estimator_struct(int_t):
     fields = [("last", vp), ("dt_min", f64), ("dt_max", f64), ("every", int_t), ("count", vp), ("row", vp),
               ("raw", vp), ("state", vp), ("f", vp), ("slots", vp), ("md", vp), ("qva", vp), ("u", vp),
               ("shared", vp), ("m", int_t), ("store", vp), ("sq_store", vp), ("HB", vp), ("scratch", vp),
-              ("iw", vp), ("w", vp)]
+              ("iw", vp), ("w", vp), ("worker", vp)]
     return type("gbmpc_estimator_t", (ctypes.Structure,), {"_fields_": fields})
 
 

@@ -403,6 +403,10 @@ class Model:
         self.impact_scan_driver = driver("gbmpc_impact_scan", int_t, "landing scan")   # Controller.pre_impact
         self.ticks_driver = driver("gbmpc_ticks", int_t, "checked tick loop")   # runtime.sim.loop
         self.chunk_driver = driver("gbmpc_chunk", int_t, "simulator chunk")   # runtime.sim.loop
+        self.worker_new_driver = driver("gbmpc_worker_new", ctypes.c_void_p, "estimator thread")   # runtime.sim.worker
+        self.worker_free_driver = driver("gbmpc_worker_free", None, "estimator thread")
+        self.worker_wait_driver = driver("gbmpc_worker_wait", ctypes.c_int, "estimator thread")
+        self.worker_jobs_driver = driver("gbmpc_worker_jobs", int_t, "estimator thread")
         self.locate_driver = driver("gbmpc_locate", int_t, "impact location")   # runtime.sim.loop
         self.place_swing_driver = driver("gbmpc_place_swing", int_t, "target placement")   # core/targets.py
         for w in WRAPPERS:

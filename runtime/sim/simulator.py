@@ -26,8 +26,9 @@ from contract.layouts import GROUND_FORCE, IMPACT_MARGINS, STANCE_MARGINS, TORQU
 from ..core.command import on_command, tolerance_for
 from ..core.controller import DEFAULT_LAW, Controller, ControllerConfig
 from ..core.errors import InputError
+from ..core.estimation import RAW
 from ..core.modes import Mode, stance_legs
-from . import loop
+from . import loop, worker
 from .result import (MARGIN_NAMES, Event, Failure, FailureKind, PhaseResult, SegmentRecord, SimResult,
                      WaypointVisit, kinetic_energy)
 from .scenario import resolve
@@ -301,6 +302,9 @@ class Simulator:
         self.log = _Log()
         if self.ctrl.estimator is not None:   # the controller measures what the log records
             self.log.listener = self.ctrl.observe
+        # the chunk's linearizations on a second thread (the same numbers; runtime/sim/worker.py)
+        self._worker = worker.estimator_thread(model, RAW.size) \
+            if self.ONE_CALL and self.ctrl.estimator is not None else None
         self.events: list[Event] = []
         self.waypoints: list[WaypointVisit] = []
         self.segments: list[SegmentRecord] = []
@@ -339,6 +343,8 @@ class Simulator:
         try:
             return self._run()
         finally:
+            if self.ctrl.estimator is not None:   # nothing of its window left queued to the thread
+                self.ctrl.estimator.release()
             for lp in self.loops.values():
                 loop.give_back(self.m, lp)
 
@@ -455,7 +461,7 @@ class Simulator:
         fl = self.cfg.friction_limit
         est = blk = None
         if self.ONE_CALL and self.log.listener is not None:
-            blk = ctrl.estimator.block_start(lp.capacity if sched is not None else k, md)
+            blk = ctrl.estimator.block_start(lp.capacity if sched is not None else k, md, self._worker)
             if blk is not None:
                 est = blk[0]
         last = left - dt * (k - 1) if k == k_need else None
