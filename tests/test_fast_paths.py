@@ -5,6 +5,8 @@ against its general one, and the estimator's compiled linearization against the 
 (docs/performance.md)."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -411,6 +413,66 @@ def test_rankings_on_corrected_targets_reuse_the_prebuilt_batches_with_the_same_
         np.testing.assert_array_equal(a, b)
     assert any(not np.array_equal(a, b) for a, b in zip(got, before))   # the targets did move
     assert reused._pairs["L"][3][3] is built["L"]   # and the batch was kept
+
+
+def test_a_replanner_takes_the_prebuilt_parts_of_one_gone_with_the_same_numbers(model, graphs):
+    """A replanner that goes gives back its bound calls, buffers and prebuilt batches (_Prebuilt) as
+    soon as nothing holds it, and the next one of its kind takes them, even after the one before ran
+    on other parameters, corrected targets and other limits: its rankings, checks, level-2 and
+    level-3 choices are those of a replanner built afresh."""
+    from runtime.core import replanning
+    from runtime.core.targets import corrected_waypoints
+    apart = model.make_params(l_thigh_l=0.42, l_shank_l=0.41, l_thigh_r=0.395)
+    xs = [_hard_state(graphs)]
+    for dv in (0.6, 1.2, -0.8):
+        x = np.array(graphs.waypoints[graphs.index("b1")])
+        x[5] += dv
+        xs.append(x)
+    xc = np.array(graphs.waypoints[graphs.index("c1")])
+
+    def answers(rp):
+        out = []
+        for x in xs:
+            out.append(rp.ranked("low", "L", x))
+            ok, mg = rp.check_margins("L", x, xc, 0.19)
+            # on the replanner's own limits' clearance, whatever the parts held before
+            ref = model.function("region_L")(x, xc, 0.19, np.array(rp.limits.clearance), rp.params)
+            assert np.array_equal(mg[0], ref)
+            out.append((ok, mg))
+            with rp.searching():
+                for c in (rp.level2("low", "L", x), rp.level3("low", "L", x)):
+                    out.append(None if c is None else (c.target, c.h, c.checked, c.margins))
+        return out
+
+    def same(got, want):
+        for a, b in zip(got, want):
+            if a is None or b is None:
+                assert a is b
+                continue
+            for u, v in zip(a, b):
+                assert np.array_equal(np.asarray(u), np.asarray(v))
+
+    other = dataclasses.replace(replanning.default_limits(graphs, apart), clearance_min=0.01, clearance_ramp=0.05)
+    kinds = {"between": dict(params=apart, limits=other, seed=2), "taken": dict(params=graphs.params, seed=1)}
+    want = {}
+    for name, kw in kinds.items():   # each built afresh
+        model.__dict__.pop("_replanner_prebuilt", None)
+        want[name] = answers(Replanner(model, graphs, **kw))
+    model.__dict__.pop("_replanner_prebuilt", None)
+    gone = Replanner(model, graphs, graphs.params, seed=1)
+    pre = gone._check
+    gone.set_params(apart, corrected_waypoints(model, graphs, apart, joints="symmetric"))
+    answers(gone)
+    del gone
+    for name, kw in kinds.items():   # each on the parts of the ones gone before it
+        rp = Replanner(model, graphs, **kw)
+        assert rp._check is pre
+        same(answers(rp), want[name])
+        if name == "between":
+            del rp
+    taken = rp
+    alive = Replanner(model, graphs, graphs.params)   # while `taken` lives, its parts are its own
+    assert alive._check is not taken._check
 
 
 def test_prepare_builds_ahead_and_changes_no_number(model, graphs):

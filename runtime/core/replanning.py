@@ -24,6 +24,7 @@ import ctypes
 import functools
 import math
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Optional
 
@@ -93,46 +94,35 @@ class Replanner:
         self.durations = np.asarray(graphs.durations, dtype=np.float64)
         self.R = np.asarray(graphs.R, dtype=np.float64)
         self.stats = {"checks": 0, "level2": 0, "level3": 0, "failed": 0}
-        # Per mode, everything of the ranking that does not depend on the measured state: the stored
-        # (target, duration) pairs, their swing-foot positions, a prebuilt J* batch over them.
-        # Per mode, what the ranking needs of the stored pairs, built on first use and again whenever
-        # the stored targets, durations or weight change (_pairs_of).
-        self._pairs = {}
-        self._feet_batches = {}   # _pair_feet: per mode (the pairs, a prebuilt feet batch over them)
+        # Per mode, what the ranking needs of the stored (target, duration) pairs that does not depend
+        # on the measured state: their swing-foot positions and a prebuilt J* batch over them
+        # (self._pairs and self._feet_batches, which come with _Prebuilt below), built again whenever
+        # the stored targets, durations, weight or parameters change (_pairs_of).
         self._rank_memo = None
         self._search_id, self._searching = 0, False   # searching(): one ranking for its level 2 and 3
-        self._one_search = _OneSearch(self)
         self._feet = model.function("feet")
-        # The region check: one at a time (the graph's own edge), and in rank order with an early exit
-        # in one C call (BatchCall.first) within the bounds of feasible(), the measured state bound once
-        # per search.
-        self._check = {m: model.function("region_" + m).bind("xs", "xf", "h", "p") for m in Mode}
-        for rb in self._check.values():
-            rb.set(clearance=self._clr)
-        L, M_ = self.limits, fz.M
-        self._lim = (M_.clearance_min, M_.lambda_y_min, M_.cop_use_max, M_.friction_max)
-        # Candidates checked in rank order in one C call, point by point with an early exit
-        # (codegen/batch.c gbmpc_region_first: the same decision as feasible() of region_'s margins).
+        # The region check's bound calls, the early-exit check's buffers and arguments and the
+        # ranking's prebuilt batches: from a replanner gone, for this model, graph file and size
+        # (_Prebuilt), else built now. Every input they take from this replanner is written at each
+        # use or checked against what they were built on (_pairs_of), so the numbers are the same.
         it = model.map_driver[1]
         cap = max(self.candidates, self.batch, 1)
-        self._xf_rows, self._h_rows = np.zeros((cap, layouts.NX)), np.zeros(cap)
-        self._xs_buf, self._p_buf = np.zeros(layouts.NX), np.zeros(self.params.size)
-        grid = np.array([(i + 0.5) / layouts.REGION_GRID for i in range(layouts.REGION_GRID)])
-        lim = np.zeros(4)   # lambda_y_min, cop_fraction, friction_max, clearance_tol: written per call
-        RP = layouts.REGION_POINT
-        ix = np.array([RP.lambda_y, RP.cop_use, RP.friction, RP.clearance], dtype=np.dtype(it))
-        self._keep = (grid, lim, ix)   # the driver reads them by pointer
-        ptr = lambda a: ctypes.c_void_p(a.ctypes.data)
-        self._first_args = {}
-        for m in Mode:
-            pf = model.function("region_point_" + m)
-            self._first_args[m] = (ctypes.c_void_p(pf.address), ptr(self._xs_buf), ptr(self._xf_rows),
-                                   ptr(self._h_rows), ptr(self._p_buf), ptr(self._clr), ptr(grid), it(grid.size),
-                                   ptr(lim), ptr(ix), pf._iw_p, pf._w_p)
+        pre = _Prebuilt.take(model, graphs, cap, self._clr.size)
+        weakref.finalize(self, _Prebuilt.give_back, model, pre)
+        pre.clr[...] = self._clr
+        self._clr = pre.clr   # the early-exit check reads it by pointer
+        self._check = pre.check
+        for rb in self._check.values():
+            rb.set(clearance=self._clr)
+        M_ = fz.M
+        self._lim = (M_.clearance_min, M_.lambda_y_min, M_.cop_use_max, M_.friction_max)
+        self._xf_rows, self._h_rows, self._xs_buf, self._p_buf = pre.xf_rows, pre.h_rows, pre.xs_buf, pre.p_buf
+        self._keep, self._first_args = pre.keep, pre.first_args
         self._int_t, self._driver = it, model.region_first_driver
-        self._c_checks = {}   # bound_check's structs by mode
+        self._c_checks = pre.c_checks   # bound_check's structs by mode
+        self._pairs, self._feet_batches = pre.pairs, pre.feet_batches
         for m in Mode:
-            self._pairs_of(m)   # built now, not in the first search (about 0.5 ms)
+            self._pairs_of(m)   # built now (about 0.5 ms), not in the first search; or checked
 
     # ---- checks -----------------------------------------------------------------------------
     def margins(self, mode, x, xf, h) -> np.ndarray:
@@ -328,14 +318,25 @@ class Replanner:
             start = i + 1
         return None
 
-    def searching(self) -> "_OneSearch":
+    def searching(self) -> "Replanner":
         """A context in which level2 and level3 calls from one state share one ranking (it is the
-        same answer: the ranking depends on the graph, the mode, the state and the parameters only)."""
-        return self._one_search
+        same answer: the ranking depends on the graph, the mode, the state and the parameters only).
+        The replanner is its own context (entering it is two assignments), and holds no reference to
+        itself, so that it goes, and gives back its _Prebuilt, as soon as its controller does."""
+        return self
+
+    def __enter__(self):
+        self._search_id += 1
+        self._searching = True
+        return self
+
+    def __exit__(self, *exc):
+        self._searching = False
+        return False
 
     def search(self, graph_name, mode, x, level: int) -> Optional[Choice]:
         """Level 2, then level 3 when `level` >= 3 and level 2 finds nothing: one ranking for both."""
-        with self._one_search:
+        with self:
             choice = self.level2(graph_name, mode, x)
             if choice is None and level >= 3:
                 choice = self.level3(graph_name, mode, x)
@@ -399,21 +400,53 @@ class Replanner:
         return None
 
 
-class _OneSearch:
-    """Replanner.searching's context (reused: entering it is two assignments)."""
-    __slots__ = ("rp",)
+class _Prebuilt:
+    """What a Replanner builds once for a model, a graph file and a candidate buffer size: the region
+    check's bound calls (one per mode), the early-exit check's buffers and C arguments (codegen/batch.c
+    gbmpc_region_first: the grid, the limits' buffer, the point's entries), bound_check's structs,
+    and the ranking's prebuilt pairs and batches (Replanner._pairs_of). A replanner gone gives them
+    back (weakref.finalize); the next one of the same kind takes them instead of building its own."""
+    __slots__ = ("graphs", "key", "check", "clr", "xf_rows", "h_rows", "xs_buf", "p_buf", "keep",
+                 "first_args", "c_checks", "pairs", "feet_batches")
+    KEEP = 2   # kept per kind
 
-    def __init__(self, rp):
-        self.rp = rp
+    def __init__(self, model, graphs, cap: int, n_clr: int):
+        self.graphs, self.key = weakref.ref(graphs), (id(graphs), cap, n_clr)
+        self.clr = np.zeros(n_clr)
+        self.check = {m: model.function("region_" + m).bind("xs", "xf", "h", "p") for m in Mode}
+        it = model.map_driver[1]
+        self.xf_rows, self.h_rows = np.zeros((cap, layouts.NX)), np.zeros(cap)
+        self.xs_buf, self.p_buf = np.zeros(layouts.NX), np.zeros(len(graphs.param_layout))
+        grid = np.array([(i + 0.5) / layouts.REGION_GRID for i in range(layouts.REGION_GRID)])
+        lim = np.zeros(4)   # lambda_y_min, cop_fraction, friction_max, clearance_tol: written per call
+        RP = layouts.REGION_POINT
+        ix = np.array([RP.lambda_y, RP.cop_use, RP.friction, RP.clearance], dtype=np.dtype(it))
+        self.keep = (grid, lim, ix)   # the driver reads them by pointer
+        ptr = lambda a: ctypes.c_void_p(a.ctypes.data)
+        self.first_args = {}
+        for m in Mode:
+            pf = model.function("region_point_" + m)
+            self.first_args[m] = (ctypes.c_void_p(pf.address), ptr(self.xs_buf), ptr(self.xf_rows),
+                                  ptr(self.h_rows), ptr(self.p_buf), ptr(self.clr), ptr(grid), it(grid.size),
+                                  ptr(lim), ptr(ix), pf._iw_p, pf._w_p)
+        self.c_checks, self.pairs, self.feet_batches = {}, {}, {}
 
-    def __enter__(self):
-        self.rp._search_id += 1
-        self.rp._searching = True
-        return self.rp
+    @staticmethod
+    def take(model, graphs, cap: int, n_clr: int) -> "_Prebuilt":
+        free = model.__dict__.setdefault("_replanner_prebuilt", {}).get((id(graphs), cap, n_clr))
+        while free:
+            pre = free.pop()
+            if pre.graphs() is graphs:   # not another graph file that took a freed one's id
+                return pre
+        return _Prebuilt(model, graphs, cap, n_clr)
 
-    def __exit__(self, *exc):
-        self.rp._searching = False
-        return False
+    @staticmethod
+    def give_back(model, pre: "_Prebuilt") -> None:
+        if pre.graphs() is None:
+            return
+        free = model.__dict__.setdefault("_replanner_prebuilt", {}).setdefault(pre.key, [])
+        if len(free) < _Prebuilt.KEEP:
+            free.append(pre)
 
 
 @functools.lru_cache(maxsize=None)
