@@ -114,9 +114,9 @@ def test_with_no_thread_the_caller_runs_the_queue_when_it_waits(model, graphs, t
     _assert_same(ref, run)
 
 
-def _child(q):
-    m = runtime.load_model()
-    r, sim = _run(m, runtime.load_graphs(model=m), CASES["level2-model-error"])
+def _child(q, model, graphs):
+    """In the forked child: the parent's model, whose thread this process does not have."""
+    r, sim = _run(model, graphs, CASES["level2-model-error"])
     q.put((sim._worker is not None, sim.ctrl.estimator.theta.tolist(), r.x[-1].tolist()))
 
 
@@ -125,7 +125,7 @@ def test_a_forked_child_starts_its_own_thread(model, graphs, two_cpus):
     assert sim._worker is not None
     ctx = multiprocessing.get_context("fork")
     q = ctx.Queue()
-    p = ctx.Process(target=_child, args=(q,))
+    p = ctx.Process(target=_child, args=(q, model, graphs))   # a fork: nothing pickled
     p.start()
     used, theta, x_end = q.get(timeout=120)
     p.join(30)
@@ -146,11 +146,12 @@ def test_a_failure_the_queue_reports_is_raised_where_the_estimate_is_read(model,
     assert np.isfinite(est.estimate()).all()   # reported once
 
 
-def test_sweeps_runs_take_no_thread(model, graphs, two_cpus, monkeypatch):
+def test_sweeps_runs_take_no_thread(model, graphs, default_build, two_cpus, monkeypatch):
     """A sweep's processes already take every core (runtime.analysis.sweep.run_task)."""
     from runtime.analysis import sweep
     made = []
     real = worker.estimator_thread
     monkeypatch.setattr(worker, "estimator_thread", lambda *a: made.append(worker.enabled) or real(*a))
-    out = sweep.run_task(sweep.Task("noise", 0.01, 0, "level2", None, None, sweep.FRICTION_LIMIT, None, 1.0))
+    out = sweep.run_task(sweep.Task("noise", 0.01, 0, "level2", None, str(default_build[1]), sweep.FRICTION_LIMIT,
+                                    None, 1.0))
     assert out["success"] and made == [False] and worker.enabled
