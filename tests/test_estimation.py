@@ -142,7 +142,7 @@ def test_an_estimator_takes_the_window_of_one_gone_all_zero_and_estimates_as_a_f
         return est.estimate(), est.information()
 
     gc.collect()   # estimators that other tests left in cycles give theirs back first
-    estimation._Window.FREE.clear()
+    estimation._WINDOWS.clear()
     first = Estimator(model, graphs.params)
     win = first._window
     p1, (H1, b1) = fed(first)

@@ -456,9 +456,9 @@ def test_a_replanner_takes_the_prebuilt_parts_of_one_gone_with_the_same_numbers(
     kinds = {"between": dict(params=apart, limits=other, seed=2), "taken": dict(params=graphs.params, seed=1)}
     want = {}
     for name, kw in kinds.items():   # each built afresh
-        model.__dict__.pop("_replanner_prebuilt", None)
+        replanning._PREBUILT.clear(model)
         want[name] = answers(Replanner(model, graphs, **kw))
-    model.__dict__.pop("_replanner_prebuilt", None)
+    replanning._PREBUILT.clear(model)
     gone = Replanner(model, graphs, graphs.params, seed=1)
     pre = gone._check
     gone.set_params(apart, corrected_waypoints(model, graphs, apart, joints="symmetric"))

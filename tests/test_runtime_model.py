@@ -418,3 +418,35 @@ def test_library_for_another_cpu_is_refused(copied_build, monkeypatch):
     _edit_manifest(copied_build, lambda d: d.update(isa="x86-64-v9"))
     with pytest.raises(LibraryMismatch, match="unknown instruction set 'x86-64-v9'.*make codegen"):
         runtime.load_model(copied_build)
+
+
+def test_pool_keeps_given_back_objects_per_kind_and_owner():
+    """runtime.core.pool.Pool: at most `keep` per kind, never one object twice, the last given back
+    first, only objects that fit, and an owner's objects go with it."""
+    import gc
+    import weakref
+
+    from runtime.core.pool import Pool
+
+    class Owner:
+        pass
+
+    pool, built = Pool(keep=2), []
+
+    def build():
+        built.append(object())
+        return built[-1]
+
+    a, b, c = build(), build(), build()
+    for obj in (a, a, b, c):
+        pool.give_back("k", obj)
+    assert pool.free("k") == [a, b]   # a once, c over the limit
+    assert pool.take("k", build) is b and pool.take("k", build, fits=lambda o: o is not a) is not a
+    assert len(built) == 4 and pool.free("k") == []   # a did not fit: dropped, a new one built
+    owner = Owner()
+    pool.give_back("k", c, owner=owner)
+    assert pool.free("k") == [] and pool.free("k", owner=owner) == [c]
+    ref = weakref.ref(owner)
+    del owner
+    gc.collect()
+    assert ref() is None and not pool._owned

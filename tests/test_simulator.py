@@ -117,8 +117,8 @@ def test_runs_reuse_their_tick_loops(model, graphs):
     numbers, and no loop held by two runs."""
     from runtime.sim import loop
     a = runtime.simulate(model=model, graphs=graphs, law="level1")
-    free = {k: list(v) for k, v in loop._FREE[model].items()}
-    assert ("L", "plain_") in free and ("R", "plain_") in free
+    free = {k: loop._LOOPS.free(k, owner=model) for k in (("L", "plain_"), ("R", "plain_"))}
+    assert all(free.values())
     b = runtime.simulate(model=model, graphs=graphs, law="level1")
     for f in ("t", "x", "u", "lam", "margins", "ankles"):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
@@ -127,7 +127,7 @@ def test_runs_reuse_their_tick_loops(model, graphs):
     assert one is not two and one in free[("L", "plain_")]
     for lp in (one, two, one):
         loop.give_back(model, lp)
-    assert len(loop._FREE[model][("L", "plain_")]) <= loop.KEEP
+    assert len(loop._LOOPS.free(("L", "plain_"), owner=model)) <= loop.KEEP
 
 
 def _rhs(fns, mode, u, p):

@@ -45,6 +45,7 @@ import numpy as np
 from contract import layouts
 
 from .errors import EvaluationError, InputError
+from .pool import Pool
 
 try:   # numpy.linalg.solve's own kernel (the same LAPACK call), without the wrapper's checks and
     # error-state switching: a 10 x 10 float64 solve at every waypoint, inside a control tick
@@ -448,10 +449,7 @@ class Estimator:
         """Wait for the linearizations the simulator's chunks queued to a thread (block_start's
         worker, codegen/batch.c gbmpc_worker_wait): before anything reads or changes the window, the
         sums or the shared inputs, or the struct the queue points at goes."""
-        w = self._in_flight
-        if w is not None:
-            self._in_flight = None
-            self._failed = self._failed or self.m.worker_wait_driver(w)
+        self.release()
         if self._failed:
             rc, self._failed = self._failed, 0
             raise EvaluationError(f"normal_rows: evaluation {rc - 1} of a queued block failed")
@@ -550,32 +548,29 @@ class Estimator:
 class _Window:
     """An estimator's window arrays (W samples, n estimated entries), all zero when taken. An
     estimator gone gives them back (weakref.finalize): its first `used` slots are zeroed and they
-    wait for the next estimator of that size. The simulator waits for the estimator thread's queue
-    before a run ends (Estimator.release), so nothing writes them once they are back."""
+    wait in _WINDOWS for the next estimator of that size. The simulator waits for the estimator
+    thread's queue before a run ends (Estimator.release), so nothing writes them once they are back."""
     __slots__ = ("qva", "u", "md", "HBi", "sqi", "used")
-    FREE: dict = {}   # (W, n) -> windows given back
-    KEEP = 2          # windows kept per size
 
     def __init__(self, W: int, n: int):
         self.qva, self.u, self.md = np.zeros((W, 15)), np.zeros((W, 5)), np.zeros(W, dtype=np.int8)
         self.HBi, self.sqi = np.zeros((W, n, n + 1)), np.zeros(W)
         self.used = 0
 
-    @classmethod
-    def take(cls, W: int, n: int) -> "_Window":
-        free = cls.FREE.get((W, n))
-        return free.pop() if free else cls(W, n)
+    @staticmethod
+    def take(W: int, n: int) -> "_Window":
+        return _WINDOWS.take((W, n), lambda: _Window(W, n))
 
-    @classmethod
-    def give_back(cls, win: "_Window") -> None:
-        free = cls.FREE.setdefault((win.sqi.size, win.HBi.shape[1]), [])
-        if len(free) >= cls.KEEP:
-            return
+    @staticmethod
+    def give_back(win: "_Window") -> None:
         k = win.used
         for a in (win.qva, win.u, win.md, win.HBi, win.sqi):
             a[:k] = 0
         win.used = 0
-        free.append(win)
+        _WINDOWS.give_back((win.sqi.size, win.HBi.shape[1]), win)
+
+
+_WINDOWS = Pool(2)   # (window, estimated entries) -> windows no estimator holds
 
 
 _F64 = np.dtype(np.float64)

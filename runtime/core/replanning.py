@@ -37,6 +37,7 @@ from contract.layouts import EDGE_MARGINS
 from . import feasibility as fz
 from .errors import EvaluationError, InputError
 from .modes import Mode
+from .pool import Pool
 
 
 CLEARANCE_TOL = 0.001  # m (docs/robustness.md: measured)
@@ -408,7 +409,6 @@ class _Prebuilt:
     back (weakref.finalize); the next one of the same kind takes them instead of building its own."""
     __slots__ = ("graphs", "key", "check", "clr", "xf_rows", "h_rows", "xs_buf", "p_buf", "keep",
                  "first_args", "c_checks", "pairs", "feet_batches")
-    KEEP = 2   # kept per kind
 
     def __init__(self, model, graphs, cap: int, n_clr: int):
         self.graphs, self.key = weakref.ref(graphs), (id(graphs), cap, n_clr)
@@ -433,20 +433,17 @@ class _Prebuilt:
 
     @staticmethod
     def take(model, graphs, cap: int, n_clr: int) -> "_Prebuilt":
-        free = model.__dict__.setdefault("_replanner_prebuilt", {}).get((id(graphs), cap, n_clr))
-        while free:
-            pre = free.pop()
-            if pre.graphs() is graphs:   # not another graph file that took a freed one's id
-                return pre
-        return _Prebuilt(model, graphs, cap, n_clr)
+        # not one built for another graph file that took a freed one's id
+        return _PREBUILT.take((id(graphs), cap, n_clr), lambda: _Prebuilt(model, graphs, cap, n_clr), owner=model,
+                              fits=lambda pre: pre.graphs() is graphs)
 
     @staticmethod
     def give_back(model, pre: "_Prebuilt") -> None:
-        if pre.graphs() is None:
-            return
-        free = model.__dict__.setdefault("_replanner_prebuilt", {}).setdefault(pre.key, [])
-        if len(free) < _Prebuilt.KEEP:
-            free.append(pre)
+        if pre.graphs() is not None:
+            _PREBUILT.give_back(pre.key, pre, owner=model)
+
+
+_PREBUILT = Pool(2)   # model -> (graph file, candidates, clearance entries) -> parts no replanner holds
 
 
 @functools.lru_cache(maxsize=None)

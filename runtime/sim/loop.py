@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import weakref
 from typing import Optional
 
 import numpy as np
@@ -23,6 +22,7 @@ import numpy as np
 from contract.layouts import STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS
 
 from ..core.errors import EvaluationError
+from ..core.pool import Pool
 
 PER_TICK = ("t", "dt", "hold", "w")   # inputs that change every tick; the others hold for a segment
 STATE, STATE_NEXT = "x", "x_next"     # the state input and the output chained into it
@@ -324,21 +324,18 @@ def _schedule_struct(int_t):
     return type("gbmpc_schedule_t", (ctypes.Structure,), {"_fields_": fields})
 
 
-_FREE = weakref.WeakKeyDictionary()   # model -> {(mode, variant): [loops no run holds]}
 KEEP = 2   # free loops kept per model, mode and variant
+_LOOPS = Pool(KEEP)   # model -> (mode, variant) -> loops no run holds
 
 
 def take(model, mode: str, variant: str = "") -> TickLoop:
     """A TickLoop of `model` for this mode and variant: one an earlier run gave back, else a new one.
     Every input a run reads is written by the run (the segment's by set_segment, the ticks' before
     each call), so a loop carries nothing from one run into the next."""
-    free = _FREE.get(model, {}).get((mode, variant))
-    return free.pop() if free else TickLoop(model, mode, variant=variant)
+    return _LOOPS.take((mode, variant), lambda: TickLoop(model, mode, variant=variant), owner=model)
 
 
 def give_back(model, loop: TickLoop) -> None:
     """The run holding `loop` is over: the next take() of its kind may have it."""
     loop.unbind()   # the run's arrays are its own
-    free = _FREE.setdefault(model, {}).setdefault(loop.key, [])
-    if len(free) < KEEP and loop not in free:
-        free.append(loop)
+    _LOOPS.give_back(loop.key, loop, owner=model)
