@@ -455,6 +455,13 @@ casadi_int gbmpc_raw_pairs(casadi_int K, const casadi_real* t, const casadi_real
 static int gbmpc_worker_submit(gbmpc_worker_t* W, const gbmpc_estimator_t* e, casadi_int n_new,
                                const casadi_real* raw, casadi_int n);
 
+/* gbmpc_normal_update on e's window and sums: n_new new samples from raw, n slots from `slots`. */
+static int gbmpc_update_window(const gbmpc_estimator_t* e, casadi_int n_new, const casadi_real* raw, casadi_int n,
+                               const casadi_int* slots) {
+  return gbmpc_normal_update(e->f, n_new, raw, n, e->row, slots, e->md, e->qva, e->u, e->shared, e->m, e->store,
+                             e->sq_store, e->HB, e->scratch, e->iw, e->w);
+}
+
 static casadi_int gbmpc_estimator_block_on(const gbmpc_estimator_t* e, gbmpc_worker_t* worker, casadi_int K,
                                            const casadi_real* t, const casadi_real* x, const casadi_real* u,
                                            int has_last, casadi_real right) {
@@ -477,12 +484,8 @@ static casadi_int gbmpc_estimator_block_on(const gbmpc_estimator_t* e, gbmpc_wor
   rr = st[3];
   st[3] = (rr + nre) % nw;
   for (i = 0; i < nre; ++i) e->slots[S + i] = (rr + i) % nw;
-  if (worker) {
-    rc = gbmpc_worker_submit(worker, e, S, e->raw + e->row[5] * first, S + nre);
-  } else {
-    rc = gbmpc_normal_update(e->f, S, e->raw + e->row[5] * first, S + nre, e->row, e->slots, e->md, e->qva,
-                             e->u, e->shared, e->m, e->store, e->sq_store, e->HB, e->scratch, e->iw, e->w);
-  }
+  rc = worker ? gbmpc_worker_submit(worker, e, S, e->raw + e->row[5] * first, S + nre)
+              : gbmpc_update_window(e, S, e->raw + e->row[5] * first, S + nre, e->slots);
   return rc ? -(casadi_int)rc : n;
 }
 
@@ -827,9 +830,7 @@ static int gbmpc_worker_run_next(gbmpc_worker_t* W) {
   i = c % W->jobs;
   j = W->job + i;
   e = j->e;
-  rc = gbmpc_normal_update(e->f, j->n_new, W->raw + i * W->rows * W->row_size, j->n, e->row,
-                           W->slot + i * W->slots, e->md, e->qva, e->u, e->shared, e->m, e->store,
-                           e->sq_store, e->HB, e->scratch, e->iw, e->w);
+  rc = gbmpc_update_window(e, j->n_new, W->raw + i * W->rows * W->row_size, j->n, W->slot + i * W->slots);
   if (rc && !W->rc) W->rc = rc;
   GBMPC_STORE(&W->completed, c + 1);
   return 1;
@@ -877,7 +878,7 @@ int gbmpc_worker_wait(gbmpc_worker_t* W) {
   return rc;
 }
 
-/* Queue gbmpc_normal_update(e->f, n_new, raw, n, e->row, e->slots, e's window and sums). A job
+/* Queue gbmpc_update_window(e, n_new, raw, n, e->slots). A job
  * larger than the ring's (rows, slots) runs here once the queue is empty: the same order. */
 static int gbmpc_worker_submit(gbmpc_worker_t* W, const gbmpc_estimator_t* e, casadi_int n_new,
                                const casadi_real* raw, casadi_int n) {
@@ -885,8 +886,7 @@ static int gbmpc_worker_submit(gbmpc_worker_t* W, const gbmpc_estimator_t* e, ca
   if (n_new > W->rows || n > W->slots || size > W->row_size) {
     int rc = gbmpc_worker_wait(W);
     if (rc) return rc;
-    return gbmpc_normal_update(e->f, n_new, raw, n, e->row, e->slots, e->md, e->qva, e->u, e->shared, e->m,
-                               e->store, e->sq_store, e->HB, e->scratch, e->iw, e->w);
+    return gbmpc_update_window(e, n_new, raw, n, e->slots);
   }
   gbmpc_worker_until(W, W->jobs - 1);   /* room for one */
   for (j = 0; j < n_new * size; ++j) W->raw[i * W->rows * W->row_size + j] = raw[j];
