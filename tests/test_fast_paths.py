@@ -641,3 +641,52 @@ def test_chunks_in_one_call_give_the_chunk_at_a_time_run(model, graphs, case, mo
     if case in ("level2", "level2-model-error", "level3-noise"):
         # the checks that pass no longer end a call: several chunks in each
         assert n1 < n0 / 3, (n0, n1)
+
+
+def test_level3_draws_ahead_the_numbers_it_would_draw_itself(model, graphs):
+    """Replanner.draw_ahead (Controller.step's quiet ticks): every level-3 call takes the samples of a
+    replanner that never draws ahead, whether it found one in its first batch (a batch left ahead),
+    in its second, none, or samples otherwise than what was drawn ahead (n_best, a sigma: the
+    generator put back first)."""
+    base = np.array(graphs.waypoints[graphs.index("b1")])
+    calls = [(0.4, {}), (0.8, {}), (1.2, {}), (0.4, {}), (0.4, {"n_best": 2}), (1.2, {"sigma_h": 0.1}),
+             (0.8, {}), (0.4, {}), (1.2, {}), (0.8, {"n_best": 3})]
+    for seed in (0, 1):
+        rp, ref = (Replanner(model, graphs, graphs.params, seed=seed) for _ in range(2))
+        rp.draws_ahead = True
+        seen = set()
+        for dv, kw in calls:
+            if rp.ahead_wanted:
+                rp.draw_ahead()
+            x = base.copy()
+            x[5] += dv
+            got, want = rp.level3("low", "L", x, **kw), ref.level3("low", "L", x, **kw)
+            assert (got is None) == (want is None)
+            if want is not None:
+                assert (got.target, got.h, got.checked) == (want.target, want.h, want.checked)
+                np.testing.assert_array_equal(got.xf, want.xf)
+            seen.add("none" if want is None else "first batch" if want.checked <= ref.batch else "later batch")
+        assert seen == {"none", "first batch", "later batch"}
+        # the last call sampled otherwise: the generator was put back and drew as the reference's did
+        assert rp.rng.bit_generator.state == ref.rng.bit_generator.state
+
+
+def test_controller_step_with_level3_draws_ahead_is_the_step_without(model, graphs):
+    """A level-3 controller's quiet steps draw its searches' numbers ahead; the torques and choices of
+    a run's replay are those of a controller that never does."""
+    r = runtime.simulate(model=model, graphs=graphs, law="level3", model_error=0.03, seed=1)
+    outs = []
+    for ahead in (True, False):
+        c = runtime.Controller(model, graphs, law="level3", hold=r.settings["dt"])
+        c.replanner.draws_ahead = ahead
+        c.start(0.0, r.x[0], "L", r.segments[0].source)
+        switches = {p.start: p.graph for p in r.phases[1:]}
+        us = np.empty((len(r.t), 5))
+        for k in range(len(r.t)):
+            for s0 in [s0 for s0 in switches if s0 <= r.t[k]]:
+                c.set_graph(switches.pop(s0))
+            us[k] = c.step(r.t[k], r.x[k], r.mode[k])
+        outs.append((us, c.history, c.replanner.stats))
+    assert outs[0][2]["level3"] + outs[0][2]["failed"] >= 2   # level 3 searched in the replay
+    np.testing.assert_array_equal(outs[0][0], outs[1][0])
+    assert outs[0][1] == outs[1][1]

@@ -352,6 +352,8 @@ class Controller:
             extra = {} if rc.clearance_tol is None else {"clearance_tol": rc.clearance_tol}
             self.replanner = Replanner(model, graphs, self.params, limits=rc.limits, candidates=rc.candidates,
                                        samples=rc.samples, batch=rc.batch, seed=config.seed, **extra)
+            # step's quiet ticks draw a level-3 search's random numbers ahead of it (the same numbers)
+            self.replanner.draws_ahead = self.level >= 3
         # Online identification (runtime/core/estimation.py, docs/robustness.md): the law, the checks
         # and the ranking run on the estimate, adopted at waypoints. Default on for levels 2 and 3.
         self.estimator = make_estimator(model, self.params, graphs.param_layout, config.estimate,
@@ -630,7 +632,11 @@ class Controller:
             est.measure(self._last_t, kept if x is raw and kept is not None else x.copy(), u.copy(),
                         mode if type(mode) is str else str(getattr(mode, "value", mode)))
             if quiet and not self._idle_driven:   # the queued linearizations, on steps that do nothing else
-                est.work(WORK_BUDGET)
+                rp = self.replanner
+                if rp is not None and rp.ahead_wanted:   # or, once after a level-3 search, its next numbers
+                    rp.draw_ahead()
+                else:
+                    est.work(WORK_BUDGET)
         return u
 
     def idle(self, budget: float = WORK_BUDGET) -> bool:
@@ -640,6 +646,9 @@ class Controller:
         deadline"). The numbers are the same whether the work runs here or in step, or waits: whatever
         reads the estimate runs what is still queued first. True when nothing is left."""
         self._idle_driven = True
+        rp = self.replanner
+        if rp is not None and rp.ahead_wanted:
+            rp.draw_ahead()
         est = self.estimator
         return True if est is None else est.work(budget)
 
@@ -787,6 +796,8 @@ class Controller:
             self._bound_law = {m: f.bind("x", "t") for m, f in self._law.items()}
         if self.landing == "predict" and self._scan is None:
             self._scan_buffers(1)
+        if self.replanner is not None and self.replanner.ahead_wanted:
+            self.replanner.draw_ahead()
 
     def _landing(self, t, x, mode) -> Segment:
         """step's landing: the `landing` rule (class doc), then land()."""

@@ -31,6 +31,8 @@ class Mode(str, enum.Enum):
     @classmethod
     def of(cls, value, name: str = "mode") -> "Mode":
         """A Mode from 'L'/'R' (or a Mode); ValueError naming the bad value otherwise."""
+        if type(value) is cls:   # the common case, without the enum's call machinery
+            return value
         try:
             return cls(value)
         except ValueError:

@@ -17,6 +17,8 @@ of the mode's stored pairs (J* of each, buffers built once); the candidates are 
 region check at a time in rank order and the search stops at the first feasible one, the answer of
 checking them all and taking the best feasible. Level 3 draws its samples in batches of `batch` (the
 random stream, so the runs, do not depend on how many are checked) and checks them in order the same way.
+A controller's real-time loop can have a level-3 call's random numbers drawn on an earlier quiet tick
+(Replanner.draw_ahead): the same calls on the same stream in the same order, so the same samples.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ import functools
 import math
 import time
 import weakref
+from collections import deque
 from dataclasses import dataclass
 from typing import Optional
 
@@ -41,6 +44,8 @@ from .pool import Pool
 
 
 CLEARANCE_TOL = 0.001  # m (docs/robustness.md: measured)
+# level3's sampling: the n_best ranked pairs it samples near, and the spreads of its samples
+LEVEL3 = dict(n_best=4, sigma_q=0.05, sigma_v=0.3, sigma_h=0.2)
 
 
 @dataclass(frozen=True)
@@ -84,6 +89,10 @@ class Replanner:
         # Budgets: a search must fit a 1 kHz tick (docs/robustness.md has the measured costs).
         self.candidates, self.samples, self.batch = int(candidates), int(samples), int(batch)
         self.rng = np.random.default_rng([seed, 3])
+        # level3's batches of random numbers drawn ahead (draw_ahead): (key, the generator's state
+        # before them, the numbers); off until a controller that searches at level 3 turns it on
+        self.draws_ahead, self._ahead = False, deque()
+        self._among_memo = (None, None, None)
         self.wp = np.asarray(graphs.waypoints, dtype=np.float64)
         impact = np.asarray(graphs.after_impact) >= 0
         landing = np.zeros(len(impact), bool)
@@ -261,10 +270,16 @@ class Replanner:
         return fb[1].run()[0][fb[3], mode.leg, 0]
 
     def _among(self, tt, allowed) -> np.ndarray:
-        """tt's entries that are in `allowed` (waypoint indices), as a mask."""
+        """tt's entries that are in `allowed` (waypoint indices), as a mask (not to be changed in
+        place: level 3 after level 2 in one search gets the same one)."""
+        memo = self._among_memo
+        if memo[0] is tt and memo[1] is allowed:
+            return memo[2]
         mask = np.zeros(self.wp.shape[0], dtype=bool)
         mask[list(allowed)] = True
-        return mask[tt]
+        out = mask[tt]
+        self._among_memo = (tt, allowed, out)
+        return out
 
     def ranked(self, graph_name, mode, x):
         """Stored (target, duration) pairs of the mode, cheapest first by the graph's values."""
@@ -352,7 +367,7 @@ class Replanner:
         if allowed is not None:
             keep = self._among(tt, allowed)
             if no_later is not None:
-                keep &= (tt != no_later[0]) | (hh <= no_later[1] + 1e-9)
+                keep = keep & ((tt != no_later[0]) | (hh <= no_later[1] + 1e-9))
             tt, hh, cc = tt[keep], hh[keep], cc[keep]
         n = min(tt.size, self.candidates)
         n = int(np.count_nonzero(cc[:n] < math.inf))   # sorted: past the first infinite, all are
@@ -368,8 +383,8 @@ class Replanner:
                       time.perf_counter() - t0)
 
     # ---- level 3 ----------------------------------------------------------------------------
-    def level3(self, graph_name, mode, x, n_best: int = 4, sigma_q: float = 0.05,
-               sigma_v: float = 0.3, sigma_h: float = 0.2, allowed=None) -> Optional[Choice]:
+    def level3(self, graph_name, mode, x, n_best: int = LEVEL3["n_best"], sigma_q: float = LEVEL3["sigma_q"],
+               sigma_v: float = LEVEL3["sigma_v"], sigma_h: float = LEVEL3["sigma_h"], allowed=None) -> Optional[Choice]:
         """Sample near the n_best stored pairs (level-2 ranking; `allowed`: of these targets only)
         until one is feasible or the sample budget is spent."""
         t0 = time.perf_counter()
@@ -383,13 +398,13 @@ class Replanner:
         drawn = 0
         while drawn < self.samples:
             n = min(self.batch, self.samples - drawn)
-            pick = self.rng.integers(0, tt.size, n)
+            pick, dq, dv, eh = self._draws((tt.size, n, sigma_q, sigma_v, sigma_h))
             tgt = tt[pick]
             xf = self.wp[tgt].copy()
             ordinary = ~self.impact[tgt]
-            xf[:, :5] += ordinary[:, None] * self.rng.normal(0, sigma_q, (n, 5))
-            xf[:, 5:] += self.rng.normal(0, sigma_v, (n, 5))
-            h = np.clip(hh[pick] * np.exp(self.rng.normal(0, sigma_h, n)), 0.05, 1.5)
+            xf[:, :5] += ordinary[:, None] * dq
+            xf[:, 5:] += dv
+            h = np.clip(hh[pick] * eh, 0.05, 1.5)
             found = self._first(mode, x, xf, h, lambda i: ordinary[i] or self._impact_ok(mode, xf[i]))
             if found is not None:
                 i, mg = found
@@ -399,6 +414,43 @@ class Replanner:
             drawn += n
         self.stats["failed"] += 1
         return None
+
+    def _draw(self, key) -> tuple:
+        """One level-3 batch's random numbers, key (pairs sampled from, batch size, sigma_q, sigma_v,
+        sigma_h): the picks, the posture and velocity offsets, the duration factors."""
+        k, n, sq, sv, sh = key
+        rng = self.rng
+        return rng.integers(0, k, n), rng.normal(0, sq, (n, 5)), rng.normal(0, sv, (n, 5)), np.exp(rng.normal(0, sh, n))
+
+    def _draws(self, key) -> tuple:
+        """The next batch's numbers: drawn ahead when that batch was for the same key, else drawn now
+        (the generator first put back to where the unused batches ahead began)."""
+        ahead = self._ahead
+        if ahead:
+            head = ahead.popleft()
+            if head[0] == key:
+                return head[2]
+            self.rng.bit_generator.state = head[1]
+            ahead.clear()
+        return self._draw(key)
+
+    @property
+    def ahead_wanted(self) -> bool:
+        """A quiet tick should call draw_ahead: it is on, and nothing is drawn ahead."""
+        return self.draws_ahead and not self._ahead
+
+    def draw_ahead(self) -> None:
+        """Draw the batches of one level3 call with its default sampling (LEVEL3) now, for a quiet tick
+        of a real-time loop: the search at a later landing or check takes them instead of drawing.
+        The numbers come from the same generator in the same order, so every sample is the one it
+        would have drawn; a call whose batches differ (fewer pairs to sample from, other sigmas) has
+        the generator put back and draws its own."""
+        if self._ahead:
+            return
+        L = LEVEL3
+        for drawn in range(0, self.samples, self.batch):
+            key = (L["n_best"], min(self.batch, self.samples - drawn), L["sigma_q"], L["sigma_v"], L["sigma_h"])
+            self._ahead.append((key, self.rng.bit_generator.state, self._draw(key)))
 
 
 class _Prebuilt:
