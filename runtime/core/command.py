@@ -17,6 +17,7 @@ Pure functions of a SimResult (runtime.sim.result) and a GraphSet (contract.grap
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -72,7 +73,22 @@ class OnCommand:
 
 
 def gait_of(graphs, name: str) -> Gait:
-    """The settled cycle of graph `name` (walked from its first ordinary waypoint)."""
+    """The settled cycle of graph `name` (walked from its first ordinary waypoint); the graph file's
+    arrays are read-only, so each file's gaits are found once (a run's result is judged on them)."""
+    memo = _GAITS.get(id(graphs))
+    if memo is None or memo[0]() is not graphs:
+        memo = _GAITS[id(graphs)] = (weakref.ref(graphs), {})
+        weakref.finalize(graphs, _GAITS.pop, id(graphs), None)
+    gait = memo[1].get(name)
+    if gait is None:
+        gait = memo[1][name] = _gait_of(graphs, name)
+    return gait
+
+
+_GAITS: dict = {}   # id(graph file) -> (a weak reference to it, {graph name: Gait})
+
+
+def _gait_of(graphs, name: str) -> Gait:
     if name not in graphs.graphs:
         raise InputError(f"no graph {name!r}; the graph file has {', '.join(graphs.graphs)}")
     E = graphs.edges

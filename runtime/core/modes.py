@@ -31,12 +31,16 @@ class Mode(str, enum.Enum):
     @classmethod
     def of(cls, value, name: str = "mode") -> "Mode":
         """A Mode from 'L'/'R' (or a Mode); ValueError naming the bad value otherwise."""
-        if type(value) is cls:   # the common case, without the enum's call machinery
-            return value
+        m = _OF.get(value) if type(value) in (cls, str) else None   # without the enum's call machinery
+        if m is not None:
+            return m
         try:
             return cls(value)
         except ValueError:
             raise ValueError(f"{name} must be 'L' or 'R', got {value!r}") from None
+
+
+_OF = {"L": Mode.L, "R": Mode.R}   # a Mode hashes and compares as its value
 
 
 def stance_legs(modes):

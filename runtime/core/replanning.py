@@ -370,7 +370,8 @@ class Replanner:
                 keep = keep & ((tt != no_later[0]) | (hh <= no_later[1] + 1e-9))
             tt, hh, cc = tt[keep], hh[keep], cc[keep]
         n = min(tt.size, self.candidates)
-        n = int(np.count_nonzero(cc[:n] < math.inf))   # sorted: past the first infinite, all are
+        if n and not cc[n - 1] < math.inf:   # sorted: past the first infinite, all are
+            n = int(np.count_nonzero(cc[:n] < math.inf))
         accept = None
         if skip is not None:   # (np.isclose's test)
             accept = lambda i: not (tt[i] == skip[0] and abs(hh[i] - skip[1]) <= 1e-08 + 1e-05 * abs(skip[1]))
@@ -404,7 +405,7 @@ class Replanner:
             ordinary = ~self.impact[tgt]
             xf[:, :5] += ordinary[:, None] * dq
             xf[:, 5:] += dv
-            h = np.clip(hh[pick] * eh, 0.05, 1.5)
+            h = np.minimum(np.maximum(hh[pick] * eh, 0.05), 1.5)   # np.clip's numbers, without its wrapper
             found = self._first(mode, x, xf, h, lambda i: ordinary[i] or self._impact_ok(mode, xf[i]))
             if found is not None:
                 i, mg = found

@@ -280,7 +280,11 @@ class _Log:
             return _Rows(np.zeros(0), np.zeros((0, 10)), np.zeros(0, "<U1"), np.zeros((0, len(TORQUES))),
                          np.zeros((0, 2)), np.zeros((0, len(SM))), np.zeros(0), np.zeros((0, 2, 2)))
         rows = _Rows(*(a[:self.n] for a in self._cols))   # views: the log is done when a result is made
-        return rows._replace(mode=self._MODES[rows.mode].astype("<U1"))
+        return rows._replace(mode=self._MODES.take(rows.mode))   # "L"/"R" ("<U1") from the legs
+
+    def legs(self) -> np.ndarray:
+        """The stance leg of every row (0 left, 1 right; stance_legs of arrays().mode), a view."""
+        return self._cols.mode[:self.n] if self.n else np.zeros(0, np.int8)
 
 
 class Simulator:
@@ -693,31 +697,33 @@ class Simulator:
         t, x, mode, u, lam, mar, sx, feet = rows
         m, pp = self.m, self.pp
         K = len(t)
-        stance = np.where((stance_legs(mode) == 0)[:, None], feet[:, 0], feet[:, 1])   # (K, 2)
+        legs = self.log.legs()
+        stance = np.where((legs == 0)[:, None], feet[:, 0], feet[:, 1])   # (K, 2)
         hip = np.empty((K, 2))
         np.subtract(sx, stance[:, 0], out=hip[:, 0])
         np.negative(stance[:, 1], out=hip[:, 1])
         ankles = hip[:, None, :] + feet
-        phases = self._phases(t, x, mode, u, mar, hip, ankles)
+        phases = self._phases(t, x, mode, u, mar, hip, ankles, legs)
         return SimResult(t=t, x=x, mode=mode, u=u, lam=lam, margins=mar, hip=hip, ankles=ankles,
                          kinetic=lambda: kinetic_energy(m, x, mode, pp), events=list(self.events), waypoints=list(self.waypoints),
                          segments=list(self.segments), phases=phases, success=self.failure is None,
                          failure=self.failure, params_plant=pp.copy(), params_controller=np.array(self.ctrl.params, dtype=np.float64),
                          settings=self.cfg.settings(self.sc.name))
 
-    def _phases(self, t, x, mode, u, mar, hip, ankles) -> list:
+    def _phases(self, t, x, mode, u, mar, hip, ankles, legs=None) -> list:
+        """The phases' records; legs: stance_legs(mode), when the caller has it."""
         out = []
         t_end = float(t[-1]) if len(t) else 0.0
         ev_t = np.array([e.t for e in self.events])
         # Landing foot positions: the new stance ankle at each impact (the row just before it).
-        land_x = []
-        for e in self.events:
-            i = int(np.searchsorted(t, e.t, side="left"))
-            land_x.append(ankles[i, Mode(e.event[1]).leg, 0])
-        land_x = np.array(land_x)
+        if self.events:
+            rows_at = np.searchsorted(t, ev_t, side="left")
+            land_x = ankles[rows_at, [Mode.of(e.event[1]).leg for e in self.events], 0]
+        else:
+            land_x = np.zeros(0)
         dtk = np.zeros_like(t)
         np.subtract(t[1:], t[:-1], out=dtk[:-1])   # np.diff, the last row's 0 appended
-        st = stance_legs(mode)
+        st = stance_legs(mode) if legs is None else legs
         v = x[:, 5:]
         # Joint rates in the torque order; the stance ankle's is the sole's rate relative to the shank.
         omega = (v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 0] + np.where(st == 0, v[:, 1] + v[:, 3], v[:, 2] + v[:, 4]))
@@ -728,34 +734,43 @@ class Simulator:
             power += np.abs(u[:, j] * omega[j])
         cop = mar[:, SM.cop]
         cop_use = np.where(cop >= 0, cop / self.w_toe, -cop / self.w_heel)
-        for i, (pi, t0) in enumerate(self.phase_marks):
-            t1 = self.phase_marks[i + 1].t if i + 1 < len(self.phase_marks) else t_end
-            completed = i + 1 < len(self.phase_marks) or self.failure is None
+        # Every phase's bounds at once: its rows t0 <= t <= t1 (the log's times never decrease), the
+        # hip there, and its impacts t0 < t_e <= t1 (1e-12 in from each bound; the events are in order).
+        marks = self.phase_marks
+        t0s = np.array([pm.t for pm in marks], dtype=np.float64)
+        t1s = np.append(t0s[1:], t_end)
+        r0s, r1s = np.searchsorted(t, t0s, "left").tolist(), np.searchsorted(t, t1s, "right").tolist()
+        hxs = np.interp(np.column_stack([t0s, t1s]).ravel(), t, hip[:, 0]).reshape(-1, 2) if len(t) \
+            else np.zeros((len(marks), 2))
+        e0s = np.searchsorted(ev_t, t0s + 1e-12, "right").tolist()
+        e1s = np.searchsorted(ev_t, t1s + 1e-12, "right").tolist()
+        for i, (pi, t0) in enumerate(marks):
+            t1 = float(t1s[i])
+            completed = i + 1 < len(marks) or self.failure is None
             ph = self.sc.phases[pi]
-            # the rows t0 <= t <= t1 (the log's times never decrease)
-            rows = slice(int(np.searchsorted(t, t0, "left")), int(np.searchsorted(t, t1, "right")))
+            rows = slice(r0s[i], r1s[i])
             some = rows.stop > rows.start
-            hx = np.interp([t0, t1], t, hip[:, 0]) if len(t) else np.zeros(2)
+            hx = hxs[i]
             dur = t1 - t0
             travel = hx[1] - hx[0]
-            ie = np.flatnonzero((ev_t > t0 + 1e-12) & (ev_t <= t1 + 1e-12)) if len(ev_t) else np.array([], int)
+            e0, e1 = e0s[i], e1s[i]   # the phase's impacts: e0 .. e1 - 1
             stride = period = steady = s_stride = s_period = None
             # A rest phase (the robot stops) has no steady gait: its steps are the stop itself, and its
             # work per metre of a few stopping centimetres says nothing about a gait's cost.
             walking = ph.strides is not None
-            if walking and len(ie) >= 1:
-                prev = np.concatenate([[ie[0] - 1] if ie[0] > 0 else [], ie]).astype(int)
-                if len(prev) >= 2:
-                    strides = np.diff(land_x[prev])
-                    periods = np.diff(ev_t[prev])
+            if walking and e1 > e0:
+                first = e0 - 1 if e0 > 0 else e0   # the impact before the phase's first, when there is one
+                if e1 - first >= 2:
+                    strides = np.diff(land_x[first:e1])
+                    periods = np.diff(ev_t[first:e1])
                     stride, period = float(strides.mean()), float(periods.mean())
-                    a, b = prev[-2], prev[-1]
+                    a, b = e1 - 2, e1 - 1
                     s_stride, s_period = float(strides[-1]), float(periods[-1])
                     ha, hb = np.interp([ev_t[a], ev_t[b]], t, hip[:, 0])
                     steady = float((hb - ha) / (ev_t[b] - ev_t[a]))
             work = float((power[rows] * dtk[rows]).sum()) if some else 0.0
             out.append(PhaseResult(
-                graph=ph.graph, start=float(t0), end=float(t1), strides=int(len(ie)),
+                graph=ph.graph, start=float(t0), end=float(t1), strides=e1 - e0,
                 mean_speed=float(travel / dur) if dur > 0 else 0.0, stride=stride, period=period,
                 steady_speed=steady, steady_stride=s_stride, steady_period=s_period,
                 energy_per_m=work / travel if walking and travel > 1e-6 else None,
