@@ -317,3 +317,81 @@ def test_level2_rechecks_during_a_segment_and_switches(model, graphs):
     assert c.segment is not seg and c.segment.edge == -1 and c.segment.t0 == 2 * CHECK_PERIOD
     assert c.history[-1][2] == "level2-mid"
     assert c.replanner.feasible(c.replanner.margins("L", bad, c.segment.xf, c.segment.h))[0]
+
+
+def _searched(c):
+    return [h for h in c.history if h[2].startswith(("level", "no-alternative"))]
+
+
+@pytest.mark.parametrize("law", ["level2", "level3"])
+def test_a_search_left_to_the_next_ticks_finds_what_it_would_have_found_at_once(model, graphs, law):
+    """search_delay 1 (2): a waypoint's failed check holds the graph's edge for its tick; the next
+    step runs the search (level 2, then level 3 one step later) from the check's state and time, and
+    takes the continuation the search at once took, beginning at the check's time."""
+    base = np.array(graphs.waypoints[graphs.index("b1")])
+    seen = set()
+    for j, dv in ((5, 0.6), (5, 0.8), (5, 1.2), (5, 3.0), (7, 1.8)):   # (7, 1.8): level 2 fails, level 3 finds
+        x = base.copy()
+        x[j] += dv
+        now = runtime.Controller(model, graphs, graph="low", law=law, hold=1e-3)
+        now.start(0.0, x, "L", "b1")
+        want = now.segment
+        seen.add(_searched(now)[0][2] if _searched(now) else "kept")
+        for delay in (1, 2):
+            c = runtime.Controller(model, graphs, graph="low", law=law, hold=1e-3, search_delay=delay)
+            edge = c.start(0.0, x, "L", "b1")
+            assert edge.edge >= 0 and not _searched(c)   # the graph's edge, the search pending
+            u0 = c.step(0.0, x, "L")
+            np.testing.assert_array_equal(u0, model.function("law_L")(x, edge.xs, edge.xf, edge.h, 0.0, 1e-3, c.fb,
+                                                                      c.params, c.final_torque(edge)))
+            took = None   # the step whose call took the continuation up
+            for k in range(1, 4):
+                c.step(k * 1e-3, x, "L")
+                if took is None and c.segment is not edge:
+                    took = k
+            how = _searched(now)[0][2] if _searched(now) else "kept"
+            assert took == {"kept": None, "no-alternative": None, "level2": 1, "level3": delay}[how]
+            got = c.segment
+            assert _searched(c) == _searched(now)
+            assert (got.target, got.h, got.t0, got.source) == (want.target, want.h, want.t0, want.source)
+            np.testing.assert_array_equal(got.xs, want.xs)
+            np.testing.assert_array_equal(got.xf, want.xf)
+    assert {"level2", "no-alternative"} <= seen and ("level3" in seen) == (law == "level3")
+
+
+def test_the_simulator_runs_a_search_left_to_the_next_tick(model, graphs):
+    """search_delay in a simulation: the run is the same as without up to the first failed check;
+    the same search follows from the check's state; when it found a continuation, the tick after the
+    check runs on the plan that failed and the continuation is the one taken without the delay,
+    beginning at the check's time."""
+    from runtime.sim.simulator import Simulator, prepare, sim_config
+
+    def run(law, seed, delay):
+        cfg = sim_config(law=law, model_error=0.03, seed=seed, controller_options={"search_delay": delay})
+        m, g, sc = prepare(model, graphs, None, cfg)
+        sim = Simulator(m, g, sc, cfg)
+        return sim.run(), _searched(sim.ctrl)
+
+    found = 0
+    for law, seed in (("level2", 11), ("level3", 11), ("level3", 1)):
+        r0, s0 = run(law, seed, 0)
+        t_s = s0[0][0]
+        k = int(np.searchsorted(r0.t, t_s, "right")) - 1   # the tick from the check (after an impact's row)
+        assert r0.t[k] == t_s
+        for delay in (1, 2):
+            r, s = run(law, seed, delay)
+            np.testing.assert_array_equal(r.x[:k + 1], r0.x[:k + 1])
+            assert s[0] == s0[0]
+            if s0[0][1] >= 0:   # a continuation
+                found += 1
+                assert not np.array_equal(r.u[k], r0.u[k])   # the held plan's tick
+                first = next(seg for seg in r0.segments if seg.edge == -1)
+                assert first.t0 == t_s and next(seg for seg in r.segments if seg.edge == -1) == first
+            assert r.success and r.command
+    assert found >= 2
+
+
+def test_search_delay_is_checked(model, graphs):
+    for bad in (3, -1, 1.0, True, "1"):
+        with pytest.raises(runtime.InputError, match="search_delay"):
+            runtime.Controller(model, graphs, law="level2", search_delay=bad)

@@ -59,6 +59,7 @@ LANDING_POSTURE_TOL = 0.01  # rad: and a prediction this close in posture (and L
 #                             to the landing waypoint is that waypoint's landing (no level-2 search)
 LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
 LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
+SEARCH_DELAYS = (0, 1, 2)   # ticks a level-2/3 search may take (Controller(search_delay=), the class doc)
 WORK_BUDGET = 6e-6  # s: a quiet step runs the estimator's queued linearizations (at least one) for about this long
                     # (docs/performance.md, "The controller's deadline")
 _MODES = frozenset(m.value for m in Mode)
@@ -130,6 +131,7 @@ class ControllerConfig:
     fallback: float = FALLBACK  # scope "path": leave the path when the kept plan's CoP use exceeds this
     landing: str = "predict"
     landing_settle: float = LANDING_SETTLE
+    search_delay: int = 0       # the search after a failed check: in its tick (0), or the next 1 or 2
 
     def __post_init__(self):
         if self.landing not in LANDINGS:
@@ -162,6 +164,10 @@ class ControllerConfig:
         fb = self.fallback
         if isinstance(fb, bool) or not isinstance(fb, (int, float, np.floating)) or not fb > 0:
             raise InputError(f"fallback must be a CoP use > 0 (inf: never), got {fb!r}")
+        d = self.search_delay
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or int(d) not in SEARCH_DELAYS:
+            raise InputError(f"search_delay must be one of {', '.join(map(str, SEARCH_DELAYS))} (ticks), got {d!r}")
+        object.__setattr__(self, "search_delay", int(d))
 
     @property
     def level(self) -> int:
@@ -173,6 +179,18 @@ class ControllerConfig:
         kp, kd = (self.omega**2, 2 * self.omega) if tracked else (0.0, 0.0)
         return Feedback(replan=REPLAN_MIN if self.law == "replan" else 0.0, kp=kp, kd=kd, guard=self.guard,
                         late=LATE[self.late], clamp=self.clamp)
+
+
+class _Pending:
+    """A level-2/3 search left to a later tick (Controller search_delay): the failed check's time,
+    state, mode and margins, its tag, source waypoint and limits, the segment it holds, the time of
+    the tick that last took it up (asked) and the part to run next (stage 2 or 3)."""
+    __slots__ = ("t", "x", "mode", "tag", "node", "no_later", "mg", "allowed", "seg", "asked", "stage")
+
+    def __init__(self, t, x, mode, tag, node, no_later, mg, allowed):
+        self.t, self.x, self.mode, self.tag, self.node = t, x, mode, tag, node
+        self.no_later, self.mg, self.allowed = no_later, mg, allowed
+        self.seg, self.asked, self.stage = None, t, 2
 
 
 def _check_time(t) -> None:
@@ -277,6 +295,12 @@ class Controller:
         which calls `land` itself) is measured within the tolerance and nothing changes.
     landing_settle : float
         The blend's window (s), default LANDING_SETTLE.
+    search_delay : int
+        For a real-time loop's deadline (docs/performance.md, "The worst step"): 0 (the default) runs
+        a level-2/3 search in the tick whose region check failed. 1 holds the plan that failed for
+        that tick and runs the search at the next call of step, from the state and time of the
+        check: a continuation found starts there (its t0 is the check's), one tick late. 2 also
+        leaves level 3 to the call after level 2's. The simulator runs the same schedule.
     config : ControllerConfig, optional
         All of law..replanner_options at once (then those keywords are unused).
 
@@ -292,7 +316,7 @@ class Controller:
                  replanner_options: Optional[dict] = None, landing: str = "predict",
                  landing_settle: float = LANDING_SETTLE, *, config: Optional[ControllerConfig] = None,
                  estimate=None, targets=None, adapt_checks: bool = True, adapt_law: bool = True,
-                 scope: str = "path", fallback: float = FALLBACK):
+                 scope: str = "path", fallback: float = FALLBACK, search_delay: int = 0):
         self.model = model
         self.graphs = graphs
         if config is None:
@@ -300,7 +324,8 @@ class Controller:
                                       seed=seed, replanner=ReplannerConfig.of(replanner_options),
                                       landing=landing, landing_settle=landing_settle,
                                       estimate=estimate, targets=targets, adapt_checks=adapt_checks,
-                                      adapt_law=adapt_law, scope=scope, fallback=fallback)
+                                      adapt_law=adapt_law, scope=scope, fallback=fallback,
+                                      search_delay=search_delay)
         self.config = config
         self.law, self.hold = config.law, config.hold
         # The compiled law's selector: the paper's law as it is; the others guard the contact and let
@@ -368,6 +393,8 @@ class Controller:
         self.landings = 0             # landings so far (target correction waits for the first)
         self.targets_corrected = False   # the impact targets corrected for an estimate yet
         self.scope, self.fallback = config.scope, float(config.fallback)
+        self.search_delay = config.search_delay
+        self._pending: Optional[_Pending] = None   # a search left to a later tick (search_delay)
         self._paths = {}
         if self.correct_targets and params is not None:
             self.set_params(self.params, force=True)
@@ -410,6 +437,7 @@ class Controller:
         return self._begin(t, x, node)
 
     def _begin(self, t, x, node) -> Segment:
+        self._pending = None   # a search still pending was for the segment that ends here
         if self.estimator is not None:
             adopt(self, self.estimator.estimate())   # finite and positive by construction
         if self.requested is not None:
@@ -427,7 +455,10 @@ class Controller:
                 e, target, h, xf = -1, choice.target, choice.h, choice.xf
         self.node = node
         self._next_check = float(t) + CHECK_PERIOD
-        return self._set_segment(e, node, target, mode, h, t, x, xf)
+        seg = self._set_segment(e, node, target, mode, h, t, x, xf)
+        if self._pending is not None:
+            self._pending.seg = seg
+        return seg
 
     def _set_segment(self, edge, source, target, mode, h, t, x, xf) -> Segment:
         impact = bool(self._impact[target])
@@ -472,8 +503,11 @@ class Controller:
         Replanner.bound_check), whose margins the replanner holds (bound_margins)."""
         seg = self._need()
         self._next_check = float(t) + CHECK_PERIOD
+        before = self._pending
         choice = self._search(t, x, seg.mode, seg.xf, seg.t0 + seg.h - t, "-mid", seg.source,
                               (seg.target, seg.t0 + seg.h - t), within)
+        if self._pending is not before:
+            self._pending.seg = seg
         if choice is None:
             return seg
         return self._set_segment(-1, seg.source, choice.target, seg.mode, choice.h, t, x, choice.xf)
@@ -497,16 +531,67 @@ class Controller:
         allowed = None
         if self.scope in ("path", "prefer") and node is not None:
             allowed = path_targets(self, self.active, node)
+        p = _Pending(float(t), x, mode, tag, node, no_later, mg, allowed)
+        if self.search_delay:   # held: the plan that failed runs this tick, the search at the next
+            p.x, p.asked = x.copy(), max(float(t), self._last_t)
+            self._pending = p
+            return None
         with rp.searching():   # one ranking for all the searches below
-            choice = rp.level2(self.active, mode, x, allowed=allowed, no_later=no_later)
-            if choice is None and allowed is not None and (
-                    self.scope == "prefer" or float(mg[0, EDGE_MARGINS.cop_use_max]) > self.fallback):
-                choice = rp.level2(self.active, mode, x)   # off the path: the kept plan would tip the foot
+            choice = self._level2(p)
             if choice is None and self.level >= 3:
                 choice = rp.level3(self.active, mode, x, allowed=allowed)
-        how = "no-alternative" if choice is None else "level%d" % choice.level
-        self.history.append((float(t), -1 if choice is None else choice.target, how + tag))
+        return self._searched(p, choice)
+
+    def _level2(self, p) -> Optional[object]:
+        rp = self.replanner
+        choice = rp.level2(self.active, p.mode, p.x, allowed=p.allowed, no_later=p.no_later)
+        if choice is None and p.allowed is not None and (
+                self.scope == "prefer" or float(p.mg[0, EDGE_MARGINS.cop_use_max]) > self.fallback):
+            choice = rp.level2(self.active, p.mode, p.x)   # off the path: the kept plan would tip the foot
         return choice
+
+    def _searched(self, p, choice):
+        how = "no-alternative" if choice is None else "level%d" % choice.level
+        self.history.append((p.t, -1 if choice is None else choice.target, how + p.tag))
+        return choice
+
+    # ---- a search left to the next ticks (search_delay) ------------------------------------------
+    def resolve_time(self) -> Optional[float]:
+        """When the pending search's next part runs (None: none is pending): the tick after the one
+        that left it (hold after it, for a caller that runs ticks of `hold`, the simulator)."""
+        p = self._pending
+        if p is None or p.seg is not self.segment:
+            return None
+        return p.asked + self.hold
+
+    def resolve_due(self, t) -> bool:
+        tr = self.resolve_time()
+        return tr is not None and t >= tr - 1e-12
+
+    def resolve(self, t: float) -> Segment:
+        """Run the pending search's next part at time t (a later tick than the check's): level 2 (and
+        level 3 when it finds nothing, in this tick with search_delay 1, at the next with 2). A
+        continuation found begins at the check's time and state, as it would have then."""
+        p, seg = self._pending, self._need()
+        if p is None or p.seg is not seg:
+            self._pending = None
+            return seg
+        if p.stage == 2:
+            with self.replanner.searching():
+                choice = self._level2(p)
+            if choice is None and self.level >= 3 and self.search_delay >= 2:
+                p.stage, p.asked = 3, max(float(t), self._last_t)
+                return seg
+        else:
+            choice = None
+        if choice is None and self.level >= 3:
+            with self.replanner.searching():
+                choice = self.replanner.level3(self.active, p.mode, p.x, allowed=p.allowed)
+        self._pending = None
+        self._searched(p, choice)
+        if choice is None:
+            return seg
+        return self._set_segment(-1, p.node, choice.target, p.mode, choice.h, p.t, p.x, choice.xf)
 
     def arrive(self, t: float, x) -> Segment:
         """The segment's time has run out at an ordinary target: continue from it."""
@@ -610,6 +695,8 @@ class Controller:
             x, quiet = self._settled(t, x), False
             while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
                 seg = self.arrive(seg.t0 + seg.h, x)
+        if self._pending is not None and t > self._pending.asked:
+            seg, quiet = self.resolve(t), False
         x = raw if self._settle_from is None else self._settled(t, raw)
         kept = self._remember(t, raw)
         due = self._due
@@ -672,6 +759,8 @@ class Controller:
             x = self._settled(t, x)
             while not seg.impact and t - seg.t0 >= seg.h - 1e-12:
                 seg = self.arrive(seg.t0 + seg.h, x)
+        if self._pending is not None and t > self._pending.asked:
+            seg = self.resolve(t)
         x = self._settled(t, raw)
         self._remember(t, raw)
         if self.anchor_due(t):

@@ -365,6 +365,9 @@ class Simulator:
             end = seg.h if not seg.impact else seg.h + cfg.late_limit
             if push_i < len(pushes):
                 end = min(end, pushes[push_i].t - seg.t0)
+            tr = ctrl.resolve_time()   # a search left to the next tick (Controller search_delay)
+            if tr is not None:
+                end = min(end, tr - seg.t0)
             cap = end
             for tc in (ctrl.anchor_time(), ctrl.check_time()):
                 if tc is not None:
@@ -383,6 +386,10 @@ class Simulator:
             if outcome is Outcome.FAIL:
                 break
             # Outcome.END: reached `end` without an event.
+            if ctrl.resolve_due(self.t):
+                if ctrl.resolve(self.t) is not seg:
+                    self._note_segment(ctrl.segment)
+                continue
             if ctrl.anchor_due(self.t):
                 ctrl.reanchor(self.t, self.x)
                 continue
