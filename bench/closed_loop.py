@@ -222,11 +222,12 @@ def _controller_costs(m, g, output):
     print("    (budget of a 1 kHz loop: 1000 us)", file=output)
 
 
-def _replay(m, g, r, law, fast=True, idle=False):
+def _replay(m, g, r, law, fast=True, idle=False, search_delay=0):
     """Controller.step over the states of run r: wall and thread-CPU seconds per call (fast: step's
     fast path, else its general one; idle: Controller.idle() after each step, untimed, as a loop that
-    sends the torque first and then does the background work), and the controller."""
-    c = runtime.Controller(m, g, law=law, hold=r.settings["dt"])
+    sends the torque first and then does the background work; search_delay: the Controller's), and
+    the controller."""
+    c = runtime.Controller(m, g, law=law, hold=r.settings["dt"], search_delay=search_delay)
     c.fast = fast
     c.start(0.0, r.x[0], "L", r.segments[0].source)
     # What a robot's process does before its loop: the first step's allocations, and the objects it
@@ -259,25 +260,31 @@ def _worst_case_sweep(m, g, output, seeds=100, level=0.03, replays=3):
     A step's work is the same in every replay; the machine's noise (an interrupt or the hypervisor
     charged to the thread) is not, and lands on other steps each time. So beside the first replay's
     maximum, the row reports the maximum over steps of each step's least CPU time over the replays:
-    the controller's own worst step (docs/performance.md, "The worst step")."""
+    the controller's own worst step (docs/performance.md, "The worst step"). The rows with a
+    search_delay (runtime.Controller) leave a search to the next ticks, the named alternative of
+    searching in the tick of the failed check; their runs are simulated with it too."""
     print(f"  worst Controller.step over {seeds} seeds at +-{level:.0%} model error (us; {_load()}):", file=output)
     print("    (step alone: it runs the estimator's queued work on quiet ticks; with idle: the loop calls "
           "Controller.idle() after each step, as a robot's would once the torque is out; "
           f"'worst work': the maximum over steps of a step's least CPU time in {replays} replays)", file=output)
-    rows = [(law, idle, "alike") for law in ("level2", "level3") for idle in (False, True)]
-    for law, idle, legs in rows + [("level2", True, "apart")]:
+    rows = [(law, idle, "alike", 0) for law in ("level2", "level3") for idle in (False, True)]
+    rows += [("level2", True, "apart", 0), ("level2", True, "alike", 1), ("level3", False, "alike", 2),
+             ("level3", True, "alike", 2)]
+    for law, idle, legs, delay in rows:
         walls, cpus, least, searches = [], [], [], 0
         for seed in range(seeds):
-            r = runtime.simulate(model=m, graphs=g, law=law, model_error=level, model_error_legs=legs, seed=seed)
-            reps = [_replay(m, g, r, law, idle=idle) for _ in range(replays)]
+            r = runtime.simulate(model=m, graphs=g, law=law, model_error=level, model_error_legs=legs, seed=seed,
+                                 controller_options={"search_delay": delay})
+            reps = [_replay(m, g, r, law, idle=idle, search_delay=delay) for _ in range(replays)]
             w, c, ctrl = reps[0]
             walls.append(w)
             cpus.append(c)
             least.append(np.min([rc for _, rc, _ in reps], axis=0))
             searches += sum(1 for h in ctrl.history if h[2].startswith(("level", "no-alt")))
         w, c, lc = (np.concatenate(a) * 1e6 for a in (walls, cpus, least))
-        name = law + (" with idle" if idle else "") + (", legs apart" if legs == "apart" else "")
-        print(f"    {name:<29} median {np.median(w):5.2f}, p99 {np.percentile(w, 99):6.2f}, p99.99 "
+        name = law + (" with idle" if idle else "") + (", legs apart" if legs == "apart" else "") \
+            + (f", search_delay {delay}" if delay else "")
+        print(f"    {name:<45} median {np.median(w):5.2f}, p99 {np.percentile(w, 99):6.2f}, p99.99 "
               f"{np.percentile(w, 99.99):7.1f}, max wall {w.max():7.1f}, max CPU {c.max():6.1f}, "
               f"worst work {lc.max():6.1f} over {w.size} steps ({searches} searches)  budget 500", file=output)
 

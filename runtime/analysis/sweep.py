@@ -64,6 +64,7 @@ class Task:
     friction_limit: float
     push_time: Optional[float] = None
     push_sign: float = 1.0
+    search_delay: int = 0   # the controller's (Controller search_delay): ticks a level-2/3 search may take
 
 
 _CACHE: dict = {}
@@ -87,6 +88,8 @@ def run_task(task: Task) -> dict:
     from ..sim.worker import threads_off
     model, graphs = _loaded(task.build_dir, task.graphs_path)
     kw = dict(model=model, graphs=graphs, law=task.law, seed=task.seed, friction_limit=task.friction_limit)
+    if task.search_delay:
+        kw["controller_options"] = {"search_delay": task.search_delay}
     if task.axis == "noise":
         kw["noise"] = task.level
     elif task.axis in MODEL_ERROR_LEGS:
@@ -197,7 +200,8 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
           laws: Sequence[str] = DEFAULT_LAWS, *, executor: Optional[Executor] = None,
           scheduler=None, workers: Optional[int] = None, build_dir=None, graphs_path=None,
           friction_limit: float = FRICTION_LIMIT, push_step: int = 2, push_phase: float = 0.5,
-          push_sign: float = 1.0, progress=None, connect_timeout: float = CONNECT_TIMEOUT) -> SweepResult:
+          push_sign: float = 1.0, progress=None, connect_timeout: float = CONNECT_TIMEOUT,
+          search_delay: int = 0) -> SweepResult:
     """Success counts of the paper's scenario per law and level (seeds 0..seeds-1; one run per
     level for a push, which draws nothing random).
 
@@ -223,6 +227,8 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
         nominal run's high-speed phase, forward for a positive sign.
     progress : callable, optional
         Called with (done, total) as runs finish.
+    search_delay : int
+        The controllers' search_delay (runtime.Controller): 0, 1 or 2 ticks for a level-2/3 search.
 
     Returns
     -------
@@ -246,6 +252,8 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
         raise InputError(f"sweep levels must be finite and >= 0, got {levels}")
     if not (isinstance(seeds, int) and seeds >= 1):
         raise InputError(f"seeds must be a positive integer, got {seeds!r}")
+    from ..core.controller import ControllerConfig
+    search_delay = ControllerConfig(search_delay=search_delay).search_delay   # checked as the controller does
     bd = None if build_dir is None else str(build_dir)
     gp = None if graphs_path is None else str(graphs_path)
     own = executor is None
@@ -257,7 +265,7 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
             pt = push_time(law, push_step, push_phase, build_dir=bd, graphs_path=gp) if axis == "push" else None
             for lv in levels:
                 for seed in (range(1) if axis == "push" else range(seeds)):
-                    tasks.append(Task(axis, lv, seed, law, bd, gp, friction_limit, pt, push_sign))
+                    tasks.append(Task(axis, lv, seed, law, bd, gp, friction_limit, pt, push_sign, search_delay))
         futures = [executor.submit(run_task, t) for t in tasks]
         runs = []
         for f in futures:
@@ -272,7 +280,7 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
     return SweepResult(axis, levels, list(laws), seeds, count("success"), runs,
                        {"friction_limit": friction_limit, "push_step": push_step, "push_phase": push_phase,
                         "push_sign": push_sign, "model_error_legs": MODEL_ERROR_LEGS.get(axis),
-                        "graphs": gp, "build_dir": bd}, on_command=count("on_command"))
+                        "graphs": gp, "build_dir": bd, "search_delay": search_delay}, on_command=count("on_command"))
 
 
 def plot(result: SweepResult, path):
@@ -315,6 +323,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=20, help="seeds per level (noise, model error)")
     ap.add_argument("--laws", default=",".join(DEFAULT_LAWS), help="comma-separated controller variants")
     ap.add_argument("--friction-limit", type=float, default=FRICTION_LIMIT)
+    ap.add_argument("--search-delay", type=int, default=0, choices=(0, 1, 2),
+                    help="ticks a level-2/3 search may take (runtime.Controller search_delay; default 0)")
     ap.add_argument("--push-step", type=int, default=2, help="push during this step of the high-speed phase")
     ap.add_argument("--push-phase", type=float, default=0.5, help="fraction of that step")
     ap.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786 (default: local processes; "
@@ -337,7 +347,8 @@ def main(argv=None) -> int:
             laws = [s.strip() for s in a.laws.split(",") if s.strip()]
             res = sweep(axis, a.levels if not a.all else None, a.seeds, laws, scheduler=a.scheduler,
                         workers=a.workers, friction_limit=a.friction_limit, push_step=a.push_step,
-                        push_phase=a.push_phase, connect_timeout=a.connect_timeout, graphs_path=None if a.graphs is None else str(a.graphs.resolve()))
+                        push_phase=a.push_phase, connect_timeout=a.connect_timeout, search_delay=a.search_delay,
+                        graphs_path=None if a.graphs is None else str(a.graphs.resolve()))
             print(f"\n[{axis}] {len(res.runs)} runs in {time.perf_counter() - t0:.1f} s")
             print(res.table())
             write_text(a.out / f"sweep_{axis}.json", json.dumps(res.to_dict(), indent=1))
