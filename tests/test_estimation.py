@@ -347,3 +347,27 @@ def test_a_placement_no_leg_reaches_keeps_the_stored_posture(model, graphs):
     raw = placed_waypoints(model, graphs, eff, sym, accept=np.inf)
     raw_off = np.abs(ankle_offset(model, raw[imp, :5], modes, eff) - want).max(1)
     assert (raw_off[stored] > 0.01).all() and placement(model, graphs).kept == 0
+
+
+def test_legs_alike_is_legs_averageds_own_verdict(graphs, make_rng):
+    """corrected_waypoints' test of legs alike (targets._legs_alike, a landing's cost) says what
+    comparing legs_averaged's two vectors says: legs equal, inside and just outside the deadband."""
+    from runtime.core import targets as T
+    lay, p0 = list(graphs.param_layout), np.array(graphs.params, dtype=float)
+    rng = make_rng(5)
+    verdicts = set()
+    for _ in range(3000):
+        p = p0 * (1 + rng.uniform(-0.05, 0.05, p0.size) * (rng.random() < 0.5))
+        if rng.random() < 0.3:
+            for seg in ("thigh", "shank"):
+                p[lay.index(f"l_{seg}_r")] = p[lay.index(f"l_{seg}_l")]
+        if rng.random() < 0.3:   # at the deadband's edge
+            i, j = lay.index("l_shank_l"), lay.index("l_shank_r")
+            mean = 0.5 * (p[i] + p[j])
+            half = T.LEGS_DEADBAND * mean * (1 + rng.choice([-1e-15, 0.0, 1e-15, 1e-9]))
+            p[i], p[j] = mean + half, mean - half
+        sym, eff = T.legs_averaged(p, lay)
+        want = bool((sym == eff).all())
+        assert T._legs_alike(p, lay) == want
+        verdicts.add(want)
+    assert verdicts == {True, False}

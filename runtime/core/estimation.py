@@ -192,8 +192,8 @@ class Estimator:
         self.flush()
         # information() without its copies: this runs at every waypoint, inside a control tick
         theta = _solve(self.H0 + self._H, self._b)
-        if np.isfinite(theta).all():
-            self.theta = theta.clip(1 / BOUND - 1, BOUND - 1)
+        if np.isfinite(theta).all():   # (np.clip's numbers, without its wrapper)
+            self.theta = np.minimum(np.maximum(theta, 1 / BOUND - 1), BOUND - 1)
         return self.params()
 
     def std(self) -> np.ndarray:

@@ -75,6 +75,19 @@ def legs_averaged(params, layout, deadband: float = LEGS_DEADBAND):
     return p, q
 
 
+def _legs_alike(params, layout, deadband: float = LEGS_DEADBAND) -> bool:
+    """(sym == eff).all() of legs_averaged(params, layout, deadband), in Python floats (the same
+    arithmetic) without its arrays: the robot as corrected for is the symmetric one."""
+    v = np.asarray(params, dtype=np.float64).tolist()
+    for seg in ("thigh", "shank"):
+        i, j = layout.index(f"l_{seg}_l"), layout.index(f"l_{seg}_r")
+        m, d = 0.5 * (v[i] + v[j]), 0.5 * (v[i] - v[j])
+        d = math.copysign(max(abs(d) - deadband * m, 0.0), d) if d else 0.0
+        if not (m + d == m and m - d == m):
+            return False
+    return True
+
+
 def _impact_postures(graphs):
     """(a copy of the waypoints, the impact waypoints' rows, their modes, a copy of their postures)."""
     wp = np.array(graphs.waypoints, dtype=np.float64)
@@ -164,9 +177,9 @@ def corrected_waypoints(model, graphs, params, iterations: int = ITERATIONS, joi
     if joints == "placement":
         return placed_waypoints(model, graphs, params, None, iterations)
     if joints == "symmetric":
-        sym, eff = legs_averaged(params, graphs.param_layout)
-        if (sym == eff).all():   # legs alike: nothing to correct (and no cost on a landing)
+        if _legs_alike(params, graphs.param_layout):   # nothing to correct (and no cost on a landing)
             return np.array(graphs.waypoints, dtype=np.float64)
+        sym, eff = legs_averaged(params, graphs.param_layout)
         return placed_waypoints(model, graphs, eff, sym, iterations)
     wp, imp, modes, q = _impact_postures(graphs)
     n = imp.size
