@@ -325,32 +325,33 @@ def _searched(c):
 
 @pytest.mark.parametrize("law", ["level2", "level3"])
 def test_a_search_left_to_the_next_ticks_finds_what_it_would_have_found_at_once(model, graphs, law):
-    """search_delay 1 (2): a waypoint's failed check holds the graph's edge for its tick; the next
-    step runs the search (level 2, then level 3 one step later) from the check's state and time, and
-    takes the continuation the search at once took, beginning at the check's time."""
+    """search_delay 1 (2): a waypoint's step holds the graph's edge; the next step makes its region
+    check, the one after runs the search (level 2, then with 2 level 3 one step later) from the
+    waypoint's state and time, and takes the continuation the search at once took, beginning at the
+    waypoint's time. (No estimator here: the schedule alone.)"""
     base = np.array(graphs.waypoints[graphs.index("b1")])
     seen = set()
     for j, dv in ((5, 0.6), (5, 0.8), (5, 1.2), (5, 3.0), (7, 1.8)):   # (7, 1.8): level 2 fails, level 3 finds
         x = base.copy()
         x[j] += dv
-        now = runtime.Controller(model, graphs, graph="low", law=law, hold=1e-3)
+        now = runtime.Controller(model, graphs, graph="low", law=law, hold=1e-3, estimate=False)
         now.start(0.0, x, "L", "b1")
         want = now.segment
-        seen.add(_searched(now)[0][2] if _searched(now) else "kept")
+        how = _searched(now)[0][2] if _searched(now) else "kept"
+        seen.add(how)
         for delay in (1, 2):
-            c = runtime.Controller(model, graphs, graph="low", law=law, hold=1e-3, search_delay=delay)
+            c = runtime.Controller(model, graphs, graph="low", law=law, hold=1e-3, estimate=False, search_delay=delay)
             edge = c.start(0.0, x, "L", "b1")
-            assert edge.edge >= 0 and not _searched(c)   # the graph's edge, the search pending
+            assert edge.edge >= 0 and not _searched(c)   # the graph's edge, the check pending
             u0 = c.step(0.0, x, "L")
             np.testing.assert_array_equal(u0, model.function("law_L")(x, edge.xs, edge.xf, edge.h, 0.0, 1e-3, c.fb,
                                                                       c.params, c.final_torque(edge)))
             took = None   # the step whose call took the continuation up
-            for k in range(1, 4):
+            for k in range(1, 5):
                 c.step(k * 1e-3, x, "L")
                 if took is None and c.segment is not edge:
                     took = k
-            how = _searched(now)[0][2] if _searched(now) else "kept"
-            assert took == {"kept": None, "no-alternative": None, "level2": 1, "level3": delay}[how]
+            assert took == {"kept": None, "no-alternative": None, "level2": 2, "level3": 1 + delay}[how]
             got = c.segment
             assert _searched(c) == _searched(now)
             assert (got.target, got.h, got.t0, got.source) == (want.target, want.h, want.t0, want.source)
@@ -359,36 +360,53 @@ def test_a_search_left_to_the_next_ticks_finds_what_it_would_have_found_at_once(
     assert {"level2", "no-alternative"} <= seen and ("level3" in seen) == (law == "level3")
 
 
-def test_the_simulator_runs_a_search_left_to_the_next_tick(model, graphs):
-    """search_delay in a simulation: the run is the same as without up to the first failed check;
-    the same search follows from the check's state; when it found a continuation, the tick after the
-    check runs on the plan that failed and the continuation is the one taken without the delay,
-    beginning at the check's time."""
+def _replay_gap(model, graphs, r, law, **options):
+    """Controller.step with `options` fed run r's states: the largest torque difference from the
+    run's over its full ticks (before its first landing when `before_landing`), the ticks
+    compared, the controller."""
+    before = options.pop("before_landing", False)
+    c = runtime.Controller(model, graphs, law=law, hold=1e-3, **options)
+    c.start(0.0, r.x[0], "L", r.segments[0].source)
+    switches = {p.start: p.graph for p in r.phases[1:]}
+    worst, n = 0.0, 0
+    for k in range(len(r.t) - 1):
+        if before and r.t[k] >= r.events[0].t:
+            break
+        for s0 in [s0 for s0 in switches if s0 <= r.t[k]]:
+            c.set_graph(switches.pop(s0))
+        u = c.step(r.t[k], r.x[k], r.mode[k])
+        if r.t[k + 1] - r.t[k] > 1e-3 - 1e-12 and (k == 0 or r.t[k] != r.t[k - 1]):
+            worst, n = max(worst, float(np.abs(u - r.u[k]).max())), n + 1
+    return worst, n, c
+
+
+def test_the_simulator_runs_what_was_left_to_the_next_ticks_as_step_does(model, graphs):
+    """search_delay in a simulation: the ticks after a waypoint and after a failed check run as
+    Controller.step with the same delay runs them, fed the run's states, and not as without it.
+    Without the estimator and with step taking the landing as measured (the simulator's rigid
+    landing), over the whole run and its searches at waypoints and during segments; with the
+    estimator (its adoption a tick after each waypoint), up to the first landing."""
     from runtime.sim.simulator import Simulator, prepare, sim_config
-
-    def run(law, seed, delay):
-        cfg = sim_config(law=law, model_error=0.03, seed=seed, controller_options={"search_delay": delay})
-        m, g, sc = prepare(model, graphs, None, cfg)
-        sim = Simulator(m, g, sc, cfg)
-        return sim.run(), _searched(sim.ctrl)
-
-    found = 0
-    for law, seed in (("level2", 11), ("level3", 11), ("level3", 1)):
-        r0, s0 = run(law, seed, 0)
-        t_s = s0[0][0]
-        k = int(np.searchsorted(r0.t, t_s, "right")) - 1   # the tick from the check (after an impact's row)
-        assert r0.t[k] == t_s
+    for law in ("level2", "level3"):
         for delay in (1, 2):
-            r, s = run(law, seed, delay)
-            np.testing.assert_array_equal(r.x[:k + 1], r0.x[:k + 1])
-            assert s[0] == s0[0]
-            if s0[0][1] >= 0:   # a continuation
-                found += 1
-                assert not np.array_equal(r.u[k], r0.u[k])   # the held plan's tick
-                first = next(seg for seg in r0.segments if seg.edge == -1)
-                assert first.t0 == t_s and next(seg for seg in r.segments if seg.edge == -1) == first
+            opts = {"search_delay": delay, "estimate": False}
+            cfg = sim_config(law=law, model_error=0.03, seed=1, controller_options=opts)
+            m, g, sc = prepare(model, graphs, None, cfg)
+            sim = Simulator(m, g, sc, cfg)
+            r = sim.run()
+            assert r.success
+            gap, n, c = _replay_gap(model, graphs, r, law, landing="measured", **opts)
+            searched = _searched(sim.ctrl)
+            assert n > 6000 and gap < 1e-9 and _searched(c) == searched
+            assert sum(not h[2].endswith("-mid") for h in searched) >= 3 and any(h[2].endswith("-mid") for h in searched)
+            gap0, _, _ = _replay_gap(model, graphs, r, law, landing="measured", estimate=False)
+            assert gap0 > 1e-3
+            r = runtime.simulate(model=model, graphs=graphs, law=law, model_error=0.03, seed=1,
+                                 controller_options={"search_delay": delay})
             assert r.success and r.command
-    assert found >= 2
+            gap, n, _ = _replay_gap(model, graphs, r, law, search_delay=delay, before_landing=True)
+            gap0, _, _ = _replay_gap(model, graphs, r, law, before_landing=True)
+            assert n > 500 and gap < 1e-8 < gap0, (gap, gap0)
 
 
 def test_search_delay_is_checked(model, graphs):

@@ -184,13 +184,16 @@ class ControllerConfig:
 class _Pending:
     """A level-2/3 search left to a later tick (Controller search_delay): the failed check's time,
     state, mode and margins, its tag, source waypoint and limits, the segment it holds, the time of
-    the tick that last took it up (asked) and the part to run next (stage 2 or 3)."""
-    __slots__ = ("t", "x", "mode", "tag", "node", "no_later", "mg", "allowed", "seg", "asked", "stage")
+    the tick that last took it up (asked) and the part to run next: 1 a waypoint's estimate,
+    adoption and check, 2 level 2, 3 level 3."""
+    __slots__ = ("t", "x", "mode", "tag", "node", "no_later", "mg", "allowed", "seg", "asked", "stage",
+                 "edge", "on_graph")
 
     def __init__(self, t, x, mode, tag, node, no_later, mg, allowed):
         self.t, self.x, self.mode, self.tag, self.node = t, x, mode, tag, node
         self.no_later, self.mg, self.allowed = no_later, mg, allowed
         self.seg, self.asked, self.stage = None, t, 2
+        self.edge, self.on_graph = -1, False   # a waypoint's (stage 1): the graph's edge, the landing's
 
 
 def _check_time(t) -> None:
@@ -438,7 +441,9 @@ class Controller:
 
     def _begin(self, t, x, node) -> Segment:
         self._pending = None   # a search still pending was for the segment that ends here
-        if self.estimator is not None:
+        # search_delay: the waypoint's estimate, adoption and check at the next tick (resolve)
+        later = bool(self.search_delay) and (self.estimator is not None or self.replanner is not None)
+        if self.estimator is not None and not later:
             adopt(self, self.estimator.estimate())   # finite and positive by construction
         if self.requested is not None:
             self.active, self.requested = self.requested, None
@@ -449,7 +454,10 @@ class Controller:
         E = self.graphs.edges
         target, h, xf = int(E.target[e]), float(E.duration[e]), self._wp[int(E.target[e])].copy()
         mode = str(self._modes[node])
-        if self.replanner is not None and not self._on_graph:
+        if later:
+            p = self._pending = _Pending(float(t), np.array(x, dtype=np.float64), mode, "", node, None, None, None)
+            p.stage, p.asked, p.edge, p.on_graph = 1, max(float(t), self._last_t), e, self._on_graph
+        elif self.replanner is not None and not self._on_graph:
             choice = self._search(t, x, mode, xf, h, "", node)
             if choice is not None:
                 e, target, h, xf = -1, choice.target, choice.h, choice.xf
@@ -512,11 +520,12 @@ class Controller:
             return seg
         return self._set_segment(-1, seg.source, choice.target, seg.mode, choice.h, t, x, choice.xf)
 
-    def _search(self, t, x, mode, xf, h, tag, node=None, no_later=None, within=None):
+    def _search(self, t, x, mode, xf, h, tag, node=None, no_later=None, within=None, now=None):
         """Level 2/3: None when the plan from the measured state to xf in h stays in the region, else
         the continuation found (module runtime.core.replanning), or None when there is none. History
         entries "level2"/"level3"/"no-alternative", plus `tag` ("-mid" during a segment). within:
-        that check made already (recheck)."""
+        that check made already (recheck). now: the time of the tick making the check (default t;
+        search_delay leaves the search to the tick after it)."""
         rp = self.replanner
         x = np.asarray(x, dtype=np.float64)
         if within is None:
@@ -533,7 +542,7 @@ class Controller:
             allowed = path_targets(self, self.active, node)
         p = _Pending(float(t), x, mode, tag, node, no_later, mg, allowed)
         if self.search_delay:   # held: the plan that failed runs this tick, the search at the next
-            p.x, p.asked = x.copy(), max(float(t), self._last_t)
+            p.x, p.asked = x.copy(), max(float(t if now is None else now), self._last_t)
             self._pending = p
             return None
         with rp.searching():   # one ranking for all the searches below
@@ -569,12 +578,26 @@ class Controller:
         return tr is not None and t >= tr - 1e-12
 
     def resolve(self, t: float) -> Segment:
-        """Run the pending search's next part at time t (a later tick than the check's): level 2 (and
-        level 3 when it finds nothing, in this tick with search_delay 1, at the next with 2). A
-        continuation found begins at the check's time and state, as it would have then."""
+        """Run the pending work's next part at time t (a later tick than the one that left it): a
+        waypoint's estimate, adoption and check (its search, when the check fails, at the tick
+        after); level 2 (and level 3 when it finds nothing, in this tick with search_delay 1, at the
+        next with 2). A continuation found begins at the waypoint's or the check's time and state,
+        as it would have then."""
         p, seg = self._pending, self._need()
         if p is None or p.seg is not seg:
             self._pending = None
+            return seg
+        if p.stage == 1:   # a waypoint's: the estimate adopted, the target's state for it, the check
+            self._pending = None
+            if self.estimator is not None:
+                adopt(self, self.estimator.estimate())
+            xf = self._wp[seg.target].copy()
+            if not np.array_equal(xf, seg.xf):   # corrected for the estimate: the segment as it would begin
+                seg = self._set_segment(p.edge, p.node, seg.target, p.mode, seg.h, p.t, p.x, xf)
+            if self.replanner is not None and not p.on_graph:
+                self._search(p.t, p.x, p.mode, xf, seg.h, "", p.node, now=t)
+                if self._pending is not None:
+                    self._pending.seg = seg
             return seg
         if p.stage == 2:
             with self.replanner.searching():
@@ -728,7 +751,8 @@ class Controller:
 
     def idle(self, budget: float = WORK_BUDGET) -> bool:
         """The background work of a real-time loop, for the time left in a tick after step's torque is
-        out: the estimator's queued linearizations, for about `budget` seconds (at least one). Once a
+        out: the estimator's queued linearizations, for about `budget` seconds (at least one), and
+        after a level-3 search the next one's random numbers (Replanner.draw_ahead). Once a
         loop calls idle, step leaves that work to it (docs/performance.md, "The controller's
         deadline"). The numbers are the same whether the work runs here or in step, or waits: whatever
         reads the estimate runs what is still queued first. True when nothing is left."""

@@ -387,8 +387,11 @@ class Simulator:
                 break
             # Outcome.END: reached `end` without an event.
             if ctrl.resolve_due(self.t):
+                params = ctrl.params
                 if ctrl.resolve(self.t) is not seg:
                     self._note_segment(ctrl.segment)
+                elif ctrl.params is not params:   # an estimate adopted: the loop's inputs again
+                    self._loaded = {m: None for m in Mode}
                 continue
             if ctrl.anchor_due(self.t):
                 ctrl.reanchor(self.t, self.x)
