@@ -64,7 +64,7 @@ class Task:
     friction_limit: float
     push_time: Optional[float] = None
     push_sign: float = 1.0
-    search_delay: int = 0   # the controller's (Controller search_delay): ticks a level-2/3 search may take
+    search_delay: int = 0   # the controllers' (runtime.Controller search_delay): work spread over ticks
 
 
 _CACHE: dict = {}
@@ -228,7 +228,8 @@ def sweep(axis: str, levels: Optional[Sequence[float]] = None, seeds: int = 20,
     progress : callable, optional
         Called with (done, total) as runs finish.
     search_delay : int
-        The controllers' search_delay (runtime.Controller): 0, 1 or 2 ticks for a level-2/3 search.
+        The controllers' search_delay (runtime.Controller): 0, or a waypoint's work and a search spread over
+        the next 1 or 2 ticks.
 
     Returns
     -------
@@ -324,7 +325,7 @@ def main(argv=None) -> int:
     ap.add_argument("--laws", default=",".join(DEFAULT_LAWS), help="comma-separated controller variants")
     ap.add_argument("--friction-limit", type=float, default=FRICTION_LIMIT)
     ap.add_argument("--search-delay", type=int, default=0, choices=(0, 1, 2),
-                    help="ticks a level-2/3 search may take (runtime.Controller search_delay; default 0)")
+                    help="a waypoint's work and a level-2/3 search spread over the next ticks (runtime.Controller search_delay; default 0)")
     ap.add_argument("--push-step", type=int, default=2, help="push during this step of the high-speed phase")
     ap.add_argument("--push-phase", type=float, default=0.5, help="fraction of that step")
     ap.add_argument("--scheduler", help="Dask scheduler address, e.g. tcp://HOST:8786 (default: local processes; "

@@ -59,7 +59,7 @@ LANDING_POSTURE_TOL = 0.01  # rad: and a prediction this close in posture (and L
 #                             to the landing waypoint is that waypoint's landing (no level-2 search)
 LANDING_JUMP = 50.0     # rad/s^2: a measured velocity changing this much faster than planned: an impact
 LANDING_LOOKBACK = 0.012  # s: how far back a landing looks for the last state before the impact began
-SEARCH_DELAYS = (0, 1, 2)   # ticks a level-2/3 search may take (Controller(search_delay=), the class doc)
+SEARCH_DELAYS = (0, 1, 2)   # Controller(search_delay=): the class doc
 WORK_BUDGET = 6e-6  # s: a quiet step runs the estimator's queued linearizations (at least one) for about this long
                     # (docs/performance.md, "The controller's deadline")
 _MODES = frozenset(m.value for m in Mode)
@@ -131,7 +131,7 @@ class ControllerConfig:
     fallback: float = FALLBACK  # scope "path": leave the path when the kept plan's CoP use exceeds this
     landing: str = "predict"
     landing_settle: float = LANDING_SETTLE
-    search_delay: int = 0       # the search after a failed check: in its tick (0), or the next 1 or 2
+    search_delay: int = 0       # a waypoint's work and a search in their tick (0), or over the next ticks (1, 2)
 
     def __post_init__(self):
         if self.landing not in LANDINGS:
@@ -182,8 +182,9 @@ class ControllerConfig:
 
 
 class _Pending:
-    """A level-2/3 search left to a later tick (Controller search_delay): the failed check's time,
-    state, mode and margins, its tag, source waypoint and limits, the segment it holds, the time of
+    """Work left to a later tick (Controller search_delay): a waypoint's, or a level-2/3 search's
+    after a failed check. The waypoint's or the check's time, state, mode and margins, the search's
+    tag, source waypoint and limits, the segment it holds, the time of
     the tick that last took it up (asked) and the part to run next: 1 a waypoint's estimate,
     adoption and check, 2 level 2, 3 level 3."""
     __slots__ = ("t", "x", "mode", "tag", "node", "no_later", "mg", "allowed", "seg", "asked", "stage",
@@ -299,11 +300,14 @@ class Controller:
     landing_settle : float
         The blend's window (s), default LANDING_SETTLE.
     search_delay : int
-        For a real-time loop's deadline (docs/performance.md, "The worst step"): 0 (the default) runs
-        a level-2/3 search in the tick whose region check failed. 1 holds the plan that failed for
-        that tick and runs the search at the next call of step, from the state and time of the
-        check: a continuation found starts there (its t0 is the check's), one tick late. 2 also
-        leaves level 3 to the call after level 2's. The simulator runs the same schedule.
+        For a real-time loop's deadline (docs/closed-loop.md, docs/performance.md "The worst step"):
+        0 (the default) does a waypoint's work in its tick: the estimate adopted, the region check,
+        the level-2/3 search when it fails. 1 runs the graph's edge for that tick on the parameters
+        in use, adopts the estimate and makes the check at the next call of step (from the
+        waypoint's time and state), and runs a failed check's search at the call after it (a
+        re-check's search at the call after the re-check); a continuation found starts at the
+        waypoint's or the check's time. 2 also leaves level 3 to the call after level 2's. The
+        simulator runs the same schedule.
     config : ControllerConfig, optional
         All of law..replanner_options at once (then those keywords are unused).
 
@@ -397,7 +401,7 @@ class Controller:
         self.targets_corrected = False   # the impact targets corrected for an estimate yet
         self.scope, self.fallback = config.scope, float(config.fallback)
         self.search_delay = config.search_delay
-        self._pending: Optional[_Pending] = None   # a search left to a later tick (search_delay)
+        self._pending: Optional[_Pending] = None   # work left to a later tick (search_delay)
         self._paths = {}
         if self.correct_targets and params is not None:
             self.set_params(self.params, force=True)
@@ -564,9 +568,9 @@ class Controller:
         self.history.append((p.t, -1 if choice is None else choice.target, how + p.tag))
         return choice
 
-    # ---- a search left to the next ticks (search_delay) ------------------------------------------
+    # ---- work left to the next ticks (search_delay) ----------------------------------------------
     def resolve_time(self) -> Optional[float]:
-        """When the pending search's next part runs (None: none is pending): the tick after the one
+        """When the pending work's next part runs (None: none is pending): the tick after the one
         that left it (hold after it, for a caller that runs ticks of `hold`, the simulator)."""
         p = self._pending
         if p is None or p.seg is not self.segment:
