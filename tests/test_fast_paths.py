@@ -690,3 +690,19 @@ def test_controller_step_with_level3_draws_ahead_is_the_step_without(model, grap
     assert outs[0][2]["level3"] + outs[0][2]["failed"] >= 2   # level 3 searched in the replay
     np.testing.assert_array_equal(outs[0][0], outs[1][0])
     assert outs[0][1] == outs[1][1]
+
+
+def test_a_search_resumed_at_a_later_tick_keeps_its_ranking(model, graphs):
+    """Replanner.searching(resume=True) (a search spread over ticks) goes on with the last context's
+    ranking; a new context ranks again, to the same numbers."""
+    rp = Replanner(model, graphs, graphs.params)
+    x = _hard_state(graphs)
+    with rp.searching():
+        first = rp.ranked("low", "L", x)
+    with rp.searching(resume=True):
+        assert rp.ranked("low", "L", x) is first
+    with rp.searching():
+        again = rp.ranked("low", "L", x)
+    assert again is not first
+    for a, b in zip(again, first):
+        np.testing.assert_array_equal(a, b)

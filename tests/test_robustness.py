@@ -326,9 +326,9 @@ def _searched(c):
 @pytest.mark.parametrize("law", ["level2", "level3"])
 def test_a_search_left_to_the_next_ticks_finds_what_it_would_have_found_at_once(model, graphs, law):
     """search_delay 1 (2): a waypoint's step holds the graph's edge; the next step makes its region
-    check, the one after runs the search (level 2, then with 2 level 3 one step later) from the
-    waypoint's state and time, and takes the continuation the search at once took, beginning at the
-    waypoint's time. (No estimator here: the schedule alone.)"""
+    check, the one after runs the search (with 2 the ranking, then level 2 and level 3 one step
+    apart) from the waypoint's state and time, and takes the continuation the search at once took,
+    beginning at the waypoint's time. (No estimator here: the schedule alone.)"""
     base = np.array(graphs.waypoints[graphs.index("b1")])
     seen = set()
     for j, dv in ((5, 0.6), (5, 0.8), (5, 1.2), (5, 3.0), (7, 1.8)):   # (7, 1.8): level 2 fails, level 3 finds
@@ -347,11 +347,12 @@ def test_a_search_left_to_the_next_ticks_finds_what_it_would_have_found_at_once(
             np.testing.assert_array_equal(u0, model.function("law_L")(x, edge.xs, edge.xf, edge.h, 0.0, 1e-3, c.fb,
                                                                       c.params, c.final_torque(edge)))
             took = None   # the step whose call took the continuation up
-            for k in range(1, 5):
+            for k in range(1, 6):
                 c.step(k * 1e-3, x, "L")
                 if took is None and c.segment is not edge:
                     took = k
-            assert took == {"kept": None, "no-alternative": None, "level2": 2, "level3": 1 + delay}[how]
+            # the check at step 1; with delay 1 the search at 2, with 2 the ranking at 2, level 2 at 3, level 3 at 4
+            assert took == {"kept": None, "no-alternative": None, "level2": 1 + delay, "level3": 2 * delay}[how]
             got = c.segment
             assert _searched(c) == _searched(now)
             assert (got.target, got.h, got.t0, got.source) == (want.target, want.h, want.t0, want.source)

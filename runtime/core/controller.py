@@ -181,19 +181,23 @@ class ControllerConfig:
                         late=LATE[self.late], clamp=self.clamp)
 
 
+# The parts of the work search_delay spreads over ticks (_Pending.stage): a waypoint's estimate,
+# adoption and check; a failed check's ranking, level 2, level 3.
+_WAYPOINT, _RANK, _LEVEL2, _LEVEL3 = 1, 2, 3, 4
+
+
 class _Pending:
     """Work left to a later tick (Controller search_delay): a waypoint's, or a level-2/3 search's
     after a failed check. The waypoint's or the check's time, state, mode and margins, the search's
     tag, source waypoint and limits, the segment it holds, the time of
-    the tick that last took it up (asked) and the part to run next: 1 a waypoint's estimate,
-    adoption and check, 2 level 2, 3 level 3."""
+    the tick that last took it up (asked) and the part to run next (stage)."""
     __slots__ = ("t", "x", "mode", "tag", "node", "no_later", "mg", "allowed", "seg", "asked", "stage",
                  "edge", "on_graph")
 
     def __init__(self, t, x, mode, tag, node, no_later, mg, allowed):
         self.t, self.x, self.mode, self.tag, self.node = t, x, mode, tag, node
         self.no_later, self.mg, self.allowed = no_later, mg, allowed
-        self.seg, self.asked, self.stage = None, t, 2
+        self.seg, self.asked, self.stage = None, t, _RANK
         self.edge, self.on_graph = -1, False   # a waypoint's (stage 1): the graph's edge, the landing's
 
 
@@ -460,7 +464,7 @@ class Controller:
         mode = str(self._modes[node])
         if later:
             p = self._pending = _Pending(float(t), np.array(x, dtype=np.float64), mode, "", node, None, None, None)
-            p.stage, p.asked, p.edge, p.on_graph = 1, max(float(t), self._last_t), e, self._on_graph
+            p.stage, p.asked, p.edge, p.on_graph = _WAYPOINT, max(float(t), self._last_t), e, self._on_graph
         elif self.replanner is not None and not self._on_graph:
             choice = self._search(t, x, mode, xf, h, "", node)
             if choice is not None:
@@ -584,14 +588,14 @@ class Controller:
     def resolve(self, t: float) -> Segment:
         """Run the pending work's next part at time t (a later tick than the one that left it): a
         waypoint's estimate, adoption and check (its search, when the check fails, at the tick
-        after); level 2 (and level 3 when it finds nothing, in this tick with search_delay 1, at the
-        next with 2). A continuation found begins at the waypoint's or the check's time and state,
-        as it would have then."""
+        after); a search: with search_delay 1 all of it, with 2 the ranking, then level 2 at the
+        next tick and level 3 (when level 2 finds nothing) at the one after. A continuation found
+        begins at the waypoint's or the check's time and state, as it would have then."""
         p, seg = self._pending, self._need()
         if p is None or p.seg is not seg:
             self._pending = None
             return seg
-        if p.stage == 1:   # a waypoint's: the estimate adopted, the target's state for it, the check
+        if p.stage == _WAYPOINT:   # the estimate adopted, the target's state for it, the check
             self._pending = None
             if self.estimator is not None:
                 adopt(self, self.estimator.estimate())
@@ -603,17 +607,23 @@ class Controller:
                 if self._pending is not None:
                     self._pending.seg = seg
             return seg
-        if p.stage == 2:
-            with self.replanner.searching():
+        rp, choice = self.replanner, None
+        apart = self.search_delay >= 2   # each part at its own tick
+        with rp.searching(resume=p.stage > _RANK):   # one ranking for the parts of one search
+            if p.stage == _RANK:
+                rp.ranked(self.active, p.mode, p.x)
+                p.stage = _LEVEL2
+                if apart:
+                    p.asked = max(float(t), self._last_t)
+                    return seg
+            if p.stage == _LEVEL2:
                 choice = self._level2(p)
-            if choice is None and self.level >= 3 and self.search_delay >= 2:
-                p.stage, p.asked = 3, max(float(t), self._last_t)
-                return seg
-        else:
-            choice = None
-        if choice is None and self.level >= 3:
-            with self.replanner.searching():
-                choice = self.replanner.level3(self.active, p.mode, p.x, allowed=p.allowed)
+                p.stage = _LEVEL3
+                if choice is None and self.level >= 3 and apart:
+                    p.asked = max(float(t), self._last_t)
+                    return seg
+            if choice is None and self.level >= 3:
+                choice = rp.level3(self.active, p.mode, p.x, allowed=p.allowed)
         self._pending = None
         self._searched(p, choice)
         if choice is None:

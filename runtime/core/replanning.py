@@ -110,6 +110,7 @@ class Replanner:
         # the stored targets, durations, weight or parameters change (_pairs_of).
         self._rank_memo = None
         self._search_id, self._searching = 0, False   # searching(): one ranking for its level 2 and 3
+        self._resume = False
         self._feet = model.function("feet")
         # The region check's bound calls, the early-exit check's buffers and arguments and the
         # ranking's prebuilt batches: from a replanner gone, for this model, graph file and size
@@ -334,15 +335,21 @@ class Replanner:
             start = i + 1
         return None
 
-    def searching(self) -> "Replanner":
+    def searching(self, resume: bool = False) -> "Replanner":
         """A context in which level2 and level3 calls from one state share one ranking (it is the
         same answer: the ranking depends on the graph, the mode, the state and the parameters only).
-        The replanner is its own context (entering it is two assignments), and holds no reference to
-        itself, so that it goes, and gives back its _Prebuilt, as soon as its controller does."""
+        resume: the search of the last context goes on (its ranking still holds; a search spread
+        over ticks, Controller search_delay). The replanner is its own context (entering it is two
+        assignments), and holds no reference to itself, so that it goes, and gives back its
+        _Prebuilt, as soon as its controller does."""
+        self._resume = resume
         return self
 
     def __enter__(self):
-        self._search_id += 1
+        if self._resume:
+            self._resume = False
+        else:
+            self._search_id += 1
         self._searching = True
         return self
 
