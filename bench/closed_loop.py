@@ -16,7 +16,9 @@ Rows, each beside a named alternative measured in the same run:
 - the worst Controller.step over a 100-seed +-3 % model-error sweep per searching law (wall time and
   the thread's CPU time, which leaves out the time the OS gave other processes), against 500 us:
   step alone beside step with Controller.idle() after it (the estimator's work out of step), and
-  level 2 with idle on robots whose legs differ (its target corrections at waypoints); each seed
+  level 2 with idle on robots whose legs differ (its target corrections at waypoints), and the
+  controller with its work spread over ticks (Controller search_delay 1 for level 2, 2 for level 3,
+  runs simulated with it) beside it in line; each seed
   replayed three times, and beside the first replay's maximum the maximum over steps of each step's
   least CPU time in the three (the controller's own worst step, without the machine's noise).
 The machine's load (os.getloadavg) is printed with the rows: on a shared machine the wall-time maxima

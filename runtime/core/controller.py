@@ -310,8 +310,8 @@ class Controller:
         in use, adopts the estimate and makes the check at the next call of step (from the
         waypoint's time and state), and runs a failed check's search at the call after it (a
         re-check's search at the call after the re-check); a continuation found starts at the
-        waypoint's or the check's time. 2 also leaves level 3 to the call after level 2's. The
-        simulator runs the same schedule.
+        waypoint's or the check's time. 2 also spreads the search: its ranking, level 2's
+        candidates and level 3's samples at a call each. The simulator runs the same schedule.
     config : ControllerConfig, optional
         All of law..replanner_options at once (then those keywords are unused).
 
