@@ -262,11 +262,14 @@ def rp_mode(mode):
 
 
 # ---- Controller.step's fast path and the estimator's compiled linearization ----------------------
-def _replay(model, graphs, run, law, fast=True, idle=None, **options):
+def _replay(model, graphs, run, law, fast=True, idle=None, setup=None, **options):
     """Controller.step over the states of a run: the torques (K, 5) and the controller. idle: (budget,
-    every): Controller.idle(budget) after every every-th step."""
+    every): Controller.idle(budget) after every every-th step; setup: called with the controller
+    before its first step."""
     c = runtime.Controller(model, graphs, law=law, hold=run.settings["dt"], **options)
     c.fast = fast
+    if setup is not None:
+        setup(c)
     c.start(0.0, run.x[0], "L", run.segments[0].source)
     switches = {p.start: p.graph for p in run.phases[1:]}
     u = np.empty((len(run.t), 5))
@@ -677,15 +680,7 @@ def test_controller_step_with_level3_draws_ahead_is_the_step_without(model, grap
     r = runtime.simulate(model=model, graphs=graphs, law="level3", model_error=0.03, seed=1)
     outs = []
     for ahead in (True, False):
-        c = runtime.Controller(model, graphs, law="level3", hold=r.settings["dt"])
-        c.replanner.draws_ahead = ahead
-        c.start(0.0, r.x[0], "L", r.segments[0].source)
-        switches = {p.start: p.graph for p in r.phases[1:]}
-        us = np.empty((len(r.t), 5))
-        for k in range(len(r.t)):
-            for s0 in [s0 for s0 in switches if s0 <= r.t[k]]:
-                c.set_graph(switches.pop(s0))
-            us[k] = c.step(r.t[k], r.x[k], r.mode[k])
+        us, c = _replay(model, graphs, r, "level3", setup=lambda c: setattr(c.replanner, "draws_ahead", ahead))
         outs.append((us, c.history, c.replanner.stats))
     assert outs[0][2]["level3"] + outs[0][2]["failed"] >= 2   # level 3 searched in the replay
     np.testing.assert_array_equal(outs[0][0], outs[1][0])

@@ -360,3 +360,26 @@ def test_the_runtime_imports_no_mujoco():
             "bad = [m for m in ('mujoco', 'casadi') if m in sys.modules]; print(bad); sys.exit(bool(bad))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_work_left_to_later_ticks_keeps_a_predicted_landings_edge_absorbing(model, graphs, monkeypatch):
+    """search_delay on the soft plant (step's landing rule predicts the post-impact state): when the
+    tick after a landing replaces the predicted landing's edge (its target corrected for the
+    estimate, or a continuation), the replacement absorbs the landing as the edge did (no re-checks
+    during it), and the run walks."""
+    from runtime.core import controller as C
+    seen = []
+    resolve = C.Controller.resolve
+
+    def watched(self, t):
+        before, seg = self._absorbing, self.segment
+        out = resolve(self, t)
+        if before is seg and out is not seg:
+            seen.append(self._absorbing is out)
+        return out
+
+    monkeypatch.setattr(C.Controller, "resolve", watched)
+    r = runtime.simulate(plant="mujoco", model=model, graphs=graphs, model_error=0.03, seed=1,
+                         controller_options={"search_delay": 2})
+    assert r.success
+    assert seen and all(seen)

@@ -591,7 +591,14 @@ class Controller:
         after); a search: with search_delay 1 all of it, with 2 the ranking, then level 2 at the
         next tick and level 3 (when level 2 finds nothing) at the one after. A continuation found
         begins at the waypoint's or the check's time and state, as it would have then."""
-        p, seg = self._pending, self._need()
+        seg = self._need()
+        new = self._resolve(t, seg)
+        if new is not seg and self._absorbing is seg:   # a predicted landing's edge, replaced: so is its role
+            self._absorbing = new
+        return new
+
+    def _resolve(self, t, seg) -> Segment:
+        p = self._pending
         if p is None or p.seg is not seg:
             self._pending = None
             return seg
