@@ -390,6 +390,7 @@ class Controller:
                                        samples=rc.samples, batch=rc.batch, seed=config.seed, **extra)
             # step's quiet ticks draw a level-3 search's random numbers ahead of it (the same numbers)
             self.replanner.draws_ahead = self.level >= 3
+        self._draws = self.replanner if self.level >= 3 else None   # step's quiet ticks look at it
         # Online identification (runtime/core/estimation.py, docs/robustness.md): the law, the checks
         # and the ranking run on the estimate, adopted at waypoints. Default on for levels 2 and 3.
         self.estimator = make_estimator(model, self.params, graphs.param_layout, config.estimate,
@@ -464,7 +465,7 @@ class Controller:
         mode = str(self._modes[node])
         if later:
             p = self._pending = _Pending(float(t), np.array(x, dtype=np.float64), mode, "", node, None, None, None)
-            p.stage, p.asked, p.edge, p.on_graph = _WAYPOINT, max(float(t), self._last_t), e, self._on_graph
+            p.stage, p.asked, p.edge, p.on_graph = _WAYPOINT, self._tick_of(t), e, self._on_graph
         elif self.replanner is not None and not self._on_graph:
             choice = self._search(t, x, mode, xf, h, "", node)
             if choice is not None:
@@ -550,7 +551,7 @@ class Controller:
             allowed = path_targets(self, self.active, node)
         p = _Pending(float(t), x, mode, tag, node, no_later, mg, allowed)
         if self.search_delay:   # held: the plan that failed runs this tick, the search at the next
-            p.x, p.asked = x.copy(), max(float(t if now is None else now), self._last_t)
+            p.x, p.asked = x.copy(), self._tick_of(t if now is None else now)
             self._pending = p
             return None
         with rp.searching():   # one ranking for all the searches below
@@ -580,6 +581,11 @@ class Controller:
         if p is None or p.seg is not self.segment:
             return None
         return p.asked + self.hold
+
+    def _tick_of(self, t) -> float:
+        """The time of the tick doing work at time t: t, or step's own time when it is later (an
+        arrival begins at the segment's end, inside the step that finds it)."""
+        return max(float(t), self._last_t)
 
     def resolve_due(self, t) -> bool:
         tr = self.resolve_time()
@@ -621,13 +627,13 @@ class Controller:
                 rp.ranked(self.active, p.mode, p.x)
                 p.stage = _LEVEL2
                 if apart:
-                    p.asked = max(float(t), self._last_t)
+                    p.asked = self._tick_of(t)
                     return seg
             if p.stage == _LEVEL2:
                 choice = self._level2(p)
                 p.stage = _LEVEL3
                 if choice is None and self.level >= 3 and apart:
-                    p.asked = max(float(t), self._last_t)
+                    p.asked = self._tick_of(t)
                     return seg
             if choice is None and self.level >= 3:
                 choice = rp.level3(self.active, p.mode, p.x, allowed=p.allowed)
@@ -763,7 +769,7 @@ class Controller:
             est.measure(self._last_t, kept if x is raw and kept is not None else x.copy(), u.copy(),
                         mode if type(mode) is str else str(getattr(mode, "value", mode)))
             if quiet and not self._idle_driven:   # the queued linearizations, on steps that do nothing else
-                rp = self.replanner
+                rp = self._draws
                 if rp is not None and rp.ahead_wanted:   # or, once after a level-3 search, its next numbers
                     rp.draw_ahead()
                 else:
