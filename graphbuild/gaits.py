@@ -56,17 +56,19 @@ def cycle_states(model, params, qb, qc, vb, vc):
     return {"a": xa, "b": xb, "c": xc, "d": mirror(xa), "e": mirror(xb), "f": xf}
 
 
-def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, on_ground=True):
+def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, on_ground=True, margins=None):
     """(J* plus the penalty, detail) at design variables z. on_ground=False: the heel strike's posture
     need not put the swing ankle on the ground (a stored posture for other lengths, bench/per_robot.py);
-    its approach, impulse and lift-off still must hold."""
+    its approach, impulse and lift-off still must hold. margins: an fz.EdgeMargins of these two edges
+    (the same numbers as edge_margins, for an objective called many times)."""
     vb, vc, T1 = z[:5], z[5:10], z[10]
     if not (0.05 * T < T1 < 0.95 * T):
         return PENALTY * (1 + abs(T1)), None
     X = cycle_states(model, params, qb, qc, vb, vc)
     J = model.jstar("L", X["a"], X["b"], T1, R, params) + model.jstar("L", X["b"], X["c"], T - T1, R, params)
-    mg = fz.edge_margins(model, "L", np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]),
-                         np.array([T1, T - T1]), s_grid, params, limits.clearance)
+    xs, xf, h = np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]), np.array([T1, T - T1])
+    mg = (margins(xs, xf, h) if margins is not None
+          else fz.edge_margins(model, "L", xs, xf, h, s_grid, params, limits.clearance))
     bad = fz.violation(mg, limits).sum()
     ok_imp, imp = fz.impact_ok(model, "LR", qc, vc, params)
     at_strike = imp[[IM.approach_speed, IM.impulse_y, IM.lift_off_speed]]
@@ -102,7 +104,8 @@ def design(model, params, R, limits, s_grid, *, name, stride, period, clearance,
     vb0 = (qc - qa) / T
     vc0 = (qc - qb) / (T / 2)
     z0 = np.r_[vb0, vc0, T / 2]
-    fun = lambda z: _evaluate(model, params, R, limits, s_grid, qb, qc, T, z)[0]
+    margins = fz.EdgeMargins(model, "L", 2, s_grid, params, limits.clearance)
+    fun = lambda z: _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, margins=margins)[0]
     steps = lambda k, z: np.r_[np.full(10, 0.5 if k == 0 else 0.2), 0.05 * z[10] / 0.25]
     best, evals, n_restarts, spread = minimize_restarts(fun, z0, steps, restarts, max_evals, xatol, fatol, seed)
     value, detail = _evaluate(model, params, R, limits, s_grid, qb, qc, T, best.x)

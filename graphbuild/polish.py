@@ -71,7 +71,9 @@ def constraints(model, params, limits, s_grid, qb, qc, T, z) -> np.ndarray:
 class _SampleProbe:
     """The cycle's two edges probed for every sample robot in one batch: (ankle torque, lambda_x,
     lambda_y) at every check point and both ends, robot by robot. What does not change with the design
-    variables (the grid, the parameter rows, each row's sole) is built once."""
+    variables (the grid, the parameter rows, each row's sole, the batch's buffers) is built once: a
+    batch of thousands of rows allocated afresh at every constraint evaluation costs the build more in
+    page faults than the evaluations themselves (docs/performance.md, "The graph build")."""
 
     EDGES = 2
 
@@ -79,17 +81,25 @@ class _SampleProbe:
         s = np.concatenate([s_grid, [0.0, 1.0]])
         self.model, self.n, self.k = model, s.size, samples.shape[0]
         rows = self.EDGES * self.n
-        self.s, self.p = np.tile(s, self.EDGES * self.k), np.repeat(samples, rows, 0)
         lay = list(model.param_layout)
         self.w_heel = np.repeat(samples[:, lay.index("w_heel")], rows)
         self.w_toe = np.repeat(samples[:, lay.index("w_toe")], rows)
+        self._batch = model.batch_call("probe_L", self.k * rows, ("xs", "xf", "h", "s", "p"))
+        self._batch.set(s=np.tile(s, self.EDGES * self.k), p=np.repeat(samples, rows, 0))
+        bufs = self._batch.inputs
+        # Row (robot, edge, point): the edge's states and duration, the same for every robot and point.
+        self._xs, self._xf = (bufs[nm].reshape(self.k, self.EDGES, self.n, -1) for nm in ("xs", "xf"))
+        self._h = bufs["h"].reshape(self.k, self.EDGES, self.n)
+        names = model.function("probe_L").out_names
+        self._u, self._lam = names.index("u"), names.index("lam")
 
     def __call__(self, xs, xf, h):
-        n, k = self.n, self.k
-        u, lam, _, _ = self.model.batch("probe_L", xs=np.tile(np.repeat(xs, n, 0), (k, 1)),
-                                        xf=np.tile(np.repeat(xf, n, 0), (k, 1)), h=np.tile(np.repeat(h, n), k),
-                                        s=self.s, p=self.p)
-        return u[:, TORQUES.ankle], lam[:, 0], lam[:, 1]
+        self._xs[...] = xs[None, :, None, :]
+        self._xf[...] = xf[None, :, None, :]
+        self._h[...] = h[None, :, None]
+        out = self._batch.run()
+        u, lam = out[self._u], out[self._lam]
+        return u[:, TORQUES.ankle].copy(), lam[:, 0].copy(), lam[:, 1].copy()
 
 
 def sample_constraints(probe: _SampleProbe, limits, qb, qc, T, z, nominal) -> np.ndarray:

@@ -31,14 +31,16 @@ class StopResult:
     evaluations: int
 
 
-def _evaluate(model, params, R, limits, s_grid, xa, x0, z):
-    q, v, h1, h2 = np.r_[0.0, z[:4]], z[4:9], z[9], z[10]
+def _evaluate(model, params, R, limits, s_grid, xa, x0, z, margins=None):
+    """(J* plus the penalty, detail) at design variables z; margins: an fz.EdgeMargins of two edges."""
+    q, v, h1, h2 = np.concatenate(([0.0], z[:4])), z[4:9], z[9], z[10]
     if not (0.1 < h1 < 1.5 and 0.1 < h2 < 1.5) or q[3] >= 0 or q[4] >= 0:
         return PENALTY * (10 + abs(h1) + abs(h2)), None
-    xs = np.r_[q, v]
+    xs = np.concatenate((q, v))
     J = model.jstar("L", xa, xs, h1, R, params) + model.jstar("L", xs, x0, h2, R, params)
-    mg = fz.edge_margins(model, "L", np.stack([xa, xs]), np.stack([xs, x0]), np.array([h1, h2]), s_grid,
-                         params, limits.clearance)
+    e_xs, e_xf, e_h = np.stack([xa, xs]), np.stack([xs, x0]), np.array([h1, h2])
+    mg = (margins(e_xs, e_xf, e_h) if margins is not None
+          else fz.edge_margins(model, "L", e_xs, e_xf, e_h, s_grid, params, limits.clearance))
     if not np.isfinite(J):
         return PENALTY * 10, None
     bad = fz.violation(mg, limits).sum()
@@ -52,7 +54,8 @@ def design(model, params, R, limits, s_grid, *, gait, xa, x0, hip_height, lift, 
     q0 = postures.mid_swing(model, params, hip_height, lift, what=f"stop from gait {gait!r}")
     h1, h2 = 0.35, 0.45
     z = np.r_[q0[1:], (x0[:5] - xa[:5]) / (h1 + h2), h1, h2]
-    fun = lambda zz: _evaluate(model, params, R, limits, s_grid, xa, x0, zz)[0]
+    margins = fz.EdgeMargins(model, "L", 2, s_grid, params, limits.clearance)
+    fun = lambda zz: _evaluate(model, params, R, limits, s_grid, xa, x0, zz, margins=margins)[0]
     steps = lambda k, _: np.r_[np.full(4, 0.1), np.full(5, 0.5), 0.05, 0.05] * (1.0 if k == 0 else 0.4)
     best, evals, _, _ = minimize_restarts(fun, z, steps, restarts, max_evals, xatol, fatol, seed)
     value, detail = _evaluate(model, params, R, limits, s_grid, xa, x0, best.x)

@@ -80,12 +80,17 @@ def _profile(model, mode, xs, xf, h, s, params, clearance):
     rep = lambda a: np.repeat(a, S, axis=0)
     u, lam, feet, _ = model.batch("probe_" + mode, xs=rep(xs), xf=rep(xf), h=np.repeat(h, S),
                                   s=np.tile(s, E), p=params)
-    k = Mode.of(mode).leg
-    clr = (feet[:, 1 - k, 1] - feet[:, k, 1]).reshape(E, S)
+    lay = model.param_layout
+    return _quantities(u, lam, feet, E, s, n_grid, h, Mode.of(mode).leg,
+                       params[lay.index("w_heel")], params[lay.index("w_toe")], clearance)
+
+
+def _quantities(u, lam, feet, E, s, n_grid, h, leg, w_heel, w_toe, clearance):
+    """_profile's dict from the probe's outputs (rows edge by edge, each over the points s)."""
+    S = s.size
+    clr = (feet[:, 1 - leg, 1] - feet[:, leg, 1]).reshape(E, S)
     lam = lam.reshape(E, S, 2)
     lam_y = lam[..., 1]
-    lay = model.param_layout
-    w_heel, w_toe = params[lay.index("w_heel")], params[lay.index("w_toe")]
     with np.errstate(divide="ignore", invalid="ignore"):
         cop = u[:, TORQUES.ankle].reshape(E, S) / lam_y
         cop_use = np.where(cop >= 0, cop / w_toe, -cop / w_heel)
@@ -96,16 +101,56 @@ def _profile(model, mode, xs, xf, h, s, params, clearance):
     return dict(s=s, clear=clr[:, :n_grid], need=need, lam_y=lam_y, cop_use=cop_use, fric=fric)
 
 
+def _margins(p) -> np.ndarray:
+    cols = dict(clearance_min=(p["clear"] - p["need"]).min(1), lambda_y_min=p["lam_y"].min(1),
+                cop_use_max=p["cop_use"].max(1), friction_max=p["fric"].max(1))
+    return np.stack([cols[n] for n in M.names], axis=1)
+
+
 def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
     """Margins of many edges at once. xs, xf: (E, 10); h: (E,); s: (S,) normalized times;
     clearance: the profile (height m, ramp s; Limits.clearance).
 
     Returns (E, 4) margins, columns as EDGE_MARGINS.
     """
-    p = _profile(model, mode, xs, xf, h, s, params, clearance)
-    cols = dict(clearance_min=(p["clear"] - p["need"]).min(1), lambda_y_min=p["lam_y"].min(1),
-                cop_use_max=p["cop_use"].max(1), friction_max=p["fric"].max(1))
-    return np.stack([cols[n] for n in M.names], axis=1)
+    return _margins(_profile(model, mode, xs, xf, h, s, params, clearance))
+
+
+class EdgeMargins:
+    """edge_margins for a fixed mode, number of edges, grid, parameters and clearance profile: its
+    batch (buffers, the grid's rows, the parameters) built once. A design's objective calls it
+    thousands of times with two edges, where building the batch cost more than evaluating it
+    (docs/performance.md, "The graph build"). The same numbers as edge_margins."""
+
+    def __init__(self, model, mode, n_edges, s, params, clearance=(0.0, 0.1)):
+        self._model, self._mode, self._s, self._clearance = model, mode, np.asarray(s, dtype=np.float64), clearance
+        self._params = np.asarray(params, dtype=np.float64)
+        self._s_all = np.concatenate([self._s, [0.0, 1.0]])
+        self.E, S = int(n_edges), self._s_all.size
+        self._batch = model.batch_call("probe_" + mode, self.E * S, ("xs", "xf", "h", "s"))
+        self._batch.set(s=np.tile(self._s_all, self.E), p=self._params)
+        bufs = self._batch.inputs
+        self._xs, self._xf = bufs["xs"].reshape(self.E, S, -1), bufs["xf"].reshape(self.E, S, -1)
+        self._h = bufs["h"].reshape(self.E, S)
+        names = model.function("probe_" + mode).out_names
+        self._out = tuple(names.index(n) for n in ("u", "lam", "feet"))
+        lay = model.param_layout
+        self._leg = Mode.of(mode).leg
+        self._w = self._params[lay.index("w_heel")], self._params[lay.index("w_toe")]
+
+    def __call__(self, xs, xf, h) -> np.ndarray:
+        xs, xf, h = np.asarray(xs, dtype=np.float64), np.asarray(xf, dtype=np.float64), np.asarray(h, dtype=np.float64)
+        if xs.shape != self._xs[:, 0].shape or xf.shape != xs.shape or h.shape != (self.E,) \
+                or not (np.isfinite(xs).all() and np.isfinite(xf).all() and np.isfinite(h).all()):
+            # edge_margins' own checks and errors
+            return edge_margins(self._model, self._mode, xs, xf, h, self._s, self._params, self._clearance)
+        self._xs[...] = xs[:, None, :]
+        self._xf[...] = xf[:, None, :]
+        self._h[...] = h[:, None]
+        out = self._batch.run()
+        u, lam, feet = (out[i] for i in self._out)
+        return _margins(_quantities(u, lam, feet, self.E, self._s_all, self._s.size, h, self._leg, *self._w,
+                                    self._clearance))
 
 
 def first_failure(model, mode, xs, xf, h, s, params, limits: "Limits"):
@@ -158,13 +203,18 @@ def satisfied(margins, limits: Limits):
 def violation(margins, limits: Limits):
     """A non-negative measure of how far each edge is outside the limits (0 when feasible)."""
     m = np.atleast_2d(margins)
-    parts = np.stack([
-        np.maximum(-m[:, M.clearance_min], 0) / 0.01,
-        np.maximum(limits.lambda_y_min - m[:, M.lambda_y_min], 0) / (0.05 * max(limits.lambda_y_min, 1.0)),
-        np.maximum(m[:, M.cop_use_max] - limits.cop_fraction, 0) / 0.1,
-        np.maximum(m[:, M.friction_max] - limits.friction_max, 0) / 0.1,
-    ], axis=1)
-    return np.nan_to_num(parts, nan=1e6, posinf=1e6).sum(1)
+    parts = np.empty((m.shape[0], 4))
+    np.maximum(-m[:, M.clearance_min], 0, out=parts[:, 0])
+    parts[:, 0] /= 0.01
+    np.maximum(limits.lambda_y_min - m[:, M.lambda_y_min], 0, out=parts[:, 1])
+    parts[:, 1] /= 0.05 * max(limits.lambda_y_min, 1.0)
+    np.maximum(m[:, M.cop_use_max] - limits.cop_fraction, 0, out=parts[:, 2])
+    parts[:, 2] /= 0.1
+    np.maximum(m[:, M.friction_max] - limits.friction_max, 0, out=parts[:, 3])
+    parts[:, 3] /= 0.1
+    # NaN and +inf count as 1e6 each (the parts are never negative)
+    np.copyto(parts, 1e6, where=~(parts < np.inf))
+    return parts.sum(1)
 
 
 def impact_ok(model, event, q, v, params, lift_min=0.0):
