@@ -55,7 +55,31 @@ def run(output=None) -> int:
     say(f"{'method':>34} {'edges/s':>10} {'ratio':>7}")
     say(f"{'batched C call (edge_margins)':>34} {sel.size / batched:10.0f} {'1.0':>7}")
     say(f"{'one raw runtime call per point':>34} {sel.size / looped:10.0f} {looped / batched:7.1f}x slower")
+
+    # The gait and stop designs' objective: two edges at a time, thousands of times.
+    lim = build.design_limits(build.limits_of(cfg, m.params, list(m.param_layout)), cfg.margins.design_slack)
+    prepared = fz.EdgeMargins(m, "L", 2, s, m.params, lim.clearance)
+    pair = (xs[:2], xf[:2], h[:2])
+    rows = [("EdgeMargins (batch built once)", lambda: prepared(*pair)),
+            ("edge_margins", lambda: fz.edge_margins(m, "L", *pair, s, m.params, lim.clearance))]
+    per_call = [_per_call(fn) for _, fn in rows]
+    mg = prepared(*pair)
+    say("")
+    say("the designs' two-edge check, per call (us, median of 7 x 500)")
+    for (name, _), us in zip(rows, per_call):
+        say(f"{name:>34} {us:10.1f} {us / per_call[0]:7.2f}x")
+    say(f"{'violation of those margins':>34} {_per_call(lambda: fz.violation(mg, lim)):10.1f}")
     return 0
+
+
+def _per_call(fn, n=500, trials=7) -> float:
+    ts = []
+    for _ in range(trials):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        ts.append((time.perf_counter() - t0) / n)
+    return statistics.median(ts) * 1e6
 
 
 if __name__ == "__main__":
