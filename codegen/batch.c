@@ -276,7 +276,34 @@ typedef struct {   /* the simulator's schedule within a segment (runtime/sim/sim
   casadi_int done, checks;      /* out: rows before the last chunk; checks passed */
   casadi_int drawn;             /* out: noise rows the chunks run took (each its ticks asked for) */
   int passed;                   /* out: the last thing done was a check passed */
+  struct gbmpc_handover* handover;   /* null, or the hand-over at ordinary targets (no check c) */
 } gbmpc_schedule_t;
+
+typedef struct gbmpc_handover {   /* Controller.arrive in the call (runtime/sim/simulator.py Simulator._chunk) */
+  const casadi_int* next;       /* per waypoint: the target of the active graph's edge from it, -1: none */
+  const casadi_real* next_h;    /* per waypoint: that edge's duration */
+  const casadi_int* impact;     /* per waypoint: 1 an impact waypoint */
+  const casadi_int* mode;       /* per waypoint: its stance mode's index */
+  const casadi_real* wp;        /* the controller's waypoints, nx entries each */
+  casadi_real* seg_xs;          /* the tick's segment inputs xs, xf, h, u_end (the loop's buffers) */
+  casadi_real* seg_xf;
+  casadi_real* seg_h;
+  casadi_real* seg_u;
+  const gbmpc_call_t* final;    /* final_torque_<mode> on buffers of its own, its parameters bound */
+  casadi_real* f_xs;            /* its inputs xs, xf, h and its output u_end (nu_end entries) */
+  casadi_real* f_xf;
+  casadi_real* f_h;
+  const casadi_real* f_u;
+  casadi_int nu_end;
+  casadi_int target;            /* in: the segment's target; out: the last segment's */
+  casadi_int loop_mode;         /* the loop's stance mode's index */
+  casadi_real late_limit;       /* s past an impact edge's planned end (SimConfig.late_limit) */
+  casadi_int full;              /* in: the first chunk ran to its segment's end; out: whether the last did */
+  casadi_int max_arrivals;
+  casadi_int arrivals;          /* out: the hand-overs made */
+  casadi_real* arrival_t;       /* out: each one's time */
+  casadi_int* arrival_row;      /* out: the row of its state, counted from the call's first */
+} gbmpc_handover_t;
 
 casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* sc, casadi_real* tlog,
                        const casadi_real* xlog, const casadi_real* ulog, const gbmpc_estimator_t* e,
@@ -668,6 +695,76 @@ static casadi_int gbmpc_one_chunk(const gbmpc_loop_t* L, casadi_int n, const cas
   return k;
 }
 
+/* Simulator._run's arrivals at ordinary targets in the call (gbmpc_chunk with S->handover): while a
+ * chunk ran to its segment's end unflagged and the segment's target is not an impact waypoint, the
+ * controller's hand-over to the active graph's next edge (Controller.arrive: the segment from the
+ * arrival's state and time to the edge's target waypoint in the edge's duration, its final torque
+ * computed again), and the new segment's first chunk laid out as _chunk lays it out (to the planned
+ * end, or for an impact edge to it and then in short chunks of S->late, the last tick shortened
+ * when the chunk reaches its end), run on the next rows of the log. It stops at a waypoint with no
+ * edge or of another mode, at S->max_time, when the chunk would not fit the loop's buffers or the
+ * rows bound, after H->max_arrivals, or when the final torque fails: Python then makes that
+ * arrival itself. n, k, q, the log pointers and t are the last chunk's as gbmpc_chunk has them. */
+static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gbmpc_handover_t* H, casadi_int n,
+                                  casadi_int k, casadi_real* q, casadi_real* tlog, const casadi_real* xlog,
+                                  const casadi_real* ulog, casadi_real t, casadi_int* formed, int* checked) {
+  casadi_int node, nxt, kneed, kh, kk, i, nx = L->nx, nu = L->nu;
+  casadi_real h, end, last;
+  const casadi_real* x;
+  H->arrivals = 0;
+  while (k == n && !*L->flagged && H->full && !H->impact[H->target]) {
+    node = H->target;
+    nxt = H->next[node];
+    if (nxt < 0 || H->mode[node] != H->loop_mode || t >= S->max_time || H->arrivals >= H->max_arrivals) break;
+    h = H->next_h[node];
+    end = H->impact[nxt] ? h + H->late_limit : h;   /* the chunk's tau is 0: Controller._begin's t0 is t */
+    if (end <= 1e-12) break;
+    kneed = (casadi_int)ceil(end / q[1] - 1e-9);
+    if (h <= 1e-12 && kneed <= S->late) {
+      kk = kneed;
+    } else {
+      kh = (casadi_int)ceil(h / q[1] - 1e-9);
+      kk = kh > S->late ? kh : S->late;
+      if (kneed < kk) kk = kneed;
+    }
+    if (kk > S->capacity || S->done + n + kk + 1 > S->rows) break;
+    x = xlog + nx * n;   /* the state after the last tick: the arrival's */
+    for (i = 0; i < nx; ++i) {
+      H->f_xs[i] = x[i];
+      H->f_xf[i] = H->wp[nx * nxt + i];
+    }
+    *H->f_h = h;
+    if (gbmpc_call(H->final)) break;
+    H->arrival_t[H->arrivals] = t;
+    H->arrival_row[H->arrivals] = S->done + n;
+    H->arrivals++;
+    for (i = 0; i < nx; ++i) {
+      H->seg_xs[i] = x[i];
+      H->seg_xf[i] = H->wp[nx * nxt + i];
+    }
+    *H->seg_h = h;
+    for (i = 0; i < H->nu_end; ++i) H->seg_u[i] = H->f_u[i];
+    H->target = nxt;
+    /* the next rows of the log, as the schedule's chunks take them */
+    S->done += n;
+    L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * n;
+    for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * n;
+    tlog += n;
+    xlog += nx * n;
+    ulog += nu * n;
+    last = kk == kneed ? end - q[1] * (casadi_real)(kk - 1) : -1.0;
+    q[0] = 0.0;
+    q[2] = last;
+    q[5] = t;
+    q[6] = t + h;
+    H->full = kk == kneed;
+    n = kk;
+    k = gbmpc_one_chunk(L, n, q, tlog, xlog, ulog, 0, 0, formed, 0, checked, -1.0, &t);
+    if (k < 0) return k;
+  }
+  return k;
+}
+
 casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* sc, casadi_real* tlog,
                        const casadi_real* xlog, const casadi_real* ulog, const gbmpc_estimator_t* e,
                        int has_last, casadi_int* formed, const gbmpc_check_t* c, int* checked,
@@ -727,6 +824,8 @@ casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* s
     k = gbmpc_one_chunk(L, n, q, tlog, xlog, ulog, e, 1, formed, S->tc <= S->check_end ? c : 0, checked, S->tc,
                         &t);
   }
+  if (S->handover && !c && !e) return gbmpc_handovers(L, S, S->handover, n, k, q, tlog, xlog, ulog, t, formed,
+                                                      checked);
   return k;
 }
 

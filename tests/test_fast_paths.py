@@ -593,6 +593,13 @@ _ONE_CALL_CASES = {
     "level2-push": dict(law="level2", pushes=(runtime.Push(2.0, 15.0),), noise=0.01, seed=2),
     "level2-fall": dict(law="level2", model_error=0.10, model_error_legs="apart", friction_limit=0.25, seed=0),
     "replan": dict(law="replan", noise=0.02, seed=3),
+    # the hand-over at ordinary targets in the call (loop.Handover)
+    "level1": dict(law="level1"),
+    "level1-model-error-apart": dict(law="level1", model_error=0.02, model_error_legs="apart", seed=3),
+    "tracking-push": dict(law="tracking", pushes=(runtime.Push(1.1, 6.0),)),
+    "tracking-late": dict(law="tracking", model_error=0.03, seed=0),   # every landing after its planned time
+    "level1-max-time": dict(law="level1", max_time=2.5),
+    "level1-500Hz": dict(law="level1", dt=2e-3),
 }
 
 
@@ -644,6 +651,46 @@ def test_chunks_in_one_call_give_the_chunk_at_a_time_run(model, graphs, case, mo
     if case in ("level2", "level2-model-error", "level3-noise"):
         # the checks that pass no longer end a call: several chunks in each
         assert n1 < n0 / 3, (n0, n1)
+    if case.startswith(("level1", "tracking")):
+        # arrivals at ordinary targets no longer end a call
+        assert s1._handovers and n1 < 0.8 * n0, (n0, n1)
+
+
+@pytest.mark.parametrize("case", ["level1", "tracking-push", "level1-max-time", "tracking-late"])
+def test_hand_overs_in_the_call_are_the_arrivals_made_in_python(model, graphs, case, monkeypatch):
+    """Simulator.HANDOVER (codegen/batch.c gbmpc_handovers): the controller's arrivals at ordinary
+    targets made in the chunk's C call against the same run with every arrival in Python: the same
+    run bit for bit, the same controller history and segments, and the call made most of them."""
+    from runtime.sim import loop
+    from runtime.sim.simulator import Simulator, prepare, sim_config
+
+    made = []
+    arrivals = loop.Handover.arrivals
+
+    def counted(self):
+        out = arrivals.fget(self)
+        made.append(len(out[0]))
+        return out
+
+    monkeypatch.setattr(loop.Handover, "arrivals", property(counted))
+    runs = {}
+    for on in (False, True):
+        monkeypatch.setattr(Simulator, "HANDOVER", on)
+        made.clear()
+        m, g, sc = prepare(model, graphs, None, sim_config(**_ONE_CALL_CASES[case]))
+        sim = Simulator(m, g, sc, sim_config(**_ONE_CALL_CASES[case]))
+        runs[on] = (sim.run(), sim, sum(made))
+    (r0, s0, n0), (r1, s1, n1) = runs[False], runs[True]
+    for f in ("t", "x", "u", "lam", "margins", "mode", "hip", "ankles"):
+        assert np.array_equal(np.asarray(getattr(r0, f)), np.asarray(getattr(r1, f))), f
+    for f in ("events", "segments", "waypoints", "phases"):
+        assert repr(getattr(r0, f)) == repr(getattr(r1, f)), f
+    assert repr(r0.failure) == repr(r1.failure) and r0.success == r1.success
+    assert s0.ctrl.history == s1.ctrl.history
+    arrived = sum(h == "arrive" for _, _, h in s1.ctrl.history)
+    assert n0 == 0 and 0 < n1 <= arrived
+    if case == "level1":
+        assert n1 >= 0.5 * arrived, (n1, arrived)   # the walking phases' arrivals: in the call
 
 
 def test_level3_draws_ahead_the_numbers_it_would_draw_itself(model, graphs):

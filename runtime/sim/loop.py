@@ -124,6 +124,13 @@ class TickLoop:
         self._own = (self.S.ctypes.data, tuple(self.out[n].ctypes.data for n in BOUND))
         self._x_rows = (self.S, 0)   # the last run's states: (array, its first row) (locate, start_state)
 
+    def handover(self, model, mode: str) -> "Handover":
+        """This loop's Handover (made on first use; the loop is pooled across runs, and so is it)."""
+        h = self.__dict__.get("_handover")
+        if h is None:
+            h = self._handover = Handover(model, self, mode)
+        return h
+
     def bind(self, x: np.ndarray, t: Optional[np.ndarray] = None, **outs: np.ndarray) -> None:
         """From now on run_checked writes into these arrays at the row it is given (`at`): x (rows,
         nx) the states (row at is the chunk's start, rows at + 1 .. at + n the ticks' ends) and each
@@ -235,7 +242,8 @@ class TickLoop:
     def run_chunk(self, x, n: int, tau: float, step: float, last: Optional[float],
                   friction_limit: Optional[float], hip_min: float, at: int, t0: float, seg_end: float,
                   est=None, has_last: bool = False, right: float = 0.0, check=None,
-                  schedule: Optional[tuple] = None, noise: Optional[np.ndarray] = None) -> tuple:
+                  schedule: Optional[tuple] = None, noise: Optional[np.ndarray] = None,
+                  handover: Optional["Handover"] = None) -> tuple:
         """run_checked on bound arrays with a t column (bind), and what follows the chunk in the same
         C call (codegen/batch.c gbmpc_chunk): the rows' times t0 + tau + step k into t; with `est`
         (a gbmpc_estimator_t reference, runtime/core/estimation.py Estimator.block_start) the
@@ -252,7 +260,10 @@ class TickLoop:
         to the capacity, or `noise` (rows, nw) holds the noise rows drawn ahead, the first chunk's
         first, C-contiguous float64). The return then describes the last chunk run, and `chunked`
         its start (rows before it), the checks passed and the controller's next check time after
-        them, whether nothing ran after the last of them, and the noise rows the chunks took."""
+        them, whether nothing ran after the last of them, and the noise rows the chunks took.
+        handover (a prepared Handover, with a schedule and no check): the call also makes the
+        controller's hand-overs at ordinary targets and runs each next segment's first chunk
+        (gbmpc_handovers); Handover.arrivals says which."""
         b = self._bound
         if b is None or self._times is None:
             raise EvaluationError("run_chunk: bind the arrays and a t column first")
@@ -269,6 +280,7 @@ class TickLoop:
                 sc.noise, sc.noise_rows = None, 0
             else:
                 sc.noise, sc.noise_rows = noise.ctypes.data, noise.shape[0]
+            sc.handover = None if handover is None else handover.address
         rc = self._chunk(self._loop_ref, self._int_t(n), self._sc_p, vp(self._times + 8 * at),
                          vp(b[2] + 8 * nx * at), vp(b[3][0] + 8 * self.out_size["u"] * at), est,
                          ctypes.c_int(has_last), self._chunk_out[0], check, self._chunk_out[1], S)
@@ -320,8 +332,88 @@ def _schedule_struct(int_t):
     fields = [("h", f64), ("end_cap", f64), ("check_end", f64), ("period", f64), ("max_time", f64), ("tc", f64),
               ("late", int_t), ("capacity", int_t), ("rows", int_t), ("ix", int_t * 6), ("w", ctypes.c_void_p),
               ("noise", ctypes.c_void_p), ("nw", int_t), ("noise_rows", int_t), ("done", int_t),
-              ("checks", int_t), ("drawn", int_t), ("passed", ctypes.c_int)]
+              ("checks", int_t), ("drawn", int_t), ("passed", ctypes.c_int), ("handover", ctypes.c_void_p)]
     return type("gbmpc_schedule_t", (ctypes.Structure,), {"_fields_": fields})
+
+
+@functools.lru_cache(maxsize=None)
+def _handover_struct(int_t):
+    """codegen/batch.c's gbmpc_handover_t for the library's casadi_int type."""
+    f64, vp = ctypes.c_double, ctypes.c_void_p
+    fields = [("next", vp), ("next_h", vp), ("impact", vp), ("mode", vp), ("wp", vp), ("seg_xs", vp),
+              ("seg_xf", vp), ("seg_h", vp), ("seg_u", vp), ("final", vp), ("f_xs", vp), ("f_xf", vp), ("f_h", vp), ("f_u", vp), ("nu_end", int_t),
+              ("target", int_t), ("loop_mode", int_t), ("late_limit", f64), ("full", int_t),
+              ("max_arrivals", int_t), ("arrivals", int_t), ("arrival_t", vp), ("arrival_row", vp)]
+    return type("gbmpc_handover_t", (ctypes.Structure,), {"_fields_": fields})
+
+
+class Handover:
+    """Controller.arrive inside a tick loop's chunk call (codegen/batch.c gbmpc_handovers): at an
+    ordinary target the next segment from the arrival's state and time to the target of the active
+    graph's edge, in its duration, its final torque from final_torque_<mode> (the controller's
+    parameters), and that segment's first chunk, in the same C call. `prepare` loads the tables for a
+    graph, waypoints and parameters; after a run_chunk `arrivals` gives the (time, row) of each
+    hand-over made, which the caller makes again in Python for its records (the same numbers: the
+    same compiled calls on the same inputs)."""
+
+    MAX_ARRIVALS = 64
+
+    def __init__(self, model, tick_loop: TickLoop, mode: str):
+        it = tick_loop._int_t
+        self._int_np = np.dtype(it)
+        self._final = model.function("final_torque_" + mode).bind("xs", "xf", "h")
+        closure, ins, outs = self._final.for_c()
+        self._t = np.zeros(self.MAX_ARRIVALS)
+        self._rows = np.zeros(self.MAX_ARRIVALS, dtype=self._int_np)
+        self._loop = tick_loop
+        self.s = _handover_struct(it)(
+            final=closure, f_xs=ins["xs"].ctypes.data, f_xf=ins["xf"].ctypes.data, f_h=ins["h"].ctypes.data,
+            f_u=outs[0].ctypes.data, nu_end=outs[0].size, max_arrivals=self.MAX_ARRIVALS,
+            arrival_t=self._t.ctypes.data, arrival_row=self._rows.ctypes.data)
+        self.address = ctypes.addressof(self.s)
+        self._tables = {}      # (graph file's id, graph name) -> (graph file, (next, next_h, impact, mode))
+        self._for = None       # (graph file, graph name, waypoints, parameters) the struct holds
+
+    def prepare(self, graphs, graph: str, waypoints: np.ndarray, params: np.ndarray, target: int, full: bool,
+                mode_leg: int, late_limit: float) -> None:
+        """The tables of graph `graph` (the controller's active one) of graph file `graphs`, the
+        controller's waypoints (n, nx) C-contiguous float64 and parameters, the segment's target,
+        whether the chunk about to run reaches its segment's end, the loop's stance leg and the late
+        limit."""
+        s, held = self.s, self._for
+        if held is None or held[0] is not graphs or held[1] != graph or held[2] is not waypoints \
+                or held[3] is not params:
+            key = (id(graphs), graph)
+            tab = self._tables.get(key)
+            tab = tab[1] if tab is not None and tab[0] is graphs else None
+            if tab is None:
+                succ = np.asarray(graphs.graphs[graph].successor)
+                E = graphs.edges
+                has = succ >= 0
+                nxt = np.where(has, np.asarray(E.target)[np.where(has, succ, 0)], -1).astype(self._int_np)
+                nh = np.where(has, np.asarray(E.duration, dtype=np.float64)[np.where(has, succ, 0)], 0.0)
+                imp = (np.asarray(graphs.after_impact) >= 0).astype(self._int_np)
+                legs = np.array([0 if str(m) == "L" else 1 for m in graphs.modes], dtype=self._int_np)
+                tab = (nxt, np.ascontiguousarray(nh), imp, legs)
+                if len(self._tables) >= 8:
+                    self._tables.clear()
+                self._tables[key] = (graphs, tab)
+            if not (waypoints.flags.c_contiguous and waypoints.dtype == np.float64):
+                raise EvaluationError("Handover: the waypoints must be a C-contiguous float64 array")
+            s.next, s.next_h, s.impact, s.mode = (a.ctypes.data for a in tab)
+            s.wp = waypoints.ctypes.data
+            self._final.set(p=params)
+            self._for = (graphs, graph, waypoints, params, tab)   # the tables stay alive with it
+        fixed = self._loop._fixed   # the loop's segment inputs (new buffers when it grew)
+        s.seg_xs, s.seg_xf, s.seg_h, s.seg_u = (fixed[nm].ctypes.data for nm in ("xs", "xf", "h", "u_end"))
+        s.target, s.full, s.loop_mode, s.late_limit = int(target), int(full), int(mode_leg), float(late_limit)
+        s.arrivals = 0
+
+    @property
+    def arrivals(self) -> tuple:
+        """The hand-overs the last chunk call made: (times, rows from its first row)."""
+        k = self.s.arrivals
+        return self._t[:k], self._rows[:k]
 
 
 KEEP = 2   # free loops kept per model, mode and variant

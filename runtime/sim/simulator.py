@@ -217,6 +217,11 @@ class _Log:
                            e((c, widths[3])), e(c), self._feet_cm.transpose(0, 2, 1))
         self.generation += 1
 
+    @property
+    def room(self) -> int:
+        """Rows that fit before the log grows."""
+        return self._capacity - self.n
+
     def reserve(self, k: int, widths) -> int:
         """Room for k more rows (widths: of x, u, lam, margins); the first of them."""
         if self._cols is not None and self.n + k <= self._capacity:
@@ -294,6 +299,10 @@ class Simulator:
     # after checks that pass (_chunk). False: a chunk at a time, the estimator through the log's
     # listener and the checks in Python, the reference the tests compare the one call with.
     ONE_CALL = True
+    # With ONE_CALL, a law that acts at a waypoint only by taking the graph's next edge (no estimator,
+    # no search, no re-anchoring) hands over at ordinary targets in the same C call, in a phase
+    # without rest, without noise or pushes left (loop.Handover). False: every arrival in Python.
+    HANDOVER = True
 
     def __init__(self, model, graphs, scenario, config: SimConfig):
         self._plant_and_controller(model, graphs, scenario, config)
@@ -325,6 +334,7 @@ class Simulator:
         self._within = None   # the region check the last chunk made at its end (_chunk)
         self._w_zero = {m: None for m in Mode}   # the noise rows known to be zero (_chunk)
         self._start = node
+        self._handovers = {}   # mode -> loop.Handover, made on first use
 
     def _plant_and_controller(self, model, graphs, scenario, config: SimConfig):
         """What every plant's run shares: the settings, the controller's and the plant's parameters
@@ -376,7 +386,8 @@ class Simulator:
                 self._fail(FailureKind.MAX_TIME, self.t,
                            f"the scenario did not finish within max_time = {cfg.max_time} s")
                 break
-            outcome = self._chunk(seg, tau, end, cap)
+            outcome = self._chunk(seg, tau, end, cap, handover=self._hands_over(push_i < len(pushes)))
+            seg = ctrl.segment   # another one when the chunk's call handed over at a target
             if outcome is Outcome.CONTINUE:
                 continue
             if outcome is Outcome.EVENT:
@@ -416,12 +427,25 @@ class Simulator:
         self._final_row()
         return self.judged(self.result())
 
-    def _chunk(self, seg, tau, end, cap=None) -> Outcome:
+    def _hands_over(self, pushes_left: bool) -> bool:
+        """Whether the next chunk's C call may make the controller's arrivals at ordinary targets
+        (Controller.arrive) itself: the law takes the graph's edge there and nothing else (no
+        estimator, search, re-anchoring, pending search or graph switch), and _run would do nothing
+        else at them (a phase without rest, no noise to draw per chunk, no push left)."""
+        ctrl = self.ctrl
+        return (self.ONE_CALL and self.HANDOVER and ctrl.estimator is None and ctrl.replanner is None
+                and ctrl.feedback.replan <= 0 and ctrl.requested is None and ctrl.resolve_time() is None
+                and not pushes_left and self.cfg.noise == 0 and self.sc.phases[self.phase].rest is None)
+
+    def _chunk(self, seg, tau, end, cap=None, handover: bool = False) -> Outcome:
         """Run the ticks from segment time tau toward `end` in one C call (past the planned end of an
         impact edge, LATE_CHUNK at a time); log them; detect problems and the impact. cap: the end
         before the controller's checks and anchor (the segment's, or a push): for levels 2/3 without
         re-anchoring the same C call goes on to the chunks after checks that pass, toward cap, as
-        _run would (codegen/batch.c gbmpc_chunk's schedule; the noise drawn ahead)."""
+        _run would (codegen/batch.c gbmpc_chunk's schedule; the noise drawn ahead). handover
+        (_hands_over): a chunk that reaches its segment's end at an ordinary target goes on in the same
+        call with the controller's next segment (loop.Handover), whose arrivals are then made again
+        here for the records, and the outcome is the last segment's."""
         dt = self.cfg.dt
         self._within = None
         left = end - tau
@@ -436,15 +460,24 @@ class Simulator:
         lp.reserve(k)
         ctrl, md = self.ctrl, str(self.mode)
         chk = sched = None
+        hand = None
         if self.ONE_CALL and k == k_need and ctrl.replanner is not None and ctrl.check_time() is not None:
             chk = ctrl.replanner.bound_check(md, seg.xf)
             if cap is not None and ctrl.anchor_time() is None:
                 tc, period, check_end = ctrl.check_plan()
                 sched = (seg.h, cap, check_end, period, self.cfg.max_time, tc, LATE_CHUNK)
+        elif handover and not seg.impact and k == k_need:
+            hand = self._handovers[self.mode] = lp.handover(self.m, md)
+            hand.prepare(self.g, ctrl.active, ctrl._wp, ctrl.params, seg.target, True, self.mode.leg,
+                         self.cfg.late_limit)
+            sched = (seg.h, cap, 0.0, 1.0, self.cfg.max_time, 0.0, LATE_CHUNK)
         # The ticks write their rows straight into the log (and the state after the last one into
         # the row after them, which the next row written replaces); the schedule's chunks after it.
         log = self.log
-        rows = k + 1 if sched is None else k + 1 + int((cap - tau) / dt) + 2 * int((cap - tau) / period) + 8
+        if hand is not None:   # the hand-overs' chunks in the log's room, never a larger log
+            rows = max(k + 1, log.room)
+        else:
+            rows = k + 1 if sched is None else k + 1 + int((cap - tau) / dt) + 2 * int((cap - tau) / period) + 8
         at = log.reserve(rows, (lp.nx, lp.out_size["u"], lp.out_size["lam"], lp.out_size["margins"]))
         if self._bound[self.mode] != log.generation:
             lp.bind(**log.columns())
@@ -482,7 +515,7 @@ class Simulator:
         if self.ONE_CALL:
             n, flagged, formed, within = lp.run_chunk(
                 self.x, k, tau, dt, last, fl, self.cfg.hip_min, at, seg.t0, seg.t0 + seg.h, est,
-                False if blk is None else blk[1], 0.0 if blk is None else blk[2].value, chk, sched, noise)
+                False if blk is None else blk[1], 0.0 if blk is None else blk[2].value, chk, sched, noise, hand)
         else:   # the reference: the ticks alone, their times in numpy
             n, flagged = lp.run_checked(self.x, k, tau, dt, last, fl, self.cfg.hip_min, at)
             formed, within = None, -1
@@ -506,12 +539,24 @@ class Simulator:
         log.commit(done + n, self.mode, self.sx, heard=blk is not None)
         if within >= 0:
             self._within = bool(within)
+        reached = bool(done) or k == k_need
+        if hand is not None and hand.s.arrivals:
+            # The call's arrivals, made again for the records: the same calls on the same numbers.
+            first = at - done
+            times, at_rows = hand.arrivals
+            for ti, ri in zip(times, at_rows):   # np.float64 times, as the chunk-at-a-time path has them
+                self.t, self.x = ti, c.x[first + ri].copy()
+                self._arrival(seg, self.x)   # a phase without rest: only the visit
+                seg = ctrl.arrive(self.t, self.x)
+                self._note_segment(seg)
+            self._loaded[self.mode] = seg   # the loop holds its inputs (the call wrote them)
+            reached = bool(hand.s.full)
         if not flagged:
             self.x = X[n - 1].copy()
             self.t = seg.t0 + taus[n - 1] + dts[n - 1]
             if passed:   # its check passed and was taken: _run goes on from the top
                 return Outcome.CONTINUE
-            return Outcome.END if done or k == k_need else Outcome.CONTINUE
+            return Outcome.END if reached else Outcome.CONTINUE
         kk = n - 1
         m = mar[kk]
         finite = bool(np.isfinite(X[kk]).all() and np.isfinite(U[kk]).all() and np.isfinite(m).all())
