@@ -71,6 +71,15 @@ def _rtf(m, g, dt, output, law=None):
             alone, _ = _median(lambda: runtime.simulate(**kw))
         print(f"  {'':>24}estimator in line (no second thread): {alone * 1e3:6.2f} ms -> {r.duration / alone:6.0f}x; "
               f"the thread's gain {alone / wall:.2f}x", file=output)
+    if r.settings["law"] in ("level1", "tracking"):   # the laws that hand over in the chunk's call
+        from runtime.sim.simulator import Simulator
+        Simulator.HANDOVER = False
+        try:
+            alone, _ = _median(lambda: runtime.simulate(**kw))
+        finally:
+            Simulator.HANDOVER = True
+        print(f"  {'':>24}every arrival in Python (Simulator.HANDOVER off): {alone * 1e3:6.2f} ms -> "
+              f"{r.duration / alone:6.0f}x; the hand-over's gain {alone / wall:.2f}x", file=output)
     return r.duration / wall
 
 
