@@ -391,12 +391,13 @@ def gait_duration_mismatch(cfg, X, results, durations, ed, stop=None):
     return out
 
 
-def solve_gamma(cfg, X, ed, dest, gamma):
-    """The graph for one gamma: (successor, value), as the file stores it."""
+def solve_gamma(cfg, X, ed, dest, gamma, plan=None):
+    """The graph for one gamma: (successor, value), as the file stores it. plan: a dp.Plan of the
+    edges (ed["source"], dest), for many gammas."""
     n = len(X.names)
     cost = dp.edge_costs(ed["jstar"], ed["travel"], gamma)
-    tail = dp.tail_value(n, ed["source"], dest, cost, cfg.n_steps) if cfg.tail_value else None
-    return dp.solve(n, ed["source"], dest, cost, cfg.n_steps, terminal=tail, after_impact=X.after_impact)
+    tail = dp.tail_value(n, ed["source"], dest, cost, cfg.n_steps, plan=plan) if cfg.tail_value else None
+    return dp.solve(n, ed["source"], dest, cost, cfg.n_steps, terminal=tail, after_impact=X.after_impact, plan=plan)
 
 
 def gait_label(X, gait):
@@ -430,8 +431,10 @@ def resolve_gammas(cfg, X, ed, dest):
     spans = [s for s in env.values() if s is not None]
     hints = [0.5 * (a + min(b, top)) for a, b in spans] + [c for a, b in spans for c in (a, b) if math.isfinite(c)]
 
+    plan = dp.Plan(len(X.names), ed["source"], dest)   # one layout of the edges for every gamma scanned
+
     def on_cycle(gamma):
-        succ, _ = solve_gamma(cfg, X, ed, dest, gamma)
+        succ, _ = solve_gamma(cfg, X, ed, dest, gamma, plan)
         return {g: summarize(g, gamma, X, succ, dest).on_gait for g in names}
 
     memo, bands = {}, {}

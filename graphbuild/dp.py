@@ -24,7 +24,7 @@ import numpy as np
 from .errors import GraphBuildError
 
 __all__ = [
-    "edge_costs", "effective_targets", "solve", "solve_graph", "brute_force",
+    "edge_costs", "effective_targets", "Plan", "solve", "solve_graph", "brute_force",
     "follow", "settled_cycle", "entries", "Entries", "check_connectivity",
 ]
 
@@ -110,8 +110,103 @@ def _default_threads() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+class Plan:
+    """The layout `solve` makes of a graph's edges, made once for many solves on the same edges with
+    other costs (a gamma scan, `tail_value`'s window): the edges sorted by source (and by dest
+    within a source), the source blocks, the pieces of work and their thread groups. Its `solve`
+    is `solve` on these edges, the same numbers."""
+
+    def __init__(self, n: int, source, dest, *, threads: Optional[int] = None):
+        source, dest = _check_edges(n, source, dest)
+        self.n, self.source, self.dest = n, source, dest
+        n_edges = self.n_edges = source.shape[0]
+        if n_edges == 0:
+            return
+        # Sort by source, and by dest within a source: the gathers V[dest] then walk memory more orderly.
+        # (Ties are broken by edge index explicitly below, so this order need not be stable.)
+        self.order = order = np.argsort(source * np.int64(n) + dest)
+        src_sorted = source[order]
+        self.dest_sorted = np.ascontiguousarray(dest[order])
+        self.starts = starts = np.flatnonzero(np.r_[True, src_sorted[1:] != src_sorted[:-1]])
+        self.owners = owners = src_sorted[starts]  # the waypoint of each source block
+        if threads is None:  # automatic: as many as the cores, but not for small problems
+            threads = min(_default_threads(), max(1, n_edges // _PARALLEL_MIN_EDGES))
+        threads = max(1, min(int(threads), len(starts)))
+        # Pieces of whole source blocks, about _CHUNK_EDGES edges each, so that the candidate buffer stays in
+        # cache; then `threads` groups of consecutive pieces, about equal in edges.
+        piece_cuts = np.unique(np.r_[0, np.searchsorted(starts, np.arange(_CHUNK_EDGES, n_edges, _CHUNK_EDGES)),
+                                     len(starts)])
+        self.edge_at = edge_at = np.r_[starts, n_edges]
+        pieces = [(int(edge_at[a]), int(edge_at[b]), int(a), int(b), starts[a:b] - edge_at[a])
+                  for a, b in zip(piece_cuts[:-1], piece_cuts[1:])]
+        group_cuts = np.searchsorted([p[0] for p in pieces], np.linspace(0, n_edges, threads + 1)[1:-1])
+        groups = [g for g in np.split(np.arange(len(pieces)), group_cuts) if g.size]
+        self.groups = [[pieces[i] for i in g] for g in groups]
+        self.non_owners = np.ones(n, dtype=bool)
+        self.non_owners[owners] = False
+        self.counts = np.diff(edge_at)
+
+    def solve(self, cost, n_steps: int, terminal=None):
+        """`solve` on the plan's edges with this cost: (successor, value)."""
+        n, n_edges = self.n, self.n_edges
+        cost = np.asarray(cost, dtype=np.float64)
+        if cost.shape != (n_edges,):
+            raise GraphBuildError(f"cost has shape {cost.shape}, expected {(n_edges,)}")
+        bad = np.flatnonzero(~np.isfinite(cost))
+        if bad.size:
+            raise GraphBuildError(f"non-finite edge costs at edges {bad[:10].tolist()}")
+        if not (isinstance(n_steps, (int, np.integer)) and n_steps >= 1):
+            raise GraphBuildError(f"n_steps must be a positive integer, got {n_steps!r}")
+        successor = np.full(n, -1, dtype=np.int64)
+        value = np.full(n, np.inf)
+        if n_edges == 0:
+            return successor, value
+        order, dest_sorted, starts, owners, groups = self.order, self.dest_sorted, self.starts, self.owners, self.groups
+        cost_sorted = np.ascontiguousarray(cost[order])
+        block_min = np.empty(len(starts))
+        v_prev = np.zeros(n) if terminal is None else np.array(terminal, dtype=float).reshape(n)
+        v_next = np.full(n, np.inf)
+
+        def step(group):
+            buf = np.empty(max(p[1] - p[0] for p in group))
+            for e_lo, e_hi, b_lo, b_hi, local_starts in group:
+                out = buf[:e_hi - e_lo]
+                # Indices were range-checked above, so 'clip' (no per-element error check) is safe and faster.
+                np.take(v_prev, dest_sorted[e_lo:e_hi], out=out, mode="clip")
+                np.add(out, cost_sorted[e_lo:e_hi], out=out)
+                np.minimum.reduceat(out, local_starts, out=block_min[b_lo:b_hi])
+
+        non_owners = self.non_owners
+        pool = ThreadPoolExecutor(len(groups)) if len(groups) > 1 else None
+        try:
+            for k in range(n_steps):
+                if k == n_steps - 1:
+                    v_before_last = v_prev.copy()  # V_{N-1}, for the argmin below
+                if pool is None:
+                    step(groups[0])
+                else:
+                    list(pool.map(step, groups))
+                v_next[owners] = block_min
+                v_prev, v_next = v_next, v_prev
+                if k == 0:
+                    v_next[non_owners] = np.inf  # the V_0 array, reused from now on: no path from non-owners
+        finally:
+            if pool is not None:
+                pool.shutdown()
+        value = v_prev  # V_N
+        # The argmin of the last step: recompute its candidates (same arithmetic, so the same values).
+        candidates = np.take(v_before_last, dest_sorted, mode="clip")
+        candidates += cost_sorted
+        ties = candidates == np.repeat(block_min, self.counts)
+        del candidates
+        first = np.minimum.reduceat(np.where(ties, order, n_edges), starts)
+        reachable = np.isfinite(block_min)
+        successor[owners[reachable]] = first[reachable]
+        return successor, value
+
+
 def solve(n: int, source, dest, cost, n_steps: int, *, after_impact=None, threads: Optional[int] = None,
-          terminal=None):
+          terminal=None, plan: Optional[Plan] = None):
     """N-step value iteration: return ``(successor, value)``.
 
     ``successor`` (n,) int64: the first edge of an N-step optimal path from each waypoint (lowest edge index
@@ -128,11 +223,13 @@ def solve(n: int, source, dest, cost, n_steps: int, *, after_impact=None, thread
     With ``after_impact``, the impact rules of the graph file apply to the result: impact waypoints
     (which must have no outgoing edges, and must not be a dest) get successor -1 and the value of the
     waypoint they land on.
+
+    ``plan``: a `Plan` of these edges (source, dest), for many solves with other costs.
     """
     if after_impact is not None:
         after_impact = _check_after_impact(after_impact, n)
         impact = after_impact >= 0
-        source_c, dest_c = _check_edges(n, source, dest)
+        source_c, dest_c = (plan.source, plan.dest) if plan is not None else _check_edges(n, source, dest)
         bad = np.flatnonzero(impact[source_c])
         if bad.size:
             raise GraphBuildError(f"edges {bad[:10].tolist()} leave impact waypoints "
@@ -141,86 +238,17 @@ def solve(n: int, source, dest, cost, n_steps: int, *, after_impact=None, thread
         if bad.size:
             raise GraphBuildError(f"edges {bad[:10].tolist()} have an impact waypoint as dest: "
                                   "pass effective_targets(target, after_impact)")
-        successor, value = solve(n, source_c, dest_c, cost, n_steps, threads=threads, terminal=terminal)
+        successor, value = solve(n, source_c, dest_c, cost, n_steps, threads=threads, terminal=terminal, plan=plan)
         landing = np.flatnonzero(impact)
         successor[landing] = -1
         value[landing] = value[after_impact[landing]]
         return successor, value
-    source, dest, cost = _check_edges(n, source, dest, cost)
-    if not (isinstance(n_steps, (int, np.integer)) and n_steps >= 1):
-        raise GraphBuildError(f"n_steps must be a positive integer, got {n_steps!r}")
-    successor = np.full(n, -1, dtype=np.int64)
-    value = np.full(n, np.inf)
-    n_edges = source.shape[0]
-    if n_edges == 0:
-        return successor, value
-
-    # Sort by source, and by dest within a source: the gathers V[dest] then walk memory more orderly.
-    # (Ties are broken by edge index explicitly below, so this order need not be stable.)
-    order = np.argsort(source * np.int64(n) + dest)
-    src_sorted = source[order]
-    dest_sorted = np.ascontiguousarray(dest[order])
-    cost_sorted = np.ascontiguousarray(cost[order])
-    starts = np.flatnonzero(np.r_[True, src_sorted[1:] != src_sorted[:-1]])
-    owners = src_sorted[starts]  # the waypoint of each source block
-    del src_sorted
-
-    if threads is None:  # automatic: as many as the cores, but not for small problems
-        threads = min(_default_threads(), max(1, n_edges // _PARALLEL_MIN_EDGES))
-    threads = max(1, min(int(threads), len(starts)))
-    # Pieces of whole source blocks, about _CHUNK_EDGES edges each, so that the candidate buffer stays in
-    # cache; then `threads` groups of consecutive pieces, about equal in edges.
-    piece_cuts = np.unique(np.r_[0, np.searchsorted(starts, np.arange(_CHUNK_EDGES, n_edges, _CHUNK_EDGES)),
-                                 len(starts)])
-    edge_at = np.r_[starts, n_edges]
-    pieces = [(int(edge_at[a]), int(edge_at[b]), int(a), int(b), starts[a:b] - edge_at[a])
-              for a, b in zip(piece_cuts[:-1], piece_cuts[1:])]
-    group_cuts = np.searchsorted([p[0] for p in pieces], np.linspace(0, n_edges, threads + 1)[1:-1])
-    groups = [g for g in np.split(np.arange(len(pieces)), group_cuts) if g.size]
-    groups = [[pieces[i] for i in g] for g in groups]
-
-    block_min = np.empty(len(starts))
-    v_prev = np.zeros(n) if terminal is None else np.array(terminal, dtype=float).reshape(n)
-    v_next = np.full(n, np.inf)
-
-    def step(group):
-        buf = np.empty(max(p[1] - p[0] for p in group))
-        for e_lo, e_hi, b_lo, b_hi, local_starts in group:
-            out = buf[:e_hi - e_lo]
-            # Indices were range-checked above, so 'clip' (no per-element error check) is safe and faster.
-            np.take(v_prev, dest_sorted[e_lo:e_hi], out=out, mode="clip")
-            np.add(out, cost_sorted[e_lo:e_hi], out=out)
-            np.minimum.reduceat(out, local_starts, out=block_min[b_lo:b_hi])
-
-    non_owners = np.ones(n, dtype=bool)
-    non_owners[owners] = False
-    pool = ThreadPoolExecutor(len(groups)) if len(groups) > 1 else None
-    try:
-        for k in range(n_steps):
-            if k == n_steps - 1:
-                v_before_last = v_prev.copy()  # V_{N-1}, for the argmin below
-            if pool is None:
-                step(groups[0])
-            else:
-                list(pool.map(step, groups))
-            v_next[owners] = block_min
-            v_prev, v_next = v_next, v_prev
-            if k == 0:
-                v_next[non_owners] = np.inf  # the V_0 array, reused from now on: no path from non-owners
-    finally:
-        if pool is not None:
-            pool.shutdown()
-    value = v_prev  # V_N
-    # The argmin of the last step: recompute its candidates (same arithmetic, so the same values).
-    candidates = np.take(v_before_last, dest_sorted, mode="clip")
-    candidates += cost_sorted
-    counts = np.diff(edge_at)
-    ties = candidates == np.repeat(block_min, counts)
-    del candidates
-    first = np.minimum.reduceat(np.where(ties, order, n_edges), starts)
-    reachable = np.isfinite(block_min)
-    successor[owners[reachable]] = first[reachable]
-    return successor, value
+    if plan is None:
+        source, dest, cost = _check_edges(n, source, dest, cost)
+        plan = Plan(n, source, dest, threads=threads)
+    elif plan.n != n:
+        raise GraphBuildError(f"the plan is for {plan.n} waypoints, not {n}")
+    return plan.solve(cost, n_steps, terminal)
 
 
 def solve_graph(n: int, source, target, after_impact, cost, n_steps: int, *, threads: Optional[int] = None):
@@ -450,7 +478,8 @@ def check_connectivity(n: int, source, dest, *, after_impact=None, cycle: Option
                               no_outgoing=no_out, unreachable=unreachable, other=other)
 
 
-def tail_value(n: int, source, dest, cost, n_steps: int, *, window: int = 12, threads: Optional[int] = None):
+def tail_value(n: int, source, dest, cost, n_steps: int, *, window: int = 12, threads: Optional[int] = None,
+               plan: Optional[Plan] = None):
     """A terminal value for `solve` that estimates the cost beyond the horizon (relative values).
 
     With V_0 = 0 the first edge of an N-step optimal path depends on which edge the horizon ends
@@ -459,12 +488,15 @@ def tail_value(n: int, source, dest, cost, n_steps: int, *, window: int = 12, th
     walking. V_N - N*rho (rho the average cost per edge) converges to the relative value up to an
     oscillation with the cycles' period; averaging V_N .. V_{N+window-1}, each shifted by its minimum,
     removes it for cycles whose lengths divide `window` (12: lengths 1, 2, 3, 4, 6).
-    Unreachable waypoints keep +inf.
+    Unreachable waypoints keep +inf. plan: a Plan of these edges (built here when None).
     """
+    if plan is None:
+        source, dest, cost = _check_edges(n, source, dest, cost)
+        plan = Plan(n, source, dest, threads=threads)
     acc = np.zeros(n)
     V = None
     for k in range(window):
-        _, V = solve(n, source, dest, cost, n_steps if V is None else 1, threads=threads, terminal=V)
+        _, V = solve(n, source, dest, cost, n_steps if V is None else 1, terminal=V, plan=plan)
         finite = np.isfinite(V)
         acc += np.where(finite, V - (V[finite].min() if finite.any() else 0.0), np.inf)
     return acc / window

@@ -54,6 +54,35 @@ def test_solve_equals_brute_force_continuous_costs():
         np.testing.assert_array_equal(got_s, want_s)
 
 
+@pytest.mark.parametrize("seed", range(2))
+def test_one_plan_for_many_costs_is_brute_force(seed):
+    """dp.Plan (the edges' layout made once, as the gamma scan uses it) solving one graph with many
+    costs, terminal values and horizons: brute force's successors and values, and the impact rules
+    and tail_value as without the plan."""
+    rng = np.random.default_rng(20 + seed)
+    for _ in range(60):
+        n, source, target, after, cost = random_graph(rng)
+        dest = dp.effective_targets(target, after)
+        plan = dp.Plan(n, source, dest, threads=int(rng.integers(1, 3)))
+        for _ in range(4):
+            c = cost + 0.5 * rng.integers(-4, 5, size=cost.size)
+            n_steps = int(rng.integers(1, 5))
+            want_s, want_v = dp.brute_force(n, source, dest, c, n_steps)
+            got_s, got_v = dp.solve(n, source, dest, c, n_steps, plan=plan)
+            np.testing.assert_array_equal(got_v, want_v)
+            np.testing.assert_array_equal(got_s, want_s)
+            terminal = np.where(rng.random(n) < 0.2, np.inf, 0.5 * rng.integers(0, 6, size=n))
+            for a, b in zip(dp.solve(n, source, dest, c, n_steps, terminal=terminal, after_impact=after, plan=plan),
+                            dp.solve(n, source, dest, c, n_steps, terminal=terminal, after_impact=after)):
+                np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(dp.tail_value(n, source, dest, c, n_steps, window=4, plan=plan),
+                                          dp.tail_value(n, source, dest, c, n_steps, window=4))
+    with pytest.raises(GraphBuildError, match="cost has shape"):
+        plan.solve(np.zeros(source.size + 1), 2)
+    with pytest.raises(GraphBuildError, match="waypoints"):
+        dp.solve(n + 1, source, dest, cost, 2, plan=plan)
+
+
 def test_solve_graph_fills_impact_waypoints():
     rng = np.random.default_rng(3)
     checked = 0
