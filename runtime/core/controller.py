@@ -679,6 +679,13 @@ class Controller:
         self.landings += 1
         return self._begin(t, x, node)
 
+    @property
+    def waypoints(self) -> np.ndarray:
+        """The waypoint states (n, 10) the controller's segments end at: the graph file's, or with the
+        impact waypoints' postures corrected for the estimate (runtime/core/targets.py). The array in
+        use (replaced when the estimate moves, never changed in place): read it, do not write it."""
+        return self._wp
+
     def _need(self) -> Segment:
         if self.segment is None:
             raise ControllerError("the controller has not started; call start() or step()")

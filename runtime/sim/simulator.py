@@ -468,7 +468,7 @@ class Simulator:
                 sched = (seg.h, cap, check_end, period, self.cfg.max_time, tc, LATE_CHUNK)
         elif handover and not seg.impact and k == k_need:
             hand = self._handovers[self.mode] = lp.handover(self.m, md)
-            hand.prepare(self.g, ctrl.active, ctrl._wp, ctrl.params, seg.target, True, self.mode.leg,
+            hand.prepare(self.g, ctrl.active, ctrl.waypoints, ctrl.params, seg.target, True, self.mode.leg,
                          self.cfg.late_limit)
             sched = (seg.h, cap, 0.0, 1.0, self.cfg.max_time, 0.0, LATE_CHUNK)
         # The ticks write their rows straight into the log (and the state after the last one into
