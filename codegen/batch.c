@@ -103,6 +103,8 @@
  * rows first), there are too few left for it: each chunk's rows are copied into the loop's (S->w)
  * in turn, and S->drawn counts those used. S->done: the rows before the last chunk run; S->passed:
  * nothing ran after the last check taken.
+ * With S->handover and no check (level 1 and tracking), the call also makes the controller's
+ * arrivals at ordinary targets and runs each next segment's first chunk (gbmpc_handovers, below).
  *
  * gbmpc_locate is the impact's time inside one tick (runtime/sim/simulator.py, TickLoop.locate):
  * Illinois on the tick's length s in (0, dt], the tick's torque held, of the clearance at the tick's

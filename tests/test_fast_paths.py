@@ -586,6 +586,17 @@ def test_idle_takes_the_background_work_out_of_step_with_the_same_numbers(model,
     assert runtime.Controller(model, graphs, law="level1").idle()   # no estimator: nothing to do
 
 
+def _assert_same_run(r0, s0, r1, s1):
+    """Two simulator runs (results r, simulators s) are the same: every logged array bit for bit, the
+    events, segments, waypoint visits, phases and failure, and the controller's history."""
+    for f in ("t", "x", "u", "lam", "margins", "mode", "hip", "ankles"):
+        assert np.array_equal(np.asarray(getattr(r0, f)), np.asarray(getattr(r1, f))), f
+    for f in ("events", "segments", "waypoints", "phases"):
+        assert repr(getattr(r0, f)) == repr(getattr(r1, f)), f
+    assert repr(r0.failure) == repr(r1.failure) and r0.success == r1.success
+    assert s0.ctrl.history == s1.ctrl.history
+
+
 _ONE_CALL_CASES = {
     "level2": dict(law="level2"),
     "level2-model-error": dict(law="level2", model_error=0.03, seed=1),
@@ -633,12 +644,7 @@ def test_chunks_in_one_call_give_the_chunk_at_a_time_run(model, graphs, case, mo
         sim = Simulator(m, g, sc, sim_config(**_ONE_CALL_CASES[case]))
         runs[one_call] = (sim.run(), sim, len(calls), sum(calls))
     (r0, s0, n0, _), (r1, s1, n1, checked) = runs[False], runs[True]
-    for f in ("t", "x", "u", "lam", "margins", "mode", "hip", "ankles"):
-        assert np.array_equal(np.asarray(getattr(r0, f)), np.asarray(getattr(r1, f))), f
-    for f in ("events", "segments", "waypoints", "phases"):
-        assert repr(getattr(r0, f)) == repr(getattr(r1, f)), f
-    assert repr(r0.failure) == repr(r1.failure) and r0.success == r1.success
-    assert s0.ctrl.history == s1.ctrl.history
+    _assert_same_run(r0, s0, r1, s1)
     assert s0.rng.bit_generator.state == s1.rng.bit_generator.state   # the same draws, no more
     rp0, rp1 = s0.ctrl.replanner, s1.ctrl.replanner
     if rp0 is not None:
@@ -653,7 +659,7 @@ def test_chunks_in_one_call_give_the_chunk_at_a_time_run(model, graphs, case, mo
         assert n1 < n0 / 3, (n0, n1)
     if case.startswith(("level1", "tracking")):
         # arrivals at ordinary targets no longer end a call
-        assert s1._handovers and n1 < 0.8 * n0, (n0, n1)
+        assert n1 < 0.8 * n0, (n0, n1)
 
 
 @pytest.mark.parametrize("case", ["level1", "tracking-push", "level1-max-time", "tracking-late"])
@@ -681,12 +687,7 @@ def test_hand_overs_in_the_call_are_the_arrivals_made_in_python(model, graphs, c
         sim = Simulator(m, g, sc, sim_config(**_ONE_CALL_CASES[case]))
         runs[on] = (sim.run(), sim, sum(made))
     (r0, s0, n0), (r1, s1, n1) = runs[False], runs[True]
-    for f in ("t", "x", "u", "lam", "margins", "mode", "hip", "ankles"):
-        assert np.array_equal(np.asarray(getattr(r0, f)), np.asarray(getattr(r1, f))), f
-    for f in ("events", "segments", "waypoints", "phases"):
-        assert repr(getattr(r0, f)) == repr(getattr(r1, f)), f
-    assert repr(r0.failure) == repr(r1.failure) and r0.success == r1.success
-    assert s0.ctrl.history == s1.ctrl.history
+    _assert_same_run(r0, s0, r1, s1)
     arrived = sum(h == "arrive" for _, _, h in s1.ctrl.history)
     assert n0 == 0 and 0 < n1 <= arrived
     if case == "level1":

@@ -334,7 +334,6 @@ class Simulator:
         self._within = None   # the region check the last chunk made at its end (_chunk)
         self._w_zero = {m: None for m in Mode}   # the noise rows known to be zero (_chunk)
         self._start = node
-        self._handovers = {}   # mode -> loop.Handover, made on first use
 
     def _plant_and_controller(self, model, graphs, scenario, config: SimConfig):
         """What every plant's run shares: the settings, the controller's and the plant's parameters
@@ -467,7 +466,7 @@ class Simulator:
                 tc, period, check_end = ctrl.check_plan()
                 sched = (seg.h, cap, check_end, period, self.cfg.max_time, tc, LATE_CHUNK)
         elif handover and not seg.impact and k == k_need:
-            hand = self._handovers[self.mode] = lp.handover(self.m, md)
+            hand = lp.handover(self.m, md)
             hand.prepare(self.g, ctrl.active, ctrl.waypoints, ctrl.params, seg.target, True, self.mode.leg,
                          self.cfg.late_limit)
             sched = (seg.h, cap, 0.0, 1.0, self.cfg.max_time, 0.0, LATE_CHUNK)
