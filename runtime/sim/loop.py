@@ -121,6 +121,8 @@ class TickLoop:
                                            ("hold", self.per["hold"].ctypes.data), ("w", self.per["w"].ctypes.data))}
         self._locate_col = (self._int_t * 3)(*(self.f.out_names.index(n) for n in ("margins", "clearance_next",
                                                                                     STATE_NEXT)))
+        self._locate_args = (ctypes.c_void_p(self._s.ctypes.data), self._locate_col, it(STANCE_MARGINS.clearance),
+                             it(nx), ctypes.c_void_p(self._x_out.ctypes.data), ctypes.byref(self._b))
         self._own = (self.S.ctypes.data, tuple(self.out[n].ctypes.data for n in BOUND))
         self._x_rows = (self.S, 0)   # the last run's states: (array, its first row) (locate, start_state)
 
@@ -305,11 +307,9 @@ class TickLoop:
             arg[i] = base + size * k
         rows, at = self._x_rows   # the state rows the last run read
         arg[self._ix_state] = rows.ctypes.data + 8 * self.nx * (at + k)
-        it = self._int_t
-        rc = self._locate_driver(self._fp, arg, self._one_res, self._iw, self._w,
-                                 ctypes.c_void_p(self._s.ctypes.data), ctypes.c_double(float(self.per["dt"][k])),
-                                 self._locate_col, it(STANCE_MARGINS.clearance), it(self.nx),
-                                 ctypes.c_double(tol), ctypes.c_void_p(self._x_out.ctypes.data), ctypes.byref(self._b))
+        s, col, ic, nx, x_out, b = self._locate_args
+        rc = self._locate_driver(self._fp, arg, self._one_res, self._iw, self._w, s,
+                                 ctypes.c_double(float(self.per["dt"][k])), col, ic, nx, ctypes.c_double(tol), x_out, b)
         if rc < 0:
             raise EvaluationError(f"{self.f.name}: an evaluation failed while locating the impact in tick {k}")
         return self._b.value, self._x_out.copy()
@@ -373,6 +373,7 @@ class Handover:
         self.address = ctypes.addressof(self.s)
         self._tables = {}      # (graph file's id, graph name) -> (graph file, (next, next_h, impact, mode))
         self._for = None       # (graph file, graph name, waypoints, parameters) the struct holds
+        self._seg_bufs = None  # the loop's segment input arrays whose addresses the struct holds
 
     def prepare(self, graphs, graph: str, waypoints: np.ndarray, params: np.ndarray, target: int, full: bool,
                 mode_leg: int, late_limit: float) -> None:
@@ -381,8 +382,7 @@ class Handover:
         whether the chunk about to run reaches its segment's end, the loop's stance leg and the late
         limit."""
         s, held = self.s, self._for
-        if held is None or held[0] is not graphs or held[1] != graph or held[2] is not waypoints \
-                or held[3] is not params:
+        if held is None or held[0] is not graphs or held[1] != graph:
             key = (id(graphs), graph)
             tab = self._tables.get(key)
             tab = tab[1] if tab is not None and tab[0] is graphs else None
@@ -394,18 +394,27 @@ class Handover:
                 nh = np.where(has, np.asarray(E.duration, dtype=np.float64)[np.where(has, succ, 0)], 0.0)
                 imp = (np.asarray(graphs.after_impact) >= 0).astype(self._int_np)
                 legs = np.array([0 if str(m) == "L" else 1 for m in graphs.modes], dtype=self._int_np)
-                tab = (nxt, np.ascontiguousarray(nh), imp, legs)
+                arrays = (nxt, np.ascontiguousarray(nh), imp, legs)
+                tab = (arrays, tuple(a.ctypes.data for a in arrays))   # the addresses with their arrays
                 if len(self._tables) >= 8:
                     self._tables.clear()
                 self._tables[key] = (graphs, tab)
+            s.next, s.next_h, s.impact, s.mode = tab[1]
+            held = self._for = (graphs, graph, None, None, tab)   # the tables stay alive with it
+        if held[2] is not waypoints:
             if not (waypoints.flags.c_contiguous and waypoints.dtype == np.float64):
                 raise EvaluationError("Handover: the waypoints must be a C-contiguous float64 array")
-            s.next, s.next_h, s.impact, s.mode = (a.ctypes.data for a in tab)
             s.wp = waypoints.ctypes.data
+        if held[3] is not params:
             self._final.set(p=params)
-            self._for = (graphs, graph, waypoints, params, tab)   # the tables stay alive with it
+        if held[2] is not waypoints or held[3] is not params:
+            self._for = (graphs, graph, waypoints, params, held[4])
         fixed = self._loop._fixed   # the loop's segment inputs (new buffers when it grew)
-        s.seg_xs, s.seg_xf, s.seg_h, s.seg_u = (fixed[nm].ctypes.data for nm in ("xs", "xf", "h", "u_end"))
+        bufs = (fixed["xs"], fixed["xf"], fixed["h"], fixed["u_end"])
+        seen = self._seg_bufs
+        if seen is None or any(a is not b for a, b in zip(bufs, seen)):
+            s.seg_xs, s.seg_xf, s.seg_h, s.seg_u = (a.ctypes.data for a in bufs)
+            self._seg_bufs = bufs   # their addresses are in the struct (and the arrays alive here)
         s.target, s.full, s.loop_mode, s.late_limit = int(target), int(full), int(mode_leg), float(late_limit)
         s.arrivals = 0
 

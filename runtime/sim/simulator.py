@@ -190,6 +190,12 @@ class _PhaseMark(NamedTuple):
     t: float        # when it began (s)
 
 
+def _distance(a, b) -> float:
+    """|a - b| of two vectors, as np.linalg.norm computes it (the square root of the dot product)."""
+    d = a - b
+    return math.sqrt(d.dot(d))
+
+
 class _Log:
     """Rows written into preallocated columns (doubled when full). A chunk's ticks write their rows
     into the columns themselves (`columns`, bound to the tick loop; `commit` then fills the rest of
@@ -271,6 +277,22 @@ class _Log:
         c.sx[i:j] = sx
         c.feet[i:j] = feet
         self.n = j
+
+    def row(self, t, x, mode, u, lam, mar, sx, feet):
+        """One row: add's numbers for a block of one (t a float, the others one row each)."""
+        if self.listener is not None:
+            self.listener([t], x[None], u[None], str(mode))
+        i = self.reserve(1, (x.shape[-1], u.shape[-1], lam.shape[-1], mar.shape[-1]))
+        c = self._cols
+        c.t[i] = t
+        c.x[i] = x
+        c.mode[i] = Mode(mode).leg
+        c.u[i] = u
+        c.lam[i] = lam
+        c.margins[i] = mar
+        c.sx[i] = sx
+        c.feet[i] = feet
+        self.n = i + 1
 
     @property
     def last(self) -> Optional[_Rows]:
@@ -596,7 +618,7 @@ class Simulator:
         _, lam = self.m.function("forward_" + self.mode)(q, v, u, self.pp)
         mar = self.m.function("stance_margins_" + self.mode)(q, v, u, self.pp)
         feet = self.m.function("feet")(q, self.pp)
-        self.log.add([self.t], self.x[None], self.mode, u[None], lam[None], mar[None], self.sx, feet[None])
+        self.log.row(self.t, self.x, self.mode, u, lam, mar, self.sx, feet)
         return feet
 
     def _impact(self, seg) -> bool:
@@ -634,7 +656,7 @@ class Simulator:
             return False
         seg2 = self.ctrl.land(self.t, self.x, new)
         node = seg2.source
-        err = float(np.linalg.norm(self.x - self.g.waypoints[node]))
+        err = _distance(self.x, self.g.waypoints[node])
         self.waypoints.append(WaypointVisit(self.t, self.g.waypoint_names[node], err))
         self._note_segment(seg2)
         return True
@@ -651,7 +673,7 @@ class Simulator:
         """The bookkeeping of an arrival at state x (the visit, a rest phase's clock), before the
         controller continues. True when the scenario is over (or a rest phase failed to settle)."""
         g = self.g
-        err = float(np.linalg.norm(x - g.waypoints[seg.target]))
+        err = _distance(x, g.waypoints[seg.target])
         self.waypoints.append(WaypointVisit(self.t, g.waypoint_names[seg.target], err))
         ph = self.sc.phases[self.phase]
         if ph.rest is not None:
@@ -736,8 +758,7 @@ class Simulator:
         last = self.log.last
         if last is not None and last.t[-1] == self.t and np.array_equal(last.x[-1], self.x):
             return
-        self.log.add([self.t], self.x[None], self.mode, out["u"][None], out["lam"][None], out["margins"][None],
-                     self.sx, out["feet"][None])
+        self.log.row(self.t, self.x, self.mode, out["u"], out["lam"], out["margins"], self.sx, out["feet"])
 
     # ---- the result -------------------------------------------------------------------------
     def judged(self, result: SimResult) -> SimResult:
