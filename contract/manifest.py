@@ -36,8 +36,8 @@ def _module_file(root: Path, name: str):
     return None
 
 
-def _imports(tree, package: str) -> set:
-    """Project modules named by a module's import statements (absolute and relative)."""
+def _imports(tree, package: str, packages=PROJECT_PACKAGES) -> set:
+    """Project modules (in `packages`) named by a module's import statements (absolute and relative)."""
     out = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -50,15 +50,16 @@ def _imports(tree, package: str) -> set:
                 mod = node.module or ""
             out.add(mod)
             out.update(f"{mod}.{a.name}" for a in node.names)   # `from pkg import module`
-    return {m for m in out if m.split(".")[0] in PROJECT_PACKAGES}
+    return {m for m in out if m.split(".")[0] in packages}
 
 
-def source_files(root: Path) -> list[Path]:
+def source_files(root: Path, roots=ROOT_MODULES, packages=PROJECT_PACKAGES, c_sources=C_SOURCES) -> list[Path]:
     """The files the library is generated from: ROOT_MODULES, every project module they import
     (transitively, with the packages' __init__), and C_SOURCES; sorted by relative path. Empty when
-    the sources are not there (an installed runtime)."""
+    the sources are not there (an installed runtime). Other roots, packages and C sources: the
+    same for another stage's code (graphbuild/fingerprint.py)."""
     root = Path(root)
-    seen, todo = {}, list(ROOT_MODULES)
+    seen, todo = {}, list(roots)
     while todo:
         name = todo.pop()
         f = _module_file(root, name)
@@ -68,10 +69,10 @@ def source_files(root: Path) -> list[Path]:
         package = name if f.name == "__init__.py" else name.rpartition(".")[0]
         parts = name.split(".")
         todo += [".".join(parts[:i]) for i in range(1, len(parts))]   # parent packages run first
-        todo += sorted(_imports(ast.parse(f.read_bytes(), str(f)), package))
+        todo += sorted(_imports(ast.parse(f.read_bytes(), str(f)), package, packages))
     if not seen:
         return []
-    files = set(seen.values()) | {root / c for c in C_SOURCES if (root / c).is_file()}
+    files = set(seen.values()) | {root / c for c in c_sources if (root / c).is_file()}
     return sorted(files, key=lambda f: f.relative_to(root).as_posix())
 
 
@@ -83,6 +84,15 @@ def sources_present(root: Path) -> bool:
 def source_hash(root: Path, *, casadi_version: str, compiler_version: str, flags, solver: str) -> str:
     """sha256 over the source files' relative paths and bytes, then the tool versions, the compiler
     flags and the solver. Each part is length-prefixed so that no two inputs hash alike."""
+    return files_hash(root, source_files(root), [b"casadi=" + casadi_version.encode(),
+                                                 b"compiler=" + compiler_version.encode(),
+                                                 b"flags=" + "\x1f".join(flags).encode(),
+                                                 b"solver=" + solver.encode()])
+
+
+def files_hash(root: Path, files, tags) -> str:
+    """sha256 over each file's path relative to root and its bytes, then the tags (bytes), every
+    part length-prefixed."""
     root = Path(root)
     h = hashlib.sha256()
 
@@ -90,13 +100,11 @@ def source_hash(root: Path, *, casadi_version: str, compiler_version: str, flags
         h.update(len(data).to_bytes(8, "little"))
         h.update(data)
 
-    for f in source_files(root):
+    for f in files:
         part(f.relative_to(root).as_posix().encode())
         part(f.read_bytes())
-    part(b"casadi=" + casadi_version.encode())
-    part(b"compiler=" + compiler_version.encode())
-    part(b"flags=" + "\x1f".join(flags).encode())
-    part(b"solver=" + solver.encode())
+    for t in tags:
+        part(t)
     return h.hexdigest()
 
 

@@ -6,7 +6,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from . import build, config
+from . import build, config, fingerprint
 from .config import ConfigError
 from .errors import GraphBuildError
 
@@ -31,6 +31,7 @@ def main(argv=None) -> int:
                     help="override a top-level setting, e.g. --set n_steps=50 --set R_scale=1.0")
     ap.add_argument("--build-dir", type=Path, help="where the compiled library is (default: build/)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ap.add_argument("--force", action="store_true", help="rebuild even when the graph file is up to date")
     args = ap.parse_args(argv)
     try:
         cfg = config.load(args.config, dict(args.overrides))
@@ -44,6 +45,11 @@ def main(argv=None) -> int:
     except (FileNotFoundError, RuntimeError) as exc:
         print(f"graphbuild: {exc}", file=sys.stderr)
         return 2
+    if not args.force:
+        why = fingerprint.up_to_date(args.out, model, config.to_toml(cfg))
+        if why is not None:
+            print(f"graphbuild: {args.out} up to date ({why}); --force rebuilds it")
+            return 0
     try:
         result = build.run(model, cfg, out=None, progress=not args.no_progress)
     except GraphBuildError as exc:

@@ -18,6 +18,7 @@ import numpy as np
 from model.params import LAYOUT
 
 from . import config as cfgmod
+from . import fingerprint
 from . import dp, edges, feasibility as fz, gaits, gamma as gammamod, graphfile, postures, robustness, stop as stopmod
 
 MARGIN_NAMES = fz.MARGIN_NAMES + ("absorbed_error",)
@@ -507,7 +508,7 @@ def write(path, model, cfg, r: BuildResult):
         refused=r.refused,
         params=params, param_layout=list(model.param_layout), R=cfg.R,
         library_hash=model.manifest_hash, config=cfgmod.to_toml(cfg),
-        extra={"gamma_bands": json.dumps(band_table(r)), "gait_summary": json.dumps(gait_table(r)), "stop_summary": json.dumps(stop_row(r)), "margin_units": json.dumps(dict(
+        extra={fingerprint.BUILDER_HASH: fingerprint.builder_hash(), "gamma_bands": json.dumps(band_table(r)), "gait_summary": json.dumps(gait_table(r)), "stop_summary": json.dumps(stop_row(r)), "margin_units": json.dumps(dict(
             zip(MARGIN_NAMES, MARGIN_UNITS))), "absorbed_error": json.dumps(dict(
                 ladder=list(robustness.LADDER), samples=robustness.SAMPLES, v_scale=robustness.V_SCALE))},
     )

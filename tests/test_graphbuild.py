@@ -230,3 +230,74 @@ def test_designed_stop_lifts_the_foot_clear_and_the_stand_graph_takes_it(built, 
 
 def test_stop_can_be_turned_off():
     assert config.load(None, {"stand": {"stop_from": "none"}}).stand.stop_from == "none"
+
+
+def _main(argv, capsys):
+    from graphbuild.__main__ import main
+    rc = main([str(a) for a in argv])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_the_command_leaves_an_up_to_date_file_alone_and_force_rebuilds(built, tmp_path, capsys, monkeypatch):
+    """A graph file of this library, configuration and build code is not built again (the file's
+    bytes stay); --force goes on to the build (stopped here by a build that fails at once)."""
+    import shutil
+
+    from graphbuild.errors import GraphBuildError
+    out = tmp_path / "graphs.h5"
+    shutil.copyfile(built[1], out)
+    before = out.read_bytes()
+
+    def refuse(*a, **k):
+        raise GraphBuildError("the build ran")
+    monkeypatch.setattr(build, "run", refuse)
+    rc, text, err = _main(["--no-progress", "--out", out], capsys)
+    assert rc == 0, err
+    assert "up to date" in text and "--force rebuilds it" in text and out.read_bytes() == before
+    rc, text, err = _main(["--no-progress", "--out", out, "--force"], capsys)
+    assert rc == 1 and "the build ran" in err and out.read_bytes() == before
+    # another configuration is another build
+    rc, text, err = _main(["--no-progress", "--out", out, "--set", "n_steps=41"], capsys)
+    assert rc == 1 and "the build ran" in err
+
+
+def test_up_to_date_only_for_the_same_library_configuration_and_code(built, model, tmp_path, monkeypatch):
+    import shutil
+
+    from graphbuild import fingerprint
+    path = built[1]
+    toml = config.to_toml(config.default())
+    assert fingerprint.up_to_date(path, model, toml) is not None
+    assert fingerprint.up_to_date(tmp_path / "missing.h5", model, toml) is None
+    assert fingerprint.up_to_date(path, model, config.to_toml(config.from_mapping({"n_steps": 41}))) is None
+    corrupt = tmp_path / "corrupt.h5"
+    shutil.copyfile(path, corrupt)
+    data = bytearray(corrupt.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    corrupt.write_bytes(bytes(data))
+    assert fingerprint.up_to_date(corrupt, model, toml) is None
+
+    class OtherLibrary:
+        manifest_hash = "0" * 64
+        param_layout = model.param_layout
+    assert fingerprint.up_to_date(path, OtherLibrary(), toml) is None
+    monkeypatch.setattr(fingerprint, "builder_hash", lambda: "f" * 64)
+    assert fingerprint.up_to_date(path, model, toml) is None
+
+
+def test_builder_hash_covers_the_build_code_and_moves_with_it(tmp_path):
+    from contract import manifest
+    from graphbuild import fingerprint
+    names = {f.relative_to(fingerprint.ROOT).as_posix() for f in fingerprint.builder_files()}
+    assert {"graphbuild/__main__.py", "graphbuild/gaits.py", "graphbuild/polish.py", "contract/graphfile.py",
+            "runtime/core/model.py", "model/params.py"} <= names
+    assert not any(n.startswith("tests/") for n in names)
+    a, b = tmp_path / "a.py", tmp_path / "b.py"
+    a.write_text("x = 1\n")
+    b.write_text("y = 2\n")
+    h = manifest.files_hash(tmp_path, [a, b], [b"numpy=1"])
+    assert h == manifest.files_hash(tmp_path, [a, b], [b"numpy=1"])
+    assert h != manifest.files_hash(tmp_path, [a, b], [b"numpy=2"])
+    b.write_text("y = 3\n")
+    assert h != manifest.files_hash(tmp_path, [a, b], [b"numpy=1"])
