@@ -305,6 +305,11 @@ typedef struct gbmpc_handover {   /* Controller.arrive in the call (runtime/sim/
   casadi_int arrivals;          /* out: the hand-overs made */
   casadi_real* arrival_t;       /* out: each one's time */
   casadi_int* arrival_row;      /* out: the row of its state, counted from the call's first */
+  casadi_int source;            /* in: the segment's source waypoint */
+  casadi_int rest_phase;        /* 1: the scenario's phase rests (Simulator._arrival's clock below) */
+  casadi_real rest, settle;     /* its rest and settle times (s) */
+  casadi_real rest_since;       /* when its resting began (NaN: it has not) */
+  casadi_real phase_start;      /* when the phase began */
 } gbmpc_handover_t;
 
 casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* sc, casadi_real* tlog,
@@ -706,7 +711,10 @@ static casadi_int gbmpc_one_chunk(const gbmpc_loop_t* L, casadi_int n, const cas
  * when the chunk reaches its end), run on the next rows of the log. It stops at a waypoint with no
  * edge or of another mode, at S->max_time, when the chunk would not fit the loop's buffers or the
  * rows bound, after H->max_arrivals, or when the final torque fails: Python then makes that
- * arrival itself. n, k, q, the log pointers and t are the last chunk's as gbmpc_chunk has them. */
+ * arrival itself. In a phase that rests it also stops where Simulator._arrival would end the phase
+ * or the run: at a waypoint's self-loop whose arrival completes the rest, or at another arrival
+ * past the phase's settle time (the clock kept here as _arrival keeps it; Python keeps its own).
+ * n, k, q, the log pointers and t are the last chunk's as gbmpc_chunk has them. */
 static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gbmpc_handover_t* H, casadi_int n,
                                   casadi_int k, casadi_real* q, casadi_real* tlog, const casadi_real* xlog,
                                   const casadi_real* ulog, casadi_real t, casadi_int* formed, int* checked) {
@@ -718,6 +726,15 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
     node = H->target;
     nxt = H->next[node];
     if (nxt < 0 || H->mode[node] != H->loop_mode || t >= S->max_time || H->arrivals >= H->max_arrivals) break;
+    if (H->rest_phase) {   /* Simulator._arrival at this arrival, the segment from H->source begun at q[5] */
+      if (H->source == node) {
+        if (isnan(H->rest_since)) H->rest_since = q[5];
+        if (t - H->rest_since >= H->rest - 1e-9) break;
+      } else {
+        H->rest_since = NAN;
+        if (!(t - H->phase_start <= H->settle)) break;
+      }
+    }
     h = H->next_h[node];
     end = H->impact[nxt] ? h + H->late_limit : h;   /* the chunk's tau is 0: Controller._begin's t0 is t */
     if (end <= 1e-12) break;
@@ -746,6 +763,7 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
     }
     *H->seg_h = h;
     for (i = 0; i < H->nu_end; ++i) H->seg_u[i] = H->f_u[i];
+    H->source = node;
     H->target = nxt;
     /* the next rows of the log, as the schedule's chunks take them */
     S->done += n;

@@ -694,6 +694,63 @@ def test_hand_overs_in_the_call_are_the_arrivals_made_in_python(model, graphs, c
         assert n1 >= 0.5 * arrived, (n1, arrived)   # the walking phases' arrivals: in the call
 
 
+def _rest_scenarios():
+    from runtime.sim.scenario import Phase, Scenario
+    return {
+        # many stand self-loops in the call, each phase's rest completed in Python
+        "long-rest": Scenario((Phase("stand", rest=1.5), Phase("low", strides=3), Phase("stand", rest=0.8)),
+                              start="a0", name="long-rest"),
+        # the last phase's settle time runs out at an arrival the call leaves to Python
+        "unsettled": Scenario((Phase("stand", rest=0.3), Phase("low", strides=4),
+                               Phase("stand", rest=0.54, settle=0.2)), start="a0", name="unsettled"),
+        "unsettled-high": Scenario((Phase("stand", rest=0.3), Phase("high", strides=4),
+                                    Phase("stand", rest=0.54, settle=0.9)), start="a0", name="unsettled-high"),
+        "rest-zero": Scenario((Phase("stand", rest=0.0), Phase("low", strides=2), Phase("stand", rest=0.0)),
+                              start="a0", name="rest-zero"),
+    }
+
+
+@pytest.mark.parametrize("law", ["level1", "tracking"])
+@pytest.mark.parametrize("case", ["long-rest", "unsettled", "unsettled-high", "rest-zero"])
+def test_hand_overs_in_a_rest_phase_keep_its_clock(model, graphs, case, law, monkeypatch):
+    """In a phase that rests, the call hands over at the self-loops and the other arrivals too, and
+    stops where Simulator._arrival ends the phase (the rest complete) or the run (the settle time
+    past): the same run as every arrival in Python, bit for bit, with more arrivals in the call."""
+    from runtime.sim import loop
+    from runtime.sim.result import FailureKind
+    from runtime.sim.simulator import Simulator, prepare, sim_config
+
+    made = []
+    arrivals = loop.Handover.arrivals
+
+    def counted(self):
+        out = arrivals.fget(self)
+        made.append(len(out[0]))
+        return out
+
+    monkeypatch.setattr(loop.Handover, "arrivals", property(counted))
+    scenario = _rest_scenarios()[case]
+    runs = {}
+    for on in (False, True):
+        monkeypatch.setattr(Simulator, "HANDOVER", on)
+        made.clear()
+        m, g, sc = prepare(model, graphs, scenario, sim_config(law=law))
+        sim = Simulator(m, g, sc, sim_config(law=law))
+        runs[on] = (sim.run(), sim, sum(made))
+    (r0, s0, n0), (r1, s1, n1) = runs[False], runs[True]
+    _assert_same_run(r0, s0, r1, s1)
+    hist = s1.ctrl.history
+    arrived = sum(h == "arrive" for _, _, h in hist)
+    rests = sum(1 for (_, a, h), (_, b, _) in zip(hist, hist[1:]) if h == "arrive" and a == b)
+    assert n0 == 0 and 0 < n1 <= arrived
+    # Python makes only the arrivals that end a phase or the run (one per rest phase at most)
+    assert n1 >= arrived - len(scenario.phases), (n1, arrived)
+    if case.startswith("unsettled"):
+        assert not r1.success and r1.failure.kind == FailureKind.UNSETTLED, r1.failure
+    else:
+        assert r1.success and (rests > 0) == (case != "rest-zero"), rests   # rest 0: no self-loop
+
+
 def test_level3_draws_ahead_the_numbers_it_would_draw_itself(model, graphs):
     """Replanner.draw_ahead (Controller.step's quiet ticks): every level-3 call takes the samples of a
     replanner that never draws ahead, whether it found one in its first batch (a batch left ahead),

@@ -14,6 +14,7 @@ their states and the outputs in BOUND there, and nothing is copied afterwards.
 from __future__ import annotations
 
 import ctypes
+import math
 import functools
 from typing import Optional
 
@@ -343,7 +344,9 @@ def _handover_struct(int_t):
     fields = [("next", vp), ("next_h", vp), ("impact", vp), ("mode", vp), ("wp", vp), ("seg_xs", vp),
               ("seg_xf", vp), ("seg_h", vp), ("seg_u", vp), ("final", vp), ("f_xs", vp), ("f_xf", vp), ("f_h", vp), ("f_u", vp), ("nu_end", int_t),
               ("target", int_t), ("loop_mode", int_t), ("late_limit", f64), ("full", int_t),
-              ("max_arrivals", int_t), ("arrivals", int_t), ("arrival_t", vp), ("arrival_row", vp)]
+              ("max_arrivals", int_t), ("arrivals", int_t), ("arrival_t", vp), ("arrival_row", vp),
+              ("source", int_t), ("rest_phase", int_t), ("rest", f64), ("settle", f64), ("rest_since", f64),
+              ("phase_start", f64)]
     return type("gbmpc_handover_t", (ctypes.Structure,), {"_fields_": fields})
 
 
@@ -376,11 +379,12 @@ class Handover:
         self._seg_bufs = None  # the loop's segment input arrays whose addresses the struct holds
 
     def prepare(self, graphs, graph: str, waypoints: np.ndarray, params: np.ndarray, target: int, full: bool,
-                mode_leg: int, late_limit: float) -> None:
+                mode_leg: int, late_limit: float, source: int = -1, rest: Optional[tuple] = None) -> None:
         """The tables of graph `graph` (the controller's active one) of graph file `graphs`, the
         controller's waypoints (n, nx) C-contiguous float64 and parameters, the segment's target,
         whether the chunk about to run reaches its segment's end, the loop's stance leg and the late
-        limit."""
+        limit; the segment's source and, in a scenario's phase that rests, (rest, settle, rest_since
+        or None, the phase's start) as Simulator._arrival keeps them."""
         s, held = self.s, self._for
         if held is None or held[0] is not graphs or held[1] != graph:
             key = (id(graphs), graph)
@@ -416,7 +420,13 @@ class Handover:
             s.seg_xs, s.seg_xf, s.seg_h, s.seg_u = (a.ctypes.data for a in bufs)
             self._seg_bufs = bufs   # their addresses are in the struct (and the arrays alive here)
         s.target, s.full, s.loop_mode, s.late_limit = int(target), int(full), int(mode_leg), float(late_limit)
-        s.arrivals = 0
+        s.source, s.arrivals = int(source), 0
+        if rest is None:
+            s.rest_phase = 0
+        else:
+            s.rest_phase = 1
+            s.rest, s.settle, since, s.phase_start = rest
+            s.rest_since = math.nan if since is None else since
 
     @property
     def arrivals(self) -> tuple:

@@ -25,7 +25,7 @@ from contract.layouts import GROUND_FORCE, IMPACT_MARGINS, STANCE_MARGINS, TORQU
 
 from ..core.command import on_command, tolerance_for
 from ..core.controller import DEFAULT_LAW, Controller, ControllerConfig
-from ..core.errors import InputError
+from ..core.errors import EvaluationError, InputError
 from ..core.estimation import RAW
 from ..core.modes import Mode, stance_legs
 from . import loop, worker
@@ -322,8 +322,9 @@ class Simulator:
     # listener and the checks in Python, the reference the tests compare the one call with.
     ONE_CALL = True
     # With ONE_CALL, a law that acts at a waypoint only by taking the graph's next edge (no estimator,
-    # no search, no re-anchoring) hands over at ordinary targets in the same C call, in a phase
-    # without rest, without noise or pushes left (loop.Handover). False: every arrival in Python.
+    # no search, no re-anchoring) hands over at ordinary targets in the same C call, without noise or
+    # pushes left, up to an arrival that ends a phase or the run (loop.Handover). False: every
+    # arrival in Python.
     HANDOVER = True
 
     def __init__(self, model, graphs, scenario, config: SimConfig):
@@ -452,11 +453,12 @@ class Simulator:
         """Whether the next chunk's C call may make the controller's arrivals at ordinary targets
         (Controller.arrive) itself: the law takes the graph's edge there and nothing else (no
         estimator, search, re-anchoring, pending search or graph switch), and _run would do nothing
-        else at them (a phase without rest, no noise to draw per chunk, no push left)."""
+        else at them (no noise to draw per chunk, no push left; a rest phase's clock goes with the
+        call, which stops at an arrival that would end the phase or the run)."""
         ctrl = self.ctrl
         return (self.ONE_CALL and self.HANDOVER and ctrl.estimator is None and ctrl.replanner is None
                 and ctrl.feedback.replan <= 0 and ctrl.requested is None and ctrl.resolve_time() is None
-                and not pushes_left and self.cfg.noise == 0 and self.sc.phases[self.phase].rest is None)
+                and not pushes_left and self.cfg.noise == 0)
 
     def _chunk(self, seg, tau, end, cap=None, handover: bool = False) -> Outcome:
         """Run the ticks from segment time tau toward `end` in one C call (past the planned end of an
@@ -489,8 +491,10 @@ class Simulator:
                 sched = (seg.h, cap, check_end, period, self.cfg.max_time, tc, LATE_CHUNK)
         elif handover and not seg.impact and k == k_need:
             hand = lp.handover(self.m, md)
+            ph = self.sc.phases[self.phase]
             hand.prepare(self.g, ctrl.active, ctrl.waypoints, ctrl.params, seg.target, True, self.mode.leg,
-                         self.cfg.late_limit)
+                         self.cfg.late_limit, seg.source,
+                         None if ph.rest is None else (ph.rest, ph.settle, self.rest_since, self.phase_start()))
             sched = (seg.h, cap, 0.0, 1.0, self.cfg.max_time, 0.0, LATE_CHUNK)
         # The ticks write their rows straight into the log (and the state after the last one into
         # the row after them, which the next row written replaces); the schedule's chunks after it.
@@ -567,7 +571,9 @@ class Simulator:
             times, at_rows = hand.arrivals
             for ti, ri in zip(times, at_rows):   # np.float64 times, as the chunk-at-a-time path has them
                 self.t, self.x = ti, c.x[first + ri].copy()
-                self._arrival(seg, self.x)   # a phase without rest: only the visit
+                if self._arrival(seg, self.x):   # the visit and a rest phase's clock; never an end here
+                    raise EvaluationError("the chunk's call handed over at an arrival that ends the run "
+                                          "(codegen/batch.c gbmpc_handovers and Simulator._arrival disagree)")
                 seg = ctrl.arrive(self.t, self.x)
                 self._note_segment(seg)
             self._loaded[self.mode] = seg   # the loop holds its inputs (the call wrote them)
