@@ -4,7 +4,8 @@ controller's per-tick cost from Python for every variant.
 Rows, each beside a named alternative measured in the same run:
 - real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz for every law, and the
   default law at 500 Hz; for the laws with the online estimator, beside its linearizations in line
-  instead of on the second thread;
+  instead of on the second thread, for level 1 and tracking beside every arrival in Python (no
+  hand-over in the chunk's call), each alternative run in turn with the default, trial by trial;
 - per tick: the chained C loop (runtime.sim.loop, one C call per segment) for the specialized ticks of
   level 1 and level 2 (contract.layouts.law_variant) and the general tick_L, the specialized ones
   also from the library built for the x86-64 baseline (build/baseline) when the default one is built
@@ -54,32 +55,60 @@ def _median(fn, trials=TRIALS):
     return float(np.median(ts)), ts
 
 
+def _alternating(fn, alt, trials=TRIALS):
+    """Medians of fn and alt run in turn, trial by trial, so both see the same minutes of a machine
+    whose speed moves; and the median of the paired ratios alt / fn. Each runs once untimed first
+    (its first call's set-up: buffers, a thread)."""
+    fn(), alt()
+    a, b = [], []
+    for _ in range(trials):
+        for f, ts in ((fn, a), (alt, b)):
+            t0 = time.perf_counter()
+            f()
+            ts.append(time.perf_counter() - t0)
+    return float(np.median(a)), float(np.median(b)), float(np.median(np.array(b) / np.array(a)))
+
+
 def _rtf(m, g, dt, output, law=None):
-    """The real-time factor; for a law with the online estimator, also with its linearizations in
-    line instead of on the second thread (runtime/sim/worker.py), the named alternative."""
+    """The real-time factor; for a law with the online estimator, beside its linearizations in line
+    instead of on the second thread (runtime/sim/worker.py), and for a law that hands over in the
+    chunk's call, beside every arrival in Python: each alternative run in turn with the default."""
     from runtime.sim import worker
+    from runtime.sim.simulator import Simulator
     kw = dict(model=m, graphs=g, dt=dt, **({} if law is None else {"law": law}))
     r = runtime.simulate(**kw)
-    wall, _ = _median(lambda: runtime.simulate(**kw))
+
+    def run():
+        runtime.simulate(**kw)
+
+    def in_line():
+        with worker.threads_off():
+            runtime.simulate(**kw)
+
+    def arrivals_in_python():
+        Simulator.HANDOVER = False
+        try:
+            runtime.simulate(**kw)
+        finally:
+            Simulator.HANDOVER = True
+
+    alt = None
+    if runtime.Controller(m, g, **({} if law is None else {"law": law})).estimator is not None \
+            and worker.estimator_thread(m, 1) is not None:
+        alt = ("estimator in line (no second thread)", in_line, "the thread's gain")
+    elif r.settings["law"] in ("level1", "tracking"):   # the laws that hand over in the chunk's call
+        alt = ("every arrival in Python (Simulator.HANDOVER off)", arrivals_in_python, "the hand-over's gain")
+    if alt is None:
+        wall, _ = _median(run)
+    else:
+        wall, other, ratio = _alternating(run, alt[1])
     ticks = int(np.sum(np.diff(r.t) > 0))
     print(f"  paper scenario, {r.settings['law']:>8}, control at {1 / dt:>5.0f} Hz: {r.duration:.2f} s simulated in {wall * 1e3:6.2f} ms "
           f"-> real-time factor {r.duration / wall:6.0f}x  ({ticks} ticks, {wall / ticks * 1e6:.2f} us per tick "
           f"all in; success {r.success})", file=output)
-    if runtime.Controller(m, g, **({} if law is None else {"law": law})).estimator is not None \
-            and worker.estimator_thread(m, 1) is not None:
-        with worker.threads_off():
-            alone, _ = _median(lambda: runtime.simulate(**kw))
-        print(f"  {'':>24}estimator in line (no second thread): {alone * 1e3:6.2f} ms -> {r.duration / alone:6.0f}x; "
-              f"the thread's gain {alone / wall:.2f}x", file=output)
-    if r.settings["law"] in ("level1", "tracking"):   # the laws that hand over in the chunk's call
-        from runtime.sim.simulator import Simulator
-        Simulator.HANDOVER = False
-        try:
-            alone, _ = _median(lambda: runtime.simulate(**kw))
-        finally:
-            Simulator.HANDOVER = True
-        print(f"  {'':>24}every arrival in Python (Simulator.HANDOVER off): {alone * 1e3:6.2f} ms -> "
-              f"{r.duration / alone:6.0f}x; the hand-over's gain {alone / wall:.2f}x", file=output)
+    if alt is not None:
+        print(f"  {'':>24}{alt[0]}: {other * 1e3:6.2f} ms -> {r.duration / other:6.0f}x; "
+              f"{alt[2]} {ratio:.2f}x (median of the paired ratios, runs in turn)", file=output)
     return r.duration / wall
 
 
