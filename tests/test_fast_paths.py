@@ -662,13 +662,12 @@ def test_chunks_in_one_call_give_the_chunk_at_a_time_run(model, graphs, case, mo
         assert n1 < 0.8 * n0, (n0, n1)
 
 
-@pytest.mark.parametrize("case", ["level1", "tracking-push", "level1-max-time", "tracking-late"])
-def test_hand_overs_in_the_call_are_the_arrivals_made_in_python(model, graphs, case, monkeypatch):
-    """Simulator.HANDOVER (codegen/batch.c gbmpc_handovers): the controller's arrivals at ordinary
-    targets made in the chunk's C call against the same run with every arrival in Python: the same
-    run bit for bit, the same controller history and segments, and the call made most of them."""
+def _hand_over_off_and_on(model, graphs, scenario, cfg, monkeypatch):
+    """The same run with every arrival in Python (Simulator.HANDOVER off) and with the hand-over,
+    asserted the same bit for bit: the second run's (result, simulator) and the count of arrivals
+    the chunk's call made in each."""
     from runtime.sim import loop
-    from runtime.sim.simulator import Simulator, prepare, sim_config
+    from runtime.sim.simulator import Simulator, prepare
 
     made = []
     arrivals = loop.Handover.arrivals
@@ -683,11 +682,22 @@ def test_hand_overs_in_the_call_are_the_arrivals_made_in_python(model, graphs, c
     for on in (False, True):
         monkeypatch.setattr(Simulator, "HANDOVER", on)
         made.clear()
-        m, g, sc = prepare(model, graphs, None, sim_config(**_ONE_CALL_CASES[case]))
-        sim = Simulator(m, g, sc, sim_config(**_ONE_CALL_CASES[case]))
+        m, g, sc = prepare(model, graphs, scenario, cfg)
+        sim = Simulator(m, g, sc, cfg)
         runs[on] = (sim.run(), sim, sum(made))
     (r0, s0, n0), (r1, s1, n1) = runs[False], runs[True]
     _assert_same_run(r0, s0, r1, s1)
+    return r1, s1, n0, n1
+
+
+@pytest.mark.parametrize("case", ["level1", "tracking-push", "level1-max-time", "tracking-late"])
+def test_hand_overs_in_the_call_are_the_arrivals_made_in_python(model, graphs, case, monkeypatch):
+    """Simulator.HANDOVER (codegen/batch.c gbmpc_handovers): the controller's arrivals at ordinary
+    targets made in the chunk's C call against the same run with every arrival in Python: the same
+    run bit for bit, the same controller history and segments, and the call made most of them."""
+    from runtime.sim.simulator import sim_config
+
+    _, s1, n0, n1 = _hand_over_off_and_on(model, graphs, None, sim_config(**_ONE_CALL_CASES[case]), monkeypatch)
     arrived = sum(h == "arrive" for _, _, h in s1.ctrl.history)
     assert n0 == 0 and 0 < n1 <= arrived
     if case == "level1":
@@ -716,29 +726,11 @@ def test_hand_overs_in_a_rest_phase_keep_its_clock(model, graphs, case, law, mon
     """In a phase that rests, the call hands over at the self-loops and the other arrivals too, and
     stops where Simulator._arrival ends the phase (the rest complete) or the run (the settle time
     past): the same run as every arrival in Python, bit for bit, with more arrivals in the call."""
-    from runtime.sim import loop
     from runtime.sim.result import FailureKind
-    from runtime.sim.simulator import Simulator, prepare, sim_config
+    from runtime.sim.simulator import sim_config
 
-    made = []
-    arrivals = loop.Handover.arrivals
-
-    def counted(self):
-        out = arrivals.fget(self)
-        made.append(len(out[0]))
-        return out
-
-    monkeypatch.setattr(loop.Handover, "arrivals", property(counted))
     scenario = _rest_scenarios()[case]
-    runs = {}
-    for on in (False, True):
-        monkeypatch.setattr(Simulator, "HANDOVER", on)
-        made.clear()
-        m, g, sc = prepare(model, graphs, scenario, sim_config(law=law))
-        sim = Simulator(m, g, sc, sim_config(law=law))
-        runs[on] = (sim.run(), sim, sum(made))
-    (r0, s0, n0), (r1, s1, n1) = runs[False], runs[True]
-    _assert_same_run(r0, s0, r1, s1)
+    r1, s1, n0, n1 = _hand_over_off_and_on(model, graphs, scenario, sim_config(law=law), monkeypatch)
     hist = s1.ctrl.history
     arrived = sum(h == "arrive" for _, _, h in hist)
     rests = sum(1 for (_, a, h), (_, b, _) in zip(hist, hist[1:]) if h == "arrive" and a == b)
