@@ -14,8 +14,8 @@ their states and the outputs in BOUND there, and nothing is copied afterwards.
 from __future__ import annotations
 
 import ctypes
-import math
 import functools
+import math
 from typing import Optional
 
 import numpy as np
