@@ -23,6 +23,7 @@ import numpy as np
 from contract.layouts import STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS
 
 from ..core.errors import EvaluationError
+from ..core.modes import stance_legs
 from ..core.pool import Pool
 
 PER_TICK = ("t", "dt", "hold", "w")   # inputs that change every tick; the others hold for a segment
@@ -375,16 +376,16 @@ class Handover:
             arrival_t=self._t.ctypes.data, arrival_row=self._rows.ctypes.data)
         self.address = ctypes.addressof(self.s)
         self._tables = {}      # (graph file's id, graph name) -> (graph file, (next, next_h, impact, mode))
-        self._for = None       # (graph file, graph name, waypoints, parameters) the struct holds
+        self._for = None       # (graph file, graph name, waypoints, parameters, tables) the struct holds
         self._seg_bufs = None  # the loop's segment input arrays whose addresses the struct holds
 
-    def prepare(self, graphs, graph: str, waypoints: np.ndarray, params: np.ndarray, target: int, full: bool,
+    def prepare(self, graphs, graph: str, waypoints: np.ndarray, params: np.ndarray, target: int,
                 mode_leg: int, late_limit: float, source: int = -1, rest: Optional[tuple] = None) -> None:
         """The tables of graph `graph` (the controller's active one) of graph file `graphs`, the
-        controller's waypoints (n, nx) C-contiguous float64 and parameters, the segment's target,
-        whether the chunk about to run reaches its segment's end, the loop's stance leg and the late
-        limit; the segment's source and, in a scenario's phase that rests, (rest, settle, rest_since
-        or None, the phase's start) as Simulator._arrival keeps them."""
+        controller's waypoints (n, nx) C-contiguous float64 and parameters, the segment's target (the
+        chunk about to run reaches its segment's end), the loop's stance leg and the late limit; the
+        segment's source and, in a scenario's phase that rests, (rest, settle, rest_since or None,
+        the phase's start) as Simulator._arrival keeps them."""
         s, held = self.s, self._for
         if held is None or held[0] is not graphs or held[1] != graph:
             key = (id(graphs), graph)
@@ -397,7 +398,7 @@ class Handover:
                 nxt = np.where(has, np.asarray(E.target)[np.where(has, succ, 0)], -1).astype(self._int_np)
                 nh = np.where(has, np.asarray(E.duration, dtype=np.float64)[np.where(has, succ, 0)], 0.0)
                 imp = (np.asarray(graphs.after_impact) >= 0).astype(self._int_np)
-                legs = np.array([0 if str(m) == "L" else 1 for m in graphs.modes], dtype=self._int_np)
+                legs = stance_legs(graphs.modes).astype(self._int_np)
                 arrays = (nxt, np.ascontiguousarray(nh), imp, legs)
                 tab = (arrays, tuple(a.ctypes.data for a in arrays))   # the addresses with their arrays
                 if len(self._tables) >= 8:
@@ -419,7 +420,7 @@ class Handover:
         if seen is None or any(a is not b for a, b in zip(bufs, seen)):
             s.seg_xs, s.seg_xf, s.seg_h, s.seg_u = (a.ctypes.data for a in bufs)
             self._seg_bufs = bufs   # their addresses are in the struct (and the arrays alive here)
-        s.target, s.full, s.loop_mode, s.late_limit = int(target), int(full), int(mode_leg), float(late_limit)
+        s.target, s.full, s.loop_mode, s.late_limit = int(target), 1, int(mode_leg), float(late_limit)
         s.source, s.arrivals = int(source), 0
         if rest is None:
             s.rest_phase = 0

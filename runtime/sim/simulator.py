@@ -262,24 +262,8 @@ class _Log:
         if self.listener is not None and not heard:
             self.listener(c.t[i:j], c.x[i:j], c.u[i:j], str(mode))
 
-    def add(self, t, x, mode, u, lam, mar, sx, feet):
-        k = len(t)
-        if self.listener is not None:
-            self.listener(t, x, u, str(mode))
-        self.reserve(k, [np.shape(a)[-1] for a in (x, u, lam, mar)])
-        c, i, j = self._cols, self.n, self.n + k
-        c.t[i:j] = t
-        c.x[i:j] = x
-        c.mode[i:j] = Mode(mode).leg
-        c.u[i:j] = u
-        c.lam[i:j] = lam
-        c.margins[i:j] = mar
-        c.sx[i:j] = sx
-        c.feet[i:j] = feet
-        self.n = j
-
     def row(self, t, x, mode, u, lam, mar, sx, feet):
-        """One row: add's numbers for a block of one (t a float, the others one row each)."""
+        """One row written by Python (t a float, the others one row each): a landing's, a push's, the last."""
         if self.listener is not None:
             self.listener([t], x[None], u[None], str(mode))
         i = self.reserve(1, (x.shape[-1], u.shape[-1], lam.shape[-1], mar.shape[-1]))
@@ -492,7 +476,7 @@ class Simulator:
         elif handover and not seg.impact and k == k_need:
             hand = lp.handover(self.m, md)
             ph = self.sc.phases[self.phase]
-            hand.prepare(self.g, ctrl.active, ctrl.waypoints, ctrl.params, seg.target, True, self.mode.leg,
+            hand.prepare(self.g, ctrl.active, ctrl.waypoints, ctrl.params, seg.target, self.mode.leg,
                          self.cfg.late_limit, seg.source,
                          None if ph.rest is None else (ph.rest, ph.settle, self.rest_since, self.phase_start()))
             sched = (seg.h, cap, 0.0, 1.0, self.cfg.max_time, 0.0, LATE_CHUNK)
