@@ -4,8 +4,9 @@ controller's per-tick cost from Python for every variant.
 Rows, each beside a named alternative measured in the same run:
 - real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz for every law, and the
   default law at 500 Hz; for the laws with the online estimator, beside its linearizations in line
-  instead of on the second thread, for level 1 and tracking beside every arrival in Python (no
-  hand-over in the chunk's call), each alternative run in turn with the default, trial by trial;
+  instead of on the second thread, for level 1 and tracking beside every landing in Python and
+  beside every arrival and landing in Python (no hand-over in the chunk's call), each alternative
+  run in turn with the default, trial by trial;
 - per tick: the chained C loop (runtime.sim.loop, one C call per segment) for the specialized ticks of
   level 1 and level 2 (contract.layouts.law_variant) and the general tick_L, the specialized ones
   also from the library built for the x86-64 baseline (build/baseline) when the default one is built
@@ -72,7 +73,8 @@ def _alternating(fn, alt, trials=TRIALS):
 def _rtf(m, g, dt, output, law=None):
     """The real-time factor; for a law with the online estimator, beside its linearizations in line
     instead of on the second thread (runtime/sim/worker.py), and for a law that hands over in the
-    chunk's call, beside every arrival in Python: each alternative run in turn with the default."""
+    chunk's call, beside every landing in Python and beside every arrival and landing in Python:
+    each alternative run in turn with the default."""
     from runtime.sim import worker
     from runtime.sim.simulator import Simulator
     kw = dict(model=m, graphs=g, dt=dt, **({} if law is None else {"law": law}))
@@ -85,30 +87,38 @@ def _rtf(m, g, dt, output, law=None):
         with worker.threads_off():
             runtime.simulate(**kw)
 
-    def arrivals_in_python():
-        Simulator.HANDOVER = False
-        try:
-            runtime.simulate(**kw)
-        finally:
-            Simulator.HANDOVER = True
+    def with_off(flag):
+        def off():
+            setattr(Simulator, flag, False)
+            try:
+                runtime.simulate(**kw)
+            finally:
+                setattr(Simulator, flag, True)
+        return off
 
-    alt = None
+    alts = []
     if runtime.Controller(m, g, **({} if law is None else {"law": law})).estimator is not None \
             and worker.estimator_thread(m, 1) is not None:
-        alt = ("estimator in line (no second thread)", in_line, "the thread's gain")
+        alts.append(("estimator in line (no second thread)", in_line, "the thread's gain"))
     elif r.settings["law"] in ("level1", "tracking"):   # the laws that hand over in the chunk's call
-        alt = ("every arrival in Python (Simulator.HANDOVER off)", arrivals_in_python, "the hand-over's gain")
-    if alt is None:
+        alts.append(("every landing in Python (Simulator.LANDINGS off)", with_off("LANDINGS"),
+                     "the landings' gain"))
+        alts.append(("every arrival and landing in Python (Simulator.HANDOVER off)", with_off("HANDOVER"),
+                     "the hand-over's gain"))
+    if not alts:
         wall, _ = _median(run)
-    else:
-        wall, other, ratio = _alternating(run, alt[1])
+    rows = []
+    for name, fn, gain in alts:   # each in turn with the default; the default's time from the first
+        w, other, ratio = _alternating(run, fn)
+        rows.append((name, other, gain, ratio))
+        wall = w if len(rows) == 1 else wall
     ticks = int(np.sum(np.diff(r.t) > 0))
     print(f"  paper scenario, {r.settings['law']:>8}, control at {1 / dt:>5.0f} Hz: {r.duration:.2f} s simulated in {wall * 1e3:6.2f} ms "
           f"-> real-time factor {r.duration / wall:6.0f}x  ({ticks} ticks, {wall / ticks * 1e6:.2f} us per tick "
           f"all in; success {r.success})", file=output)
-    if alt is not None:
-        print(f"  {'':>24}{alt[0]}: {other * 1e3:6.2f} ms -> {r.duration / other:6.0f}x; "
-              f"{alt[2]} {ratio:.2f}x (median of the paired ratios, runs in turn)", file=output)
+    for name, other, gain, ratio in rows:
+        print(f"  {'':>24}{name}: {other * 1e3:6.2f} ms -> {r.duration / other:6.0f}x; "
+              f"{gain} {ratio:.2f}x (median of the paired ratios, runs in turn)", file=output)
     return r.duration / wall
 
 

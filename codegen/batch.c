@@ -104,7 +104,9 @@
  * in turn, and S->drawn counts those used. S->done: the rows before the last chunk run; S->passed:
  * nothing ran after the last check taken.
  * With S->handover and no check (level 1 and tracking), the call also makes the controller's
- * arrivals at ordinary targets and runs each next segment's first chunk (gbmpc_handovers, below).
+ * arrivals at ordinary targets and its planned landings, an impact edge's late stretch, and runs
+ * each next segment's first chunk, switching to the other stance's loop at a landing
+ * (gbmpc_handovers, below).
  *
  * gbmpc_locate is the impact's time inside one tick (runtime/sim/simulator.py, TickLoop.locate):
  * Illinois on the tick's length s in (0, dt], the tick's torque held, of the clearance at the tick's
@@ -131,6 +133,7 @@
 #include "gbmpc_model.h"
 
 #define GBMPC_MAP_MAX_ARG 64
+#define GBMPC_LANDING_FNS 5
 
 typedef int (*gbmpc_fn)(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
                         int mem);
@@ -281,39 +284,66 @@ typedef struct {   /* the simulator's schedule within a segment (runtime/sim/sim
   struct gbmpc_handover* handover;   /* null, or the hand-over at ordinary targets (no check c) */
 } gbmpc_schedule_t;
 
-typedef struct gbmpc_handover {   /* Controller.arrive in the call (runtime/sim/simulator.py Simulator._chunk) */
-  const casadi_int* next;       /* per waypoint: the target of the active graph's edge from it, -1: none */
-  const casadi_real* next_h;    /* per waypoint: that edge's duration */
-  const casadi_int* impact;     /* per waypoint: 1 an impact waypoint */
-  const casadi_int* mode;       /* per waypoint: its stance mode's index */
-  const casadi_real* wp;        /* the controller's waypoints, nx entries each */
-  casadi_real* seg_xs;          /* the tick's segment inputs xs, xf, h, u_end (the loop's buffers) */
+typedef struct gbmpc_stance {   /* one stance mode's side of the hand-over (runtime/sim/loop.py Stance) */
+  gbmpc_loop_t* loop;           /* its tick loop */
+  casadi_int capacity;          /* the ticks its buffers hold */
+  casadi_real* seg_xs;          /* its tick's segment inputs xs, xf, h, u_end (the loop's buffers) */
   casadi_real* seg_xf;
   casadi_real* seg_h;
   casadi_real* seg_u;
-  const gbmpc_call_t* final;    /* final_torque_<mode> on buffers of its own, its parameters bound */
+  const gbmpc_call_t* final;    /* final_torque_<mode> on buffers of its own, the controller's parameters bound */
   casadi_real* f_xs;            /* its inputs xs, xf, h and its output u_end (nu_end entries) */
   casadi_real* f_xf;
   casadi_real* f_h;
   const casadi_real* f_u;
   casadi_int nu_end;
+  /* A landing in this stance (Simulator._impact's calls, the plant's parameters bound): forward_<mode>,
+   * stance_margins_<mode>, feet, impact_margins_<event>, impact_<event> */
+  const gbmpc_call_t* fn[GBMPC_LANDING_FNS];
+  casadi_real* q_in[GBMPC_LANDING_FNS];    /* each one's q input */
+  casadi_real* v_in[GBMPC_LANDING_FNS];    /* its v input (null: none) */
+  casadi_real* u_in[GBMPC_LANDING_FNS];    /* its u input (null: none) */
+  const casadi_real* out[GBMPC_LANDING_FNS];   /* the output read: lam, margins, feet, impact margins, v_plus */
+  casadi_int n_out[GBMPC_LANDING_FNS];     /* its entries */
+  casadi_real** one_res;        /* gbmpc_locate's outputs of one tick (the loop's own, TickLoop.locate's) */
+  casadi_real* s;               /* its tick length input */
+  const casadi_int* locate_col; /* its columns: margins, clearance_next, x_next */
+  casadi_int dt_arg;            /* the tick's dt input */
+  casadi_int clearance;         /* the clearance entry of the stance margins */
+  casadi_real* x_out;           /* the state at the located impact */
+} gbmpc_stance_t;
+
+typedef struct gbmpc_handover {   /* Controller.arrive and land in the call (runtime/sim/simulator.py Simulator._chunk) */
+  const casadi_int* next;       /* per waypoint: the target of the active graph's edge from it, -1: none */
+  const casadi_real* next_h;    /* per waypoint: that edge's duration */
+  const casadi_int* impact;     /* per waypoint: 1 an impact waypoint */
+  const casadi_int* mode;       /* per waypoint: its stance mode's index */
+  const casadi_int* dest;       /* per waypoint: the waypoint after its impact (impact waypoints), -1: none */
+  const casadi_real* wp;        /* the controller's waypoints, nx entries each */
+  gbmpc_stance_t* stance[2];    /* the two stance modes' sides */
   casadi_int target;            /* in: the segment's target; out: the last segment's */
-  casadi_int loop_mode;         /* the loop's stance mode's index */
+  casadi_int loop_mode;         /* in: the called loop's stance mode's index; out: the last chunk's */
+  casadi_real h;                /* the segment's duration */
   casadi_real late_limit;       /* s past an impact edge's planned end (SimConfig.late_limit) */
   casadi_int full;              /* in: the first chunk ran to its segment's end; out: whether the last did */
   casadi_int max_arrivals;
   casadi_int arrivals;          /* out: the hand-overs made */
   casadi_real* arrival_t;       /* out: each one's time */
-  casadi_int* arrival_row;      /* out: the row of its state, counted from the call's first */
+  casadi_int* arrival_row;      /* out: the row of its state (a landing's: its row before the impact), from the call's first */
+  casadi_int* arrival_kind;     /* out: 0 an arrival at an ordinary target, 1 a landing */
   casadi_int source;            /* in: the segment's source waypoint */
   casadi_int rest_phase;        /* 1: the scenario's phase rests (Simulator._arrival's clock below) */
   casadi_real rest, settle;     /* its rest and settle times (s) */
   casadi_real rest_since;       /* when its resting began (NaN: it has not) */
   casadi_real phase_start;      /* when the phase began */
+  casadi_int landings;          /* landings the call may make (0: none, and no late stretches) */
+  casadi_real ground_tol;       /* a swing ankle this close to the ground at a tick's start is on it */
+  casadi_real root_tol;         /* the impact time's bracket */
+  casadi_int impulse_y, lift_off;   /* the impact margins' entries */
 } gbmpc_handover_t;
 
 casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* sc, casadi_real* tlog,
-                       const casadi_real* xlog, const casadi_real* ulog, const gbmpc_estimator_t* e,
+                       casadi_real* xlog, casadi_real* ulog, const gbmpc_estimator_t* e,
                        int has_last, casadi_int* formed, const gbmpc_check_t* c, int* checked,
                        gbmpc_schedule_t* S);
 
@@ -702,79 +732,212 @@ static casadi_int gbmpc_one_chunk(const gbmpc_loop_t* L, casadi_int n, const cas
   return k;
 }
 
-/* Simulator._run's arrivals at ordinary targets in the call (gbmpc_chunk with S->handover): while a
- * chunk ran to its segment's end unflagged and the segment's target is not an impact waypoint, the
- * controller's hand-over to the active graph's next edge (Controller.arrive: the segment from the
- * arrival's state and time to the edge's target waypoint in the edge's duration, its final torque
- * computed again), and the new segment's first chunk laid out as _chunk lays it out (to the planned
- * end, or for an impact edge to it and then in short chunks of S->late, the last tick shortened
- * when the chunk reaches its end), run on the next rows of the log. It stops at a waypoint with no
- * edge or of another mode, at S->max_time, when the chunk would not fit the loop's buffers or the
- * rows bound, after H->max_arrivals, or when the final torque fails: Python then makes that
- * arrival itself. In a phase that rests it also stops where Simulator._arrival would end the phase
- * or the run: at a waypoint's self-loop whose arrival completes the rest, or at another arrival
- * past the phase's settle time (the clock kept here as _arrival keeps it; Python keeps its own).
- * n, k, q, the log pointers and t are the last chunk's as gbmpc_chunk has them. */
+/* A segment's first chunk as Simulator._chunk lays it out from tau = 0 (Controller._begin's t0 is the
+ * time it begins): to the planned end h, or for an impact edge (impact) to it and then in short
+ * chunks of `late` ticks up to h + late_limit. 0 when nothing is left; else *kk ticks of *kneed to
+ * the end *end. */
+static int gbmpc_first_chunk(casadi_real h, casadi_int impact, casadi_real late_limit, casadi_real step,
+                             casadi_int late, casadi_int* kk, casadi_int* kneed, casadi_real* end) {
+  casadi_int kh;
+  *end = impact ? h + late_limit : h;
+  if (*end <= 1e-12) return 0;
+  *kneed = (casadi_int)ceil(*end / step - 1e-9);
+  if (h <= 1e-12 && *kneed <= late) {
+    *kk = *kneed;
+  } else {
+    kh = (casadi_int)ceil(h / step - 1e-9);
+    *kk = kh > late ? kh : late;
+    if (*kneed < *kk) *kk = *kneed;
+  }
+  return 1;
+}
+
+/* Simulator._chunk's reading of a chunk whose last tick (k - 1) is flagged, and the landing
+ * Simulator._impact and Controller.land would make of it, without writing anything outside A's
+ * scratch: 1 when the tick ends in an impact (no problem at its start, the swing ankle above the
+ * ground there and on it at the end) located by gbmpc_locate as TickLoop.locate locates it, at the
+ * planned end of an impact edge (the segment's target an impact waypoint whose next waypoint is of the
+ * other stance and has an edge), before S->max_time, valid (Simulator._impact's checks of the impact
+ * margins), and the call may make one (H->landings). Then *t_land is its time and x_plus the state
+ * after it; A's landing outputs hold the landing's row (lam, margins, feet). Anything else: 0, and
+ * Python makes the landing or the failure itself. */
+static int gbmpc_landing(const gbmpc_loop_t* L, const gbmpc_schedule_t* S, const gbmpc_handover_t* H,
+                         const gbmpc_stance_t* A, casadi_int k, const casadi_real* q, casadi_real* t_land,
+                         casadi_real* x_plus) {
+  const casadi_real* a[GBMPC_MAP_MAX_ARG];
+  const casadi_real *x1, *u, *m, *im;
+  casadi_int kf = k - 1, i, j, node, nx = L->nx;
+  casadi_real b;
+  if (k < 1 || H->landings <= 0 || !H->impact[H->target] || nx > GBMPC_MAP_MAX_ARG) return 0;
+  node = H->dest[H->target];
+  if (node < 0 || H->mode[node] == H->loop_mode || H->next[node] < 0) return 0;
+  x1 = L->res[L->col[0]] + L->res_stride[L->col[0]] * kf;
+  u = L->res[L->col[1]] + L->res_stride[L->col[1]] * kf;
+  m = L->res[L->col[2]] + L->res_stride[L->col[2]] * kf;
+  if (!gbmpc_all_finite(x1, nx) || !gbmpc_all_finite(u, L->nu) || !gbmpc_all_finite(m, L->nm) ||
+      m[L->mi[0]] <= 0 || m[L->mi[1]] < 0 || m[L->mi[2]] < 0 || (q[3] >= 0 && m[L->mi[3]] > q[3]))
+    return 0;   /* a problem at the tick's start */
+  if (!(L->res[L->col[3]][L->res_stride[L->col[3]] * kf] <= 0) || !(m[A->clearance] > H->ground_tol))
+    return 0;   /* the hip low, or the swing ankle on the ground without a landing */
+  for (i = 0; i < L->n_in; ++i) a[i] = L->arg[i] + L->arg_stride[i] * kf;
+  a[A->dt_arg] = A->s;
+  if (gbmpc_locate(L->f, a, A->one_res, L->iw, L->w, A->s, L->dt[kf], A->locate_col, A->clearance, nx,
+                   H->root_tol, A->x_out, &b) < 0)
+    return 0;
+  *t_land = (q[5] + L->t[kf]) + b;
+  if (*t_land >= S->max_time || !gbmpc_all_finite(A->x_out, nx)) return 0;
+  for (j = 0; j < GBMPC_LANDING_FNS; ++j) {
+    for (i = 0; i < 5; ++i) A->q_in[j][i] = A->x_out[i];
+    if (A->v_in[j])
+      for (i = 0; i < nx - 5; ++i) A->v_in[j][i] = A->x_out[5 + i];
+    if (A->u_in[j])
+      for (i = 0; i < L->nu; ++i) A->u_in[j][i] = u[i];
+    if (gbmpc_call(A->fn[j])) return 0;
+  }
+  im = A->out[3];
+  if (!gbmpc_all_finite(im, A->n_out[3]) || !(im[H->impulse_y] > 0) || !(im[H->lift_off] > 0)) return 0;
+  for (i = 0; i < 5; ++i) x_plus[i] = A->x_out[i];
+  for (i = 0; i < nx - 5; ++i) x_plus[5 + i] = A->out[4][i];
+  return 1;
+}
+
+/* Simulator._run's arrivals at ordinary targets and its planned landings in the call (gbmpc_chunk
+ * with S->handover): while a chunk ran to its segment's end unflagged and the segment's target is
+ * not an impact waypoint, the controller's hand-over to the active graph's next edge (Controller.
+ * arrive: the segment from the arrival's state and time to the edge's target waypoint in the edge's
+ * duration, its final torque computed again); when a chunk's last tick ends in a landing that
+ * gbmpc_landing accepts, the landing's row in the log, the state after the impact on the row after
+ * it, and Controller.land's segment from the waypoint after the impact on the other stance's loop;
+ * when an impact edge's chunk ran to its planned end, its late stretch in short chunks of S->late
+ * ticks (H->landings > 0). Each new segment's first chunk is laid out as _chunk lays it out
+ * (gbmpc_first_chunk) and run on the next rows of the log. It stops at a waypoint with no edge or of
+ * another mode, at S->max_time, when the chunk would not fit its loop's buffers or the rows bound,
+ * after H->max_arrivals, when a final torque fails, and at any flagged tick gbmpc_landing does not
+ * accept: Python then makes that arrival, landing or failure itself. In a phase that rests it also
+ * stops where Simulator._arrival would end the phase or the run: at a waypoint's self-loop whose
+ * arrival completes the rest, or at another arrival past the phase's settle time (the clock kept
+ * here as _arrival keeps it; Python keeps its own). n, k, q, the log pointers and t are the last
+ * chunk's as gbmpc_chunk has them; H->loop_mode says whose loop ran it. */
 static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gbmpc_handover_t* H, casadi_int n,
-                                  casadi_int k, casadi_real* q, casadi_real* tlog, const casadi_real* xlog,
-                                  const casadi_real* ulog, casadi_real t, casadi_int* formed, int* checked) {
-  casadi_int node, nxt, kneed, kh, kk, i, nx = L->nx, nu = L->nu;
-  casadi_real h, end, last;
+                                  casadi_int k, casadi_real* q, casadi_real* tlog, casadi_real* xlog,
+                                  casadi_real* ulog, casadi_real t, casadi_int* formed, int* checked) {
+  casadi_int node, nxt, kneed, kk, kh, i, skip, nx = L->nx, nu = L->nu;
+  casadi_real h, end, tau, left, t_land = 0, x_plus[GBMPC_MAP_MAX_ARG];
   const casadi_real* x;
+  gbmpc_stance_t *A, *B;
+  gbmpc_loop_t* LB;
+  int landing;
   H->arrivals = 0;
-  while (k == n && !*L->flagged && H->full && !H->impact[H->target]) {
-    node = H->target;
-    nxt = H->next[node];
-    if (nxt < 0 || H->mode[node] != H->loop_mode || t >= S->max_time || H->arrivals >= H->max_arrivals) break;
-    if (H->rest_phase) {   /* Simulator._arrival at this arrival, the segment from H->source begun at q[5] */
-      if (H->source == node) {
-        if (isnan(H->rest_since)) H->rest_since = q[5];
-        if (t - H->rest_since >= H->rest - 1e-9) break;
+  for (;;) {
+    A = H->stance[H->loop_mode];
+    if (H->arrivals >= H->max_arrivals) break;
+    landing = 0;
+    if (*L->flagged) {
+      if (!gbmpc_landing(L, S, H, A, k, q, &t_land, x_plus)) break;
+      node = H->dest[H->target];
+      B = H->stance[1 - H->loop_mode];
+      skip = k + 1;   /* the chunk's rows up to its flagged tick, then the landing's */
+      landing = 1;
+    } else if (k != n) {
+      break;
+    } else if (!H->full) {   /* an impact edge past its planned end: the next short chunk of its late stretch */
+      if (!H->landings || !H->impact[H->target] || t >= S->max_time) break;
+      tau = t - q[5];
+      end = H->h + H->late_limit;
+      left = end - tau;
+      if (left <= 1e-12) break;
+      kneed = (casadi_int)ceil(left / q[1] - 1e-9);
+      if (H->h - tau <= 1e-12 && kneed <= S->late) {
+        kk = kneed;
       } else {
-        H->rest_since = NAN;
-        if (!(t - H->phase_start <= H->settle)) break;
+        kh = (casadi_int)ceil((H->h - tau) / q[1] - 1e-9);
+        kk = kh > S->late ? kh : S->late;
+        if (kneed < kk) kk = kneed;
       }
+      if (kk > A->capacity || S->done + n + kk + 1 > S->rows) break;
+      S->done += n;
+      L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * n;
+      for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * n;
+      tlog += n;
+      xlog += nx * n;
+      ulog += nu * n;
+      q[0] = tau;
+      q[2] = kk == kneed ? left - q[1] * (casadi_real)(kk - 1) : -1.0;
+      H->full = kk == kneed;
+      n = kk;
+      k = gbmpc_one_chunk(L, n, q, tlog, xlog, ulog, 0, 0, formed, 0, checked, -1.0, &t);
+      if (k < 0) return k;
+      continue;
+    } else {   /* an arrival at the segment's target */
+      node = H->target;
+      if (H->impact[node]) break;   /* an impact edge that ran to its late limit */
+      if (H->next[node] < 0 || H->mode[node] != H->loop_mode || t >= S->max_time) break;
+      if (H->rest_phase) {   /* Simulator._arrival at this arrival, the segment from H->source begun at q[5] */
+        if (H->source == node) {
+          if (isnan(H->rest_since)) H->rest_since = q[5];
+          if (t - H->rest_since >= H->rest - 1e-9) break;
+        } else {
+          H->rest_since = NAN;
+          if (!(t - H->phase_start <= H->settle)) break;
+        }
+      }
+      B = A;
+      skip = n;
     }
+    nxt = H->next[node];
     h = H->next_h[node];
-    end = H->impact[nxt] ? h + H->late_limit : h;   /* the chunk's tau is 0: Controller._begin's t0 is t */
-    if (end <= 1e-12) break;
-    kneed = (casadi_int)ceil(end / q[1] - 1e-9);
-    if (h <= 1e-12 && kneed <= S->late) {
-      kk = kneed;
-    } else {
-      kh = (casadi_int)ceil(h / q[1] - 1e-9);
-      kk = kh > S->late ? kh : S->late;
-      if (kneed < kk) kk = kneed;
-    }
-    if (kk > S->capacity || S->done + n + kk + 1 > S->rows) break;
-    x = xlog + nx * n;   /* the state after the last tick: the arrival's */
+    if (!gbmpc_first_chunk(h, H->impact[nxt], H->late_limit, q[1], S->late, &kk, &kneed, &end)) break;
+    if (kk > B->capacity || S->done + skip + kk + 1 > S->rows) break;
+    x = landing ? x_plus : xlog + nx * n;   /* the segment's start: after the impact, or the arrival's */
     for (i = 0; i < nx; ++i) {
-      H->f_xs[i] = x[i];
-      H->f_xf[i] = H->wp[nx * nxt + i];
+      B->f_xs[i] = x[i];
+      B->f_xf[i] = H->wp[nx * nxt + i];
     }
-    *H->f_h = h;
-    if (gbmpc_call(H->final)) break;
+    *B->f_h = h;
+    if (gbmpc_call(B->final)) break;
+    /* made: the records, the log's rows, the new segment's inputs and rows */
+    if (landing) t = t_land;
     H->arrival_t[H->arrivals] = t;
-    H->arrival_row[H->arrivals] = S->done + n;
+    H->arrival_row[H->arrivals] = S->done + (landing ? k : n);
+    H->arrival_kind[H->arrivals] = landing;
     H->arrivals++;
-    for (i = 0; i < nx; ++i) {
-      H->seg_xs[i] = x[i];
-      H->seg_xf[i] = H->wp[nx * nxt + i];
+    if (landing) {   /* Simulator._log_state's row at the landing, then the state after the impact */
+      const casadi_real* u = ulog + nu * (k - 1);
+      tlog[k] = t_land;
+      for (i = 0; i < nx; ++i) xlog[nx * k + i] = A->x_out[i];
+      for (i = 0; i < nu; ++i) ulog[nu * k + i] = u[i];
+      for (i = 0; i < 3; ++i) {   /* lam, margins, feet: BOUND's last three */
+        casadi_int r = S->ix[3 + i], j;
+        casadi_real* row = L->res[r] + L->res_stride[r] * k;
+        for (j = 0; j < A->n_out[i]; ++j) row[j] = A->out[i][j];
+      }
+      for (i = 0; i < nx; ++i) xlog[nx * (k + 1) + i] = x_plus[i];
+      LB = B->loop;   /* the other stance's loop on the rows after them */
+      LB->arg[S->ix[0]] = xlog + nx * skip;
+      LB->res[S->ix[1]] = xlog + nx * (skip + 1);
+      for (i = 2; i < 6; ++i) LB->res[S->ix[i]] = L->res[S->ix[i]] + L->res_stride[S->ix[i]] * skip;
+      H->landings--;
+      H->loop_mode = 1 - H->loop_mode;
+      L = LB;
+    } else {
+      L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * skip;
+      for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * skip;
     }
-    *H->seg_h = h;
-    for (i = 0; i < H->nu_end; ++i) H->seg_u[i] = H->f_u[i];
+    for (i = 0; i < nx; ++i) {
+      B->seg_xs[i] = x[i];
+      B->seg_xf[i] = H->wp[nx * nxt + i];
+    }
+    *B->seg_h = h;
+    for (i = 0; i < B->nu_end; ++i) B->seg_u[i] = B->f_u[i];
     H->source = node;
     H->target = nxt;
-    /* the next rows of the log, as the schedule's chunks take them */
-    S->done += n;
-    L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * n;
-    for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * n;
-    tlog += n;
-    xlog += nx * n;
-    ulog += nu * n;
-    last = kk == kneed ? end - q[1] * (casadi_real)(kk - 1) : -1.0;
+    H->h = h;
+    S->done += skip;
+    tlog += skip;
+    xlog += nx * skip;
+    ulog += nu * skip;
     q[0] = 0.0;
-    q[2] = last;
+    q[2] = kk == kneed ? end - q[1] * (casadi_real)(kk - 1) : -1.0;
     q[5] = t;
     q[6] = t + h;
     H->full = kk == kneed;
@@ -786,7 +949,7 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
 }
 
 casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* sc, casadi_real* tlog,
-                       const casadi_real* xlog, const casadi_real* ulog, const gbmpc_estimator_t* e,
+                       casadi_real* xlog, casadi_real* ulog, const gbmpc_estimator_t* e,
                        int has_last, casadi_int* formed, const gbmpc_check_t* c, int* checked,
                        gbmpc_schedule_t* S) {
   casadi_real t = 0, tau, end, left, last, q[8];

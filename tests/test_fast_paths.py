@@ -662,25 +662,27 @@ def test_chunks_in_one_call_give_the_chunk_at_a_time_run(model, graphs, case, mo
         assert n1 < 0.8 * n0, (n0, n1)
 
 
-def _hand_over_off_and_on(model, graphs, scenario, cfg, monkeypatch):
-    """The same run with every arrival in Python (Simulator.HANDOVER off) and with the hand-over,
-    asserted the same bit for bit: the second run's (result, simulator) and the count of arrivals
-    the chunk's call made in each."""
+def _hand_over_off_and_on(model, graphs, scenario, cfg, monkeypatch, flag="HANDOVER"):
+    """The same run with Simulator's `flag` off (HANDOVER: every arrival in Python; LANDINGS: every
+    landing) and on, asserted the same bit for bit: the second run's (result, simulator) and the
+    count of arrivals at ordinary targets the chunk's call made in each (with flag LANDINGS, of
+    landings)."""
     from runtime.sim import loop
     from runtime.sim.simulator import Simulator, prepare
 
+    kind = loop.Handover.LANDING if flag == "LANDINGS" else loop.Handover.ARRIVAL
     made = []
     arrivals = loop.Handover.arrivals
 
     def counted(self):
         out = arrivals.fget(self)
-        made.append(len(out[0]))
+        made.append(int((out[2] == kind).sum()))
         return out
 
     monkeypatch.setattr(loop.Handover, "arrivals", property(counted))
     runs = {}
     for on in (False, True):
-        monkeypatch.setattr(Simulator, "HANDOVER", on)
+        monkeypatch.setattr(Simulator, flag, on)
         made.clear()
         m, g, sc = prepare(model, graphs, scenario, cfg)
         sim = Simulator(m, g, sc, cfg)
@@ -702,6 +704,27 @@ def test_hand_overs_in_the_call_are_the_arrivals_made_in_python(model, graphs, c
     assert n0 == 0 and 0 < n1 <= arrived
     if case == "level1":
         assert n1 >= 0.5 * arrived, (n1, arrived)   # the walking phases' arrivals: in the call
+
+
+@pytest.mark.parametrize("case", ["level1", "tracking-push", "level1-max-time", "tracking-late", "level1-500Hz",
+                                  "level1-model-error-apart"])
+def test_landings_in_the_call_are_the_landings_made_in_python(model, graphs, case, monkeypatch):
+    """Simulator.LANDINGS (codegen/batch.c gbmpc_landing): the planned landings that do not end a
+    phase, located, checked and made in the chunk's C call, the late stretch of an impact edge
+    there too, and the call going on in the other stance's loop, against the same run with every
+    landing in Python: the same run bit for bit (rows, events, segments, visits, controller
+    history), and the call made every landing it may make in a nominal run."""
+    from runtime.sim.simulator import sim_config
+
+    r1, s1, n0, n1 = _hand_over_off_and_on(model, graphs, None, sim_config(**_ONE_CALL_CASES[case]), monkeypatch,
+                                           "LANDINGS")
+    landed = len(r1.events)
+    assert n0 == 0 and n1 <= landed
+    if case in ("level1", "level1-500Hz", "tracking-late"):
+        # each walking phase's landings but the one that ends it
+        assert r1.success and n1 == sum(p.strides - 1 for p in s1.sc.phases if p.strides is not None) > 0, n1
+    elif case != "level1-model-error-apart":
+        assert n1 > 0
 
 
 def _rest_scenarios():

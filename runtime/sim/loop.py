@@ -7,7 +7,9 @@ inputs (segment times, tick lengths, noise) and reads the outputs as numpy views
 same loop that also writes the ticks' times and checks each row as it comes (run_checked); the
 simulator's chunk is gbmpc_chunk (run_chunk), which adds the estimator's block, the region check at
 the chunk's end and the chunks after checks that pass, and the impact inside a tick is located by
-gbmpc_locate on that tick's inputs (locate).
+gbmpc_locate on that tick's inputs (locate). With a Handover the chunk's call also makes the
+controller's arrivals at ordinary targets and its planned landings, going on in the other stance's
+loop after a landing (both loops bound to the same rows), each side's compiled calls in a Stance.
 A caller that keeps the rows (the simulator's log) binds its own arrays (bind): the ticks then write
 their states and the outputs in BOUND there, and nothing is copied afterwards.
 """
@@ -20,10 +22,10 @@ from typing import Optional
 
 import numpy as np
 
-from contract.layouts import STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS
+from contract.layouts import IMPACT_MARGINS, STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS
 
 from ..core.errors import EvaluationError
-from ..core.modes import stance_legs
+from ..core.modes import Mode, stance_legs
 from ..core.pool import Pool
 
 PER_TICK = ("t", "dt", "hold", "w")   # inputs that change every tick; the others hold for a segment
@@ -135,6 +137,13 @@ class TickLoop:
             h = self._handover = Handover(model, self, mode)
         return h
 
+    def stance(self, model, mode: str) -> "Stance":
+        """This loop's Stance for a Handover (made on first use, pooled with the loop)."""
+        st = self.__dict__.get("_stance")
+        if st is None:
+            st = self._stance = Stance(model, self, mode)
+        return st
+
     def bind(self, x: np.ndarray, t: Optional[np.ndarray] = None, **outs: np.ndarray) -> None:
         """From now on run_checked writes into these arrays at the row it is given (`at`): x (rows,
         nx) the states (row at is the chunk's start, rows at + 1 .. at + n the ticks' ends) and each
@@ -192,6 +201,14 @@ class TickLoop:
         """The inputs that hold over the ticks (xs, xf, h, fb, pc, pp, u_end), by name."""
         if set(fixed) != set(self._fixed):
             raise EvaluationError(f"set_segment takes {', '.join(sorted(self._fixed))}, got {', '.join(sorted(fixed))}")
+        for k, v in fixed.items():
+            self._fixed[k][...] = v
+
+    def set_inputs(self, **fixed):
+        """Some of set_segment's inputs, by name (the law's fb, pc, pp of a loop a call switches to)."""
+        bad = sorted(set(fixed) - set(self._fixed))
+        if bad:
+            raise EvaluationError(f"set_inputs takes some of {', '.join(sorted(self._fixed))}, got {', '.join(bad)}")
         for k, v in fixed.items():
             self._fixed[k][...] = v
 
@@ -266,8 +283,10 @@ class TickLoop:
         its start (rows before it), the checks passed and the controller's next check time after
         them, whether nothing ran after the last of them, and the noise rows the chunks took.
         handover (a prepared Handover, with a schedule and no check): the call also makes the
-        controller's hand-overs at ordinary targets and runs each next segment's first chunk
-        (gbmpc_handovers); Handover.arrivals says which."""
+        controller's hand-overs at ordinary targets and its planned landings and runs each next
+        segment's first chunk (gbmpc_handovers); Handover.arrivals says which. The return then
+        describes the last chunk, which Handover.last_loop ran (the other stance's loop after a
+        landing: bound to the same arrays)."""
         b = self._bound
         if b is None or self._times is None:
             raise EvaluationError("run_chunk: bind the arrays and a t column first")
@@ -291,12 +310,13 @@ class TickLoop:
         if rc < 0:
             raise EvaluationError(f"{self.f.name}: tick {-2 - rc} failed" if rc < -1
                                   else f"{self.f.name}: the batch driver refused the call ({rc})")
+        last = self if handover is None else handover.last_loop   # the other stance's after a landing
         if S is not None:
             sc = self._sched
             self.chunked = (sc.done, sc.checks, sc.tc, bool(sc.passed), sc.drawn)
             if sc.done:
-                self._x_rows = (b[0][STATE], at + sc.done)   # the last chunk's rows (locate)
-        return int(rc), bool(self._flagged.value), (None if est is None else int(self._formed.value)), \
+                last._x_rows = (b[0][STATE], at + sc.done)   # the last chunk's rows (locate)
+        return int(rc), bool(last._flagged.value), (None if est is None else int(self._formed.value)), \
             int(self._checked.value)
 
     def locate(self, k: int, tol: float) -> tuple:
@@ -339,53 +359,135 @@ def _schedule_struct(int_t):
 
 
 @functools.lru_cache(maxsize=None)
+def _stance_struct(int_t):
+    """codegen/batch.c's gbmpc_stance_t for the library's casadi_int type."""
+    vp, n = ctypes.c_void_p, len(LANDING)
+    fields = [("loop", vp), ("capacity", int_t), ("seg_xs", vp), ("seg_xf", vp), ("seg_h", vp), ("seg_u", vp),
+              ("final", vp), ("f_xs", vp), ("f_xf", vp), ("f_h", vp), ("f_u", vp), ("nu_end", int_t),
+              ("fn", vp * n), ("q_in", vp * n), ("v_in", vp * n), ("u_in", vp * n), ("out", vp * n),
+              ("n_out", int_t * n), ("one_res", vp), ("s", vp), ("locate_col", vp), ("dt_arg", int_t),
+              ("clearance", int_t), ("x_out", vp)]
+    return type("gbmpc_stance_t", (ctypes.Structure,), {"_fields_": fields})
+
+
+@functools.lru_cache(maxsize=None)
 def _handover_struct(int_t):
     """codegen/batch.c's gbmpc_handover_t for the library's casadi_int type."""
     f64, vp = ctypes.c_double, ctypes.c_void_p
-    fields = [("next", vp), ("next_h", vp), ("impact", vp), ("mode", vp), ("wp", vp), ("seg_xs", vp),
-              ("seg_xf", vp), ("seg_h", vp), ("seg_u", vp), ("final", vp), ("f_xs", vp), ("f_xf", vp), ("f_h", vp), ("f_u", vp), ("nu_end", int_t),
-              ("target", int_t), ("loop_mode", int_t), ("late_limit", f64), ("full", int_t),
-              ("max_arrivals", int_t), ("arrivals", int_t), ("arrival_t", vp), ("arrival_row", vp),
-              ("source", int_t), ("rest_phase", int_t), ("rest", f64), ("settle", f64), ("rest_since", f64),
-              ("phase_start", f64)]
+    fields = [("next", vp), ("next_h", vp), ("impact", vp), ("mode", vp), ("dest", vp), ("wp", vp),
+              ("stance", vp * 2), ("target", int_t), ("loop_mode", int_t), ("h", f64), ("late_limit", f64),
+              ("full", int_t), ("max_arrivals", int_t), ("arrivals", int_t), ("arrival_t", vp),
+              ("arrival_row", vp), ("arrival_kind", vp), ("source", int_t), ("rest_phase", int_t), ("rest", f64),
+              ("settle", f64), ("rest_since", f64), ("phase_start", f64), ("landings", int_t),
+              ("ground_tol", f64), ("root_tol", f64), ("impulse_y", int_t), ("lift_off", int_t)]
     return type("gbmpc_handover_t", (ctypes.Structure,), {"_fields_": fields})
 
 
+# A landing's compiled calls in the call (Simulator._impact's, in its order): the function (its
+# stance's name, or its impact event's), the inputs the call writes, the output it reads and the
+# tick output whose row that fills (None: read, not logged).
+LANDING = (("forward_{mode}", ("q", "v", "u"), "lam", "lam"),
+           ("stance_margins_{mode}", ("q", "v", "u"), "margins", "margins"),
+           ("feet", ("q",), "feet", "feet"),
+           ("impact_margins_{event}", ("q", "v"), "margins", None),
+           ("impact_{event}", ("q", "v"), "v_plus", None))
+
+
+class Stance:
+    """One stance mode's side of a Handover (codegen/batch.c gbmpc_stance_t): its tick loop, its
+    final torque (final_torque_<mode>, the controller's parameters bound) and a landing's calls in
+    this stance (LANDING, the plant's parameters bound), and the loop's scratch for locating an
+    impact. Made once per tick loop and pooled with it; `refresh` before each call."""
+
+    def __init__(self, model, tick_loop: TickLoop, mode: str):
+        it = tick_loop._int_t
+        self.tick_loop = tick_loop
+        self.leg = Mode(mode).leg
+        self._final = model.function("final_torque_" + mode).bind("xs", "xf", "h")
+        closure, ins, outs = self._final.for_c()
+        self.s = s = _stance_struct(it)(final=closure, f_xs=ins["xs"].ctypes.data, f_xf=ins["xf"].ctypes.data,
+                                        f_h=ins["h"].ctypes.data, f_u=outs[0].ctypes.data, nu_end=outs[0].size)
+        event = Mode(mode).event
+        self._landing = []
+        for j, (name, free, out, logged) in enumerate(LANDING):
+            f = model.function(name.format(mode=mode, event=event))
+            call = f.bind(*free)
+            closure, ins, outs = call.for_c()
+            o = outs[f.out_names.index(out)]
+            if logged is not None and o.size != tick_loop.out_size[logged]:
+                raise EvaluationError(f"{f.name}'s {out} has {o.size} entries; the tick's {logged} has "
+                                      f"{tick_loop.out_size[logged]}: rebuild the library with `make codegen`")
+            s.fn[j], s.out[j], s.n_out[j] = closure, o.ctypes.data, o.size
+            s.q_in[j] = ins["q"].ctypes.data
+            s.v_in[j] = ins["v"].ctypes.data if "v" in ins and "v" in free else None
+            s.u_in[j] = ins["u"].ctypes.data if "u" in ins and "u" in free else None
+            self._landing.append(call)
+        fixed = tick_loop._fixed
+        s.seg_xs, s.seg_xf, s.seg_h, s.seg_u = (fixed[n].ctypes.data for n in ("xs", "xf", "h", "u_end"))
+        s.dt_arg, s.clearance = tick_loop.f.in_names.index("dt"), STANCE_MARGINS.clearance
+        self.address = ctypes.addressof(s)
+        self._params = self._plant = self._struct = None
+
+    def refresh(self, params: np.ndarray, plant: np.ndarray) -> None:
+        """The loop's buffers as they are now (they move when it grows), the controller's parameters
+        for the final torque and the plant's for the landing's calls."""
+        lp = self.tick_loop
+        if self._struct is not lp._loop:   # a new allocation: its loop struct and scratch
+            s = self.s
+            s.loop, s.capacity = ctypes.addressof(lp._loop), lp.capacity
+            s.one_res, s.s = ctypes.addressof(lp._one_res), lp._s.ctypes.data
+            s.locate_col, s.x_out = ctypes.addressof(lp._locate_col), lp._x_out.ctypes.data
+            self._struct = lp._loop
+        if self._params is not params:
+            self._final.set(p=params)
+            self._params = params
+        if self._plant is not plant:
+            for call in self._landing:
+                call.set(p=plant)
+            self._plant = plant
+
+
 class Handover:
-    """Controller.arrive inside a tick loop's chunk call (codegen/batch.c gbmpc_handovers): at an
-    ordinary target the next segment from the arrival's state and time to the target of the active
-    graph's edge, in its duration, its final torque from final_torque_<mode> (the controller's
-    parameters), and that segment's first chunk, in the same C call. `prepare` loads the tables for a
-    graph, waypoints and parameters; after a run_chunk `arrivals` gives the (time, row) of each
-    hand-over made, which the caller makes again in Python for its records (the same numbers: the
-    same compiled calls on the same inputs)."""
+    """Controller.arrive and Controller.land inside a tick loop's chunk call (codegen/batch.c
+    gbmpc_handovers): at an ordinary target the next segment from the arrival's state and time to the
+    target of the active graph's edge, in its duration, its final torque from final_torque_<mode>
+    (the controller's parameters); at a planned landing the landing's row, the impact and the segment
+    from the waypoint after it on the other stance's loop; an impact edge's late stretch; and each
+    new segment's first chunk, in the same C call. `prepare` loads the tables for a graph, waypoints
+    and parameters; after a run_chunk `arrivals` gives the (time, row, kind) of each hand-over made,
+    which the caller makes again in Python for its records (the same numbers: the same compiled calls
+    on the same inputs)."""
 
     MAX_ARRIVALS = 64
+    ARRIVAL, LANDING = 0, 1   # the kinds `arrivals` gives
 
     def __init__(self, model, tick_loop: TickLoop, mode: str):
         it = tick_loop._int_t
         self._int_np = np.dtype(it)
-        self._final = model.function("final_torque_" + mode).bind("xs", "xf", "h")
-        closure, ins, outs = self._final.for_c()
         self._t = np.zeros(self.MAX_ARRIVALS)
         self._rows = np.zeros(self.MAX_ARRIVALS, dtype=self._int_np)
+        self._kinds = np.zeros(self.MAX_ARRIVALS, dtype=self._int_np)
         self._loop = tick_loop
-        self.s = _handover_struct(it)(
-            final=closure, f_xs=ins["xs"].ctypes.data, f_xf=ins["xf"].ctypes.data, f_h=ins["h"].ctypes.data,
-            f_u=outs[0].ctypes.data, nu_end=outs[0].size, max_arrivals=self.MAX_ARRIVALS,
-            arrival_t=self._t.ctypes.data, arrival_row=self._rows.ctypes.data)
+        self.s = _handover_struct(it)(max_arrivals=self.MAX_ARRIVALS, arrival_t=self._t.ctypes.data,
+                                      arrival_row=self._rows.ctypes.data, arrival_kind=self._kinds.ctypes.data,
+                                      impulse_y=IMPACT_MARGINS.impulse_y, lift_off=IMPACT_MARGINS.lift_off_speed)
         self.address = ctypes.addressof(self.s)
-        self._tables = {}      # (graph file's id, graph name) -> (graph file, (next, next_h, impact, mode))
-        self._for = None       # (graph file, graph name, waypoints, parameters, tables) the struct holds
-        self._seg_bufs = None  # the loop's segment input arrays whose addresses the struct holds
+        self._tables = {}      # (graph file's id, graph name) -> (graph file, (next, next_h, impact, mode, dest))
+        self._for = None       # (graph file, graph name, waypoints, tables) the struct holds
+        self._stances = (None, None)
 
     def prepare(self, graphs, graph: str, waypoints: np.ndarray, params: np.ndarray, target: int,
-                mode_leg: int, late_limit: float, source: int = -1, rest: Optional[tuple] = None) -> None:
+                mode_leg: int, late_limit: float, source: int = -1, rest: Optional[tuple] = None, *,
+                h: float, stances: tuple, plant: np.ndarray, full: bool = True, landings: int = 0,
+                tolerances: tuple = (0.0, 0.0)) -> None:
         """The tables of graph `graph` (the controller's active one) of graph file `graphs`, the
-        controller's waypoints (n, nx) C-contiguous float64 and parameters, the segment's target (the
-        chunk about to run reaches its segment's end), the loop's stance leg and the late limit; the
-        segment's source and, in a scenario's phase that rests, (rest, settle, rest_since or None,
-        the phase's start) as Simulator._arrival keeps them."""
+        controller's waypoints (n, nx) C-contiguous float64 and parameters, the segment's target,
+        duration h and whether the chunk about to run reaches its end (full), the loop's stance leg
+        and the late limit; the segment's source and, in a scenario's phase that rests, (rest,
+        settle, rest_since or None, the phase's start) as Simulator._arrival keeps them. stances: the
+        two legs' Stance (this loop's at mode_leg), plant: the plant's parameters; landings: how many
+        the call may make (0: none, and no late stretches); tolerances: (the ground's, the impact
+        time's) as Simulator's GROUND_TOL and ROOT_TOL."""
         s, held = self.s, self._for
         if held is None or held[0] is not graphs or held[1] != graph:
             key = (id(graphs), graph)
@@ -397,31 +499,31 @@ class Handover:
                 has = succ >= 0
                 nxt = np.where(has, np.asarray(E.target)[np.where(has, succ, 0)], -1).astype(self._int_np)
                 nh = np.where(has, np.asarray(E.duration, dtype=np.float64)[np.where(has, succ, 0)], 0.0)
-                imp = (np.asarray(graphs.after_impact) >= 0).astype(self._int_np)
+                after = np.asarray(graphs.after_impact)
+                imp = (after >= 0).astype(self._int_np)
                 legs = stance_legs(graphs.modes).astype(self._int_np)
-                arrays = (nxt, np.ascontiguousarray(nh), imp, legs)
+                arrays = (nxt, np.ascontiguousarray(nh), imp, legs, after.astype(self._int_np))
                 tab = (arrays, tuple(a.ctypes.data for a in arrays))   # the addresses with their arrays
                 if len(self._tables) >= 8:
                     self._tables.clear()
                 self._tables[key] = (graphs, tab)
-            s.next, s.next_h, s.impact, s.mode = tab[1]
-            held = self._for = (graphs, graph, None, None, tab)   # the tables stay alive with it
+            s.next, s.next_h, s.impact, s.mode, s.dest = tab[1]
+            held = self._for = (graphs, graph, None, tab)   # the tables stay alive with it
         if held[2] is not waypoints:
             if not (waypoints.flags.c_contiguous and waypoints.dtype == np.float64):
                 raise EvaluationError("Handover: the waypoints must be a C-contiguous float64 array")
             s.wp = waypoints.ctypes.data
-        if held[3] is not params:
-            self._final.set(p=params)
-        if held[2] is not waypoints or held[3] is not params:
-            self._for = (graphs, graph, waypoints, params, held[4])
-        fixed = self._loop._fixed   # the loop's segment inputs (new buffers when it grew)
-        bufs = (fixed["xs"], fixed["xf"], fixed["h"], fixed["u_end"])
-        seen = self._seg_bufs
-        if seen is None or any(a is not b for a, b in zip(bufs, seen)):
-            s.seg_xs, s.seg_xf, s.seg_h, s.seg_u = (a.ctypes.data for a in bufs)
-            self._seg_bufs = bufs   # their addresses are in the struct (and the arrays alive here)
-        s.target, s.full, s.loop_mode, s.late_limit = int(target), 1, int(mode_leg), float(late_limit)
-        s.source, s.arrivals = int(source), 0
+            self._for = (graphs, graph, waypoints, held[3])
+        if stances[mode_leg].tick_loop is not self._loop:
+            raise EvaluationError("Handover.prepare: stances[mode_leg] must be this loop's Stance")
+        for st in stances:
+            st.refresh(params, plant)
+        if self._stances is not stances:
+            s.stance[0], s.stance[1] = stances[0].address, stances[1].address
+            self._stances = stances   # their structs stay alive with it
+        s.target, s.full, s.loop_mode, s.late_limit, s.h = int(target), int(full), int(mode_leg), float(late_limit), float(h)
+        s.source, s.arrivals, s.landings = int(source), 0, int(landings)
+        s.ground_tol, s.root_tol = tolerances
         if rest is None:
             s.rest_phase = 0
         else:
@@ -431,9 +533,15 @@ class Handover:
 
     @property
     def arrivals(self) -> tuple:
-        """The hand-overs the last chunk call made: (times, rows from its first row)."""
+        """The hand-overs the last chunk call made: (times, rows from its first row, kinds: ARRIVAL,
+        or LANDING with the row of the landing's state before the impact)."""
         k = self.s.arrivals
-        return self._t[:k], self._rows[:k]
+        return self._t[:k], self._rows[:k], self._kinds[:k]
+
+    @property
+    def last_loop(self) -> TickLoop:
+        """The tick loop that ran the last chunk of the last call (the other stance's after a landing)."""
+        return self._stances[self.s.loop_mode].tick_loop
 
 
 KEEP = 2   # free loops kept per model, mode and variant

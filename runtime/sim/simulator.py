@@ -196,6 +196,16 @@ def _distance(a, b) -> float:
     return math.sqrt(d.dot(d))
 
 
+def _mean(values: list) -> float:
+    """np.mean of a short list, as numpy adds fewer than 8 numbers (left to right); numpy's otherwise."""
+    if len(values) >= 8:
+        return float(np.mean(values))
+    total = 0.0
+    for v in values:
+        total += v
+    return total / len(values)
+
+
 class _Log:
     """Rows written into preallocated columns (doubled when full). A chunk's ticks write their rows
     into the columns themselves (`columns`, bound to the tick loop; `commit` then fills the rest of
@@ -310,6 +320,10 @@ class Simulator:
     # pushes left, up to an arrival that ends a phase or the run (loop.Handover). False: every
     # arrival in Python.
     HANDOVER = True
+    # With HANDOVER, the same call also makes the planned landings that do not end a phase and an
+    # impact edge's late stretch, going on in the other stance's loop (loop.Handover). False: the
+    # call stops at every landing, Python locates and makes it.
+    LANDINGS = True
 
     def __init__(self, model, graphs, scenario, config: SimConfig):
         self._plant_and_controller(model, graphs, scenario, config)
@@ -340,6 +354,8 @@ class Simulator:
         self.u_at_event = np.zeros(len(TORQUES))
         self._within = None   # the region check the last chunk made at its end (_chunk)
         self._w_zero = {m: None for m in Mode}   # the noise rows known to be zero (_chunk)
+        self._law_in = {m: None for m in Mode}   # the (fb, params) each loop's law inputs hold (_chunk)
+        self._stance_pair = None                 # both loops' loop.Stance, by leg (_stances)
         self._start = node
 
     def _plant_and_controller(self, model, graphs, scenario, config: SimConfig):
@@ -444,6 +460,14 @@ class Simulator:
                 and ctrl.feedback.replan <= 0 and ctrl.requested is None and ctrl.resolve_time() is None
                 and not pushes_left and self.cfg.noise == 0)
 
+    def _stances(self) -> tuple:
+        """Both tick loops' loop.Stance, by leg (a Handover's)."""
+        st = self._stance_pair
+        if st is None:
+            by = {m.leg: self.loops[m].stance(self.m, str(m)) for m in Mode}
+            st = self._stance_pair = (by[0], by[1])
+        return st
+
     def _chunk(self, seg, tau, end, cap=None, handover: bool = False) -> Outcome:
         """Run the ticks from segment time tau toward `end` in one C call (past the planned end of an
         impact edge, LATE_CHUNK at a time); log them; detect problems and the impact. cap: the end
@@ -452,7 +476,8 @@ class Simulator:
         _run would (codegen/batch.c gbmpc_chunk's schedule; the noise drawn ahead). handover
         (_hands_over): a chunk that reaches its segment's end at an ordinary target goes on in the same
         call with the controller's next segment (loop.Handover), whose arrivals are then made again
-        here for the records, and the outcome is the last segment's."""
+        here for the records, and the outcome is the last segment's; with LANDINGS the call's planned
+        landings too (Simulator._landed), after which the last chunk ran in the other stance's loop."""
         dt = self.cfg.dt
         self._within = None
         left = end - tau
@@ -473,12 +498,16 @@ class Simulator:
             if cap is not None and ctrl.anchor_time() is None:
                 tc, period, check_end = ctrl.check_plan()
                 sched = (seg.h, cap, check_end, period, self.cfg.max_time, tc, LATE_CHUNK)
-        elif handover and not seg.impact and k == k_need:
+        elif handover and (k == k_need if not seg.impact else self.LANDINGS):
             hand = lp.handover(self.m, md)
             ph = self.sc.phases[self.phase]
+            # the landings that do not end the phase (a rest phase's: none)
+            landings = ph.strides - self.phase_impacts - 1 if self.LANDINGS and ph.strides is not None else 0
             hand.prepare(self.g, ctrl.active, ctrl.waypoints, ctrl.params, seg.target, self.mode.leg,
                          self.cfg.late_limit, seg.source,
-                         None if ph.rest is None else (ph.rest, ph.settle, self.rest_since, self.phase_start()))
+                         None if ph.rest is None else (ph.rest, ph.settle, self.rest_since, self.phase_start()),
+                         h=seg.h, stances=self._stances(), plant=self.pp, full=k == k_need,
+                         landings=max(landings, 0), tolerances=(GROUND_TOL, ROOT_TOL))
             sched = (seg.h, cap, 0.0, 1.0, self.cfg.max_time, 0.0, LATE_CHUNK)
         # The ticks write their rows straight into the log (and the state after the last one into
         # the row after them, which the next row written replaces); the schedule's chunks after it.
@@ -488,9 +517,10 @@ class Simulator:
         else:
             rows = k + 1 if sched is None else k + 1 + int((cap - tau) / dt) + 2 * int((cap - tau) / period) + 8
         at = log.reserve(rows, (lp.nx, lp.out_size["u"], lp.out_size["lam"], lp.out_size["margins"]))
-        if self._bound[self.mode] != log.generation:
-            lp.bind(**log.columns())
-            self._bound[self.mode] = log.generation
+        for m in ((self.mode, self.mode.other) if hand is not None else (self.mode,)):
+            if self._bound[m] != log.generation:   # a landing in the call goes on in the other loop
+                self.loops[m].bind(**log.columns())
+                self._bound[m] = log.generation
         per = lp.per
         noise = None
         if self.cfg.noise > 0 and sched is not None:
@@ -502,13 +532,22 @@ class Simulator:
             per["w"][:k] = noise[:k]
         elif self.cfg.noise > 0:
             per["w"][:k] = self.rng.uniform(-self.cfg.noise, self.cfg.noise, size=(k, len(TORQUES)))
-        elif self._w_zero[self.mode] is not per["w"]:   # zero up to the capacity once (the schedule's chunks)
-            per["w"][:] = 0.0
-            self._w_zero[self.mode] = per["w"]
+        else:   # zero up to the capacity once (the schedule's chunks, a landing's in the other loop)
+            for m in ((self.mode, self.mode.other) if hand is not None else (self.mode,)):
+                w = self.loops[m].per["w"]
+                if self._w_zero[m] is not w:
+                    w[:] = 0.0
+                    self._w_zero[m] = w
         if self._loaded[self.mode] is not seg:
             lp.set_segment(xs=seg.xs, xf=seg.xf, h=seg.h, fb=self.ctrl.fb, pc=self.ctrl.params, pp=self.pp,
                            u_end=self.ctrl.final_torque(seg, self.mode))
             self._loaded[self.mode] = seg
+        if hand is not None:   # the other loop's law inputs, for a segment the call begins there
+            other, law = self.mode.other, (self.ctrl.fb, self.ctrl.params)
+            held = self._law_in[other]
+            if held is None or held[0] is not law[0] or held[1] is not law[1]:
+                self.loops[other].set_inputs(fb=law[0], pc=law[1], pp=self.pp)
+                self._law_in[other] = law
         # The ticks and the checks of their rows in one C call, which stops after the first row with a
         # problem at its start, an impact or a stuck foot at its end, or the hip low; in the same call
         # the estimator's block of the rows (what the log's listener would do with them) and, when the
@@ -538,30 +577,24 @@ class Simulator:
             if checks:
                 ctrl.checks_passed(checks, tc)
             at += done   # the last chunk's rows
+        c = log.cols
+        reached = bool(done) or k == k_need
+        if hand is not None:
+            if hand.s.arrivals:
+                seg = self._replay(hand, seg, at - done)
+                lp = self.loops[self.mode]   # the last chunk's loop (the other stance's after a landing)
+                per = lp.per
+            reached = bool(hand.s.full)
         taus, dts = per["t"][:n], per["dt"][:n]
-        c, out = log.cols, lp.out
+        out = lp.out
         starts, X = c.x[at:at + n], c.x[at + 1:at + n + 1]
         U, mar = c.u[at:at + n], c.margins[at:at + n]
         ts = c.t[at:at + n]
         if blk is not None:
             ctrl.estimator.block_end(formed, ts[n - 1], starts[n - 1], U[n - 1], md)
-        log.commit(done + n, self.mode, self.sx, heard=blk is not None)
+        log.commit(at + n - log.n, self.mode, self.sx, heard=blk is not None)
         if within >= 0:
             self._within = bool(within)
-        reached = bool(done) or k == k_need
-        if hand is not None and hand.s.arrivals:
-            # The call's arrivals, made again for the records: the same calls on the same numbers.
-            first = at - done
-            times, at_rows = hand.arrivals
-            for ti, ri in zip(times, at_rows):   # np.float64 times, as the chunk-at-a-time path has them
-                self.t, self.x = ti, c.x[first + ri].copy()
-                if self._arrival(seg, self.x):   # the visit and a rest phase's clock; never an end here
-                    raise EvaluationError("the chunk's call handed over at an arrival that ends the run "
-                                          "(codegen/batch.c gbmpc_handovers and Simulator._arrival disagree)")
-                seg = ctrl.arrive(self.t, self.x)
-                self._note_segment(seg)
-            self._loaded[self.mode] = seg   # the loop holds its inputs (the call wrote them)
-            reached = bool(hand.s.full)
         if not flagged:
             self.x = X[n - 1].copy()
             self.t = seg.t0 + taus[n - 1] + dts[n - 1]
@@ -594,6 +627,55 @@ class Simulator:
         self.x, self.t = X[kk].copy(), ts[kk] + dts[kk]
         self._fail(FailureKind.HIP_LOW, self.t, f"the hip dropped below {self.cfg.hip_min} m above the stance ankle")
         return Outcome.FAIL
+
+    def _replay(self, hand, seg, first):
+        """The arrivals and landings a chunk's call made (loop.Handover), made again in order for the
+        records with the same calls on the same numbers; the rows up to each landing's committed
+        with the stance and ankle position they were run in. first: the call's first row. Returns
+        the last segment."""
+        ctrl, c = self.ctrl, self.log.cols
+        times, rows, kinds = hand.arrivals
+        landed = False
+        for ti, ri, ki in zip(times, rows.tolist(), kinds.tolist()):   # np.float64 times, as the chunk-at-a-time path has them
+            if ki == hand.LANDING:
+                self.log.commit(first + ri + 1 - self.log.n, self.mode, self.sx)   # the landing's row too
+                seg = self._landed(ti, first + ri)
+                landed = True
+                continue
+            self.t, self.x = ti, c.x[first + ri].copy()
+            if self._arrival(seg, self.x):   # the visit and a rest phase's clock; never an end here
+                raise EvaluationError("the chunk's call handed over at an arrival that ends the run "
+                                      "(codegen/batch.c gbmpc_handovers and Simulator._arrival disagree)")
+            seg = ctrl.arrive(self.t, self.x)
+            self._note_segment(seg)
+        if landed:   # the other loop ran segments since the ones these record
+            self._loaded = {m: None for m in Mode}
+        self._loaded[self.mode] = seg   # the last loop holds its inputs (the call wrote them)
+        return seg
+
+    def _landed(self, t, row):
+        """Simulator._impact's bookkeeping of a landing the chunk's call made at time t, its row
+        (the state before the impact, the plant's contact and feet there) at `row` of the log and
+        the state after it on the next; the controller's Controller.land. Returns its segment."""
+        old = self.mode
+        new, ev = old.other, old.event
+        feet = self.log.cols.feet[row]
+        self.t = t
+        self.sx += feet[new.leg, 0] - feet[old.leg, 0]
+        self.x = self.log.cols.x[row + 1].copy()
+        self.mode = new
+        self.events.append(Event(self.t, ev))
+        self.phase_impacts += 1
+        ph = self.sc.phases[self.phase]
+        if ph.strides is None or self.phase_impacts >= ph.strides:
+            raise EvaluationError("the chunk's call made a landing that ends a phase "
+                                  "(codegen/batch.c gbmpc_handovers and Simulator._impact disagree)")
+        seg = self.ctrl.land(self.t, self.x, new)
+        node = seg.source
+        self.waypoints.append(WaypointVisit(self.t, self.g.waypoint_names[node],
+                                            _distance(self.x, self.g.waypoints[node])))
+        self._note_segment(seg)
+        return seg
 
     def _tick_at(self, seg, x0, tau, s, hold, w) -> dict:
         """One tick of the plant from x0 at segment time tau, integrated over s (<= hold); outputs by name."""
@@ -763,10 +845,10 @@ class Simulator:
         m, pp = self.m, self.pp
         K = len(t)
         legs = self.log.legs()
-        stance = np.where((legs == 0)[:, None], feet[:, 0], feet[:, 1])   # (K, 2)
+        left = legs == 0   # the stance ankle's coordinates, one column at a time
         hip = np.empty((K, 2))
-        np.subtract(sx, stance[:, 0], out=hip[:, 0])
-        np.negative(stance[:, 1], out=hip[:, 1])
+        np.subtract(sx, np.where(left, feet[:, 0, 0], feet[:, 1, 0]), out=hip[:, 0])
+        np.negative(np.where(left, feet[:, 0, 1], feet[:, 1, 1]), out=hip[:, 1])
         ankles = hip[:, None, :] + feet
         phases = self._phases(t, x, mode, u, mar, hip, ankles, legs)
         return SimResult(t=t, x=x, mode=mode, u=u, lam=lam, margins=mar, hip=hip, ankles=ankles,
@@ -793,10 +875,11 @@ class Simulator:
         # Joint rates in the torque order; the stance ankle's is the sole's rate relative to the shank.
         omega = (v[:, 1], v[:, 2], v[:, 3], v[:, 4], v[:, 0] + np.where(st == 0, v[:, 1] + v[:, 3], v[:, 2] + v[:, 4]))
         # |u_j omega_j| summed over the joints in order, column by column: a row sum's numbers (numpy
-        # adds a short row left to right) without its per-row loop.
+        # adds a short row left to right) without its per-row loop; times each row's length.
         power = np.abs(u[:, 0] * omega[0])
         for j in range(1, len(omega)):
             power += np.abs(u[:, j] * omega[j])
+        power *= dtk
         cop = mar[:, SM.cop]
         cop_use = np.where(cop >= 0, cop / self.w_toe, -cop / self.w_heel)
         # Every phase's bounds at once: its rows t0 <= t <= t1 (the log's times never decrease), the
@@ -805,37 +888,42 @@ class Simulator:
         t0s = np.array([pm.t for pm in marks], dtype=np.float64)
         t1s = np.append(t0s[1:], t_end)
         r0s, r1s = np.searchsorted(t, t0s, "left").tolist(), np.searchsorted(t, t1s, "right").tolist()
-        hxs = np.interp(np.column_stack([t0s, t1s]).ravel(), t, hip[:, 0]).reshape(-1, 2) if len(t) \
-            else np.zeros((len(marks), 2))
         e0s = np.searchsorted(ev_t, t0s + 1e-12, "right").tolist()
         e1s = np.searchsorted(ev_t, t1s + 1e-12, "right").tolist()
+        # The walking phases' gait from their landings (lists: a few numbers each), and the hip at
+        # every phase's bounds and at each walking phase's last two landings in one interpolation.
+        lx, evl = land_x.tolist(), ev_t.tolist()
+        gait, at = {}, [*t0s.tolist(), *t1s.tolist()]
+        for i, (pi, _) in enumerate(marks):
+            e0, e1 = e0s[i], e1s[i]   # the phase's impacts: e0 .. e1 - 1
+            if self.sc.phases[pi].strides is not None and e1 > e0:
+                first = e0 - 1 if e0 > 0 else e0   # the impact before the phase's first, when there is one
+                if e1 - first >= 2:
+                    gait[i] = ([b - a for a, b in zip(lx[first:e1 - 1], lx[first + 1:e1])],
+                               [b - a for a, b in zip(evl[first:e1 - 1], evl[first + 1:e1])], len(at))
+                    at += (evl[e1 - 2], evl[e1 - 1])
+        hxs = np.interp(at, t, hip[:, 0]).tolist() if len(t) else [0.0] * len(at)
+        nm = len(marks)
         for i, (pi, t0) in enumerate(marks):
             t1 = float(t1s[i])
             completed = i + 1 < len(marks) or self.failure is None
             ph = self.sc.phases[pi]
             rows = slice(r0s[i], r1s[i])
             some = rows.stop > rows.start
-            hx = hxs[i]
             dur = t1 - t0
-            travel = hx[1] - hx[0]
-            e0, e1 = e0s[i], e1s[i]   # the phase's impacts: e0 .. e1 - 1
+            travel = hxs[nm + i] - hxs[i]
             stride = period = steady = s_stride = s_period = None
             # A rest phase (the robot stops) has no steady gait: its steps are the stop itself, and its
             # work per metre of a few stopping centimetres says nothing about a gait's cost.
             walking = ph.strides is not None
-            if walking and e1 > e0:
-                first = e0 - 1 if e0 > 0 else e0   # the impact before the phase's first, when there is one
-                if e1 - first >= 2:
-                    strides = np.diff(land_x[first:e1])
-                    periods = np.diff(ev_t[first:e1])
-                    stride, period = float(strides.mean()), float(periods.mean())
-                    a, b = e1 - 2, e1 - 1
-                    s_stride, s_period = float(strides[-1]), float(periods[-1])
-                    ha, hb = np.interp([ev_t[a], ev_t[b]], t, hip[:, 0])
-                    steady = float((hb - ha) / (ev_t[b] - ev_t[a]))
-            work = float((power[rows] * dtk[rows]).sum()) if some else 0.0
+            if i in gait:
+                strides, periods, j = gait[i]
+                stride, period = _mean(strides), _mean(periods)
+                s_stride, s_period = strides[-1], periods[-1]
+                steady = (hxs[j + 1] - hxs[j]) / (evl[e1s[i] - 1] - evl[e1s[i] - 2])
+            work = float(power[rows].sum()) if some else 0.0
             out.append(PhaseResult(
-                graph=ph.graph, start=float(t0), end=float(t1), strides=e1 - e0,
+                graph=ph.graph, start=float(t0), end=float(t1), strides=e1s[i] - e0s[i],
                 mean_speed=float(travel / dur) if dur > 0 else 0.0, stride=stride, period=period,
                 steady_speed=steady, steady_stride=s_stride, steady_period=s_period,
                 energy_per_m=work / travel if walking and travel > 1e-6 else None,
