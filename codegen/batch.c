@@ -313,6 +313,13 @@ typedef struct gbmpc_stance {   /* one stance mode's side of the hand-over (runt
   casadi_real* x_out;           /* the state at the located impact */
 } gbmpc_stance_t;
 
+typedef struct {   /* a scenario's phase (runtime/sim/scenario.py Phase) as the hand-over reads it */
+  const casadi_int* next;       /* per waypoint: the target of the phase graph's edge from it, -1: none */
+  const casadi_real* next_h;    /* per waypoint: that edge's duration */
+  casadi_int strides;           /* its impacts; -1: the phase rests */
+  casadi_real rest, settle;     /* a phase that rests: its rest and settle times (s) */
+} gbmpc_phase_t;
+
 typedef struct gbmpc_handover {   /* Controller.arrive and land in the call (runtime/sim/simulator.py Simulator._chunk) */
   const casadi_int* next;       /* per waypoint: the target of the active graph's edge from it, -1: none */
   const casadi_real* next_h;    /* per waypoint: that edge's duration */
@@ -336,7 +343,11 @@ typedef struct gbmpc_handover {   /* Controller.arrive and land in the call (run
   casadi_real rest, settle;     /* its rest and settle times (s) */
   casadi_real rest_since;       /* when its resting began (NaN: it has not) */
   casadi_real phase_start;      /* when the phase began */
-  casadi_int landings;          /* landings the call may make (0: none, and no late stretches) */
+  casadi_int landings;          /* 1: the call makes landings and late stretches */
+  const gbmpc_phase_t* phases;  /* the scenario's phases */
+  casadi_int n_phases;
+  casadi_int phase;             /* in: the phase; out: the last one's */
+  casadi_int impacts;           /* in: its impacts so far; out: the last phase's */
   casadi_real ground_tol;       /* a swing ankle this close to the ground at a tick's start is on it */
   casadi_real root_tol;         /* the impact time's bracket */
   casadi_int impulse_y, lift_off;   /* the impact margins' entries */
@@ -757,20 +768,21 @@ static int gbmpc_first_chunk(casadi_real h, casadi_int impact, casadi_real late_
  * scratch: 1 when the tick ends in an impact (no problem at its start, the swing ankle above the
  * ground there and on it at the end) located by gbmpc_locate as TickLoop.locate locates it, at the
  * planned end of an impact edge (the segment's target an impact waypoint whose next waypoint is of the
- * other stance and has an edge), before S->max_time, valid (Simulator._impact's checks of the impact
- * margins), and the call may make one (H->landings). Then *t_land is its time and x_plus the state
+ * other stance and has an edge in `next`, the table of the graph active after the landing), before
+ * S->max_time, valid (Simulator._impact's checks of the impact margins), and the call may make
+ * landings (H->landings). Then *t_land is its time and x_plus the state
  * after it; A's landing outputs hold the landing's row (lam, margins, feet). Anything else: 0, and
  * Python makes the landing or the failure itself. */
 static int gbmpc_landing(const gbmpc_loop_t* L, const gbmpc_schedule_t* S, const gbmpc_handover_t* H,
-                         const gbmpc_stance_t* A, casadi_int k, const casadi_real* q, casadi_real* t_land,
-                         casadi_real* x_plus) {
+                         const gbmpc_stance_t* A, const casadi_int* next, casadi_int k, const casadi_real* q,
+                         casadi_real* t_land, casadi_real* x_plus) {
   const casadi_real* a[GBMPC_MAP_MAX_ARG];
   const casadi_real *x1, *u, *m, *im;
   casadi_int kf = k - 1, i, j, node, nx = L->nx;
   casadi_real b;
-  if (k < 1 || H->landings <= 0 || !H->impact[H->target] || nx > GBMPC_MAP_MAX_ARG) return 0;
+  if (k < 1 || !H->landings || !H->impact[H->target] || nx > GBMPC_MAP_MAX_ARG) return 0;
   node = H->dest[H->target];
-  if (node < 0 || H->mode[node] == H->loop_mode || H->next[node] < 0) return 0;
+  if (node < 0 || H->mode[node] == H->loop_mode || next[node] < 0) return 0;
   x1 = L->res[L->col[0]] + L->res_stride[L->col[0]] * kf;
   u = L->res[L->col[1]] + L->res_stride[L->col[1]] * kf;
   m = L->res[L->col[2]] + L->res_stride[L->col[2]] * kf;
@@ -809,7 +821,9 @@ static int gbmpc_landing(const gbmpc_loop_t* L, const gbmpc_schedule_t* S, const
  * gbmpc_landing accepts, the landing's row in the log, the state after the impact on the row after
  * it, and Controller.land's segment from the waypoint after the impact on the other stance's loop;
  * when an impact edge's chunk ran to its planned end, its late stretch in short chunks of S->late
- * ticks (H->landings > 0). Each new segment's first chunk is laid out as _chunk lays it out
+ * ticks (H->landings). A landing that ends a walking phase begins the next one there (its graph's
+ * table, its rest clock from the landing) as Simulator._next_phase does; one in a phase that rests
+ * is made while the phase is within its settle time. Each new segment's first chunk is laid out as _chunk lays it out
  * (gbmpc_first_chunk) and run on the next rows of the log. It stops at a waypoint with no edge or of
  * another mode, at S->max_time, when the chunk would not fit its loop's buffers or the rows bound,
  * after H->max_arrivals, when a final torque fails, and at any flagged tick gbmpc_landing does not
@@ -826,14 +840,28 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
   const casadi_real* x;
   gbmpc_stance_t *A, *B;
   gbmpc_loop_t* LB;
-  int landing;
+  const gbmpc_phase_t *P, *Q = 0;
+  const casadi_int* next;
+  const casadi_real* next_h;
+  int landing, ends = 0;
   H->arrivals = 0;
   for (;;) {
     A = H->stance[H->loop_mode];
     if (H->arrivals >= H->max_arrivals) break;
     landing = 0;
+    next = H->next;
+    next_h = H->next_h;
     if (*L->flagged) {
-      if (!gbmpc_landing(L, S, H, A, k, q, &t_land, x_plus)) break;
+      /* Simulator._impact's phase bookkeeping: the landing that ends a walking phase begins the next
+       * phase (its graph active at once); the one that ends the scenario is Python's */
+      P = H->phases + H->phase;
+      ends = P->strides >= 0 && H->impacts + 1 >= P->strides;
+      Q = !ends ? P : H->phase + 1 < H->n_phases ? P + 1 : 0;
+      if (!Q) break;
+      next = Q->next;
+      next_h = Q->next_h;
+      if (!gbmpc_landing(L, S, H, A, next, k, q, &t_land, x_plus)) break;
+      if (P->strides < 0 && !(t_land - H->phase_start <= H->settle)) break;   /* Simulator._unsettled */
       node = H->dest[H->target];
       B = H->stance[1 - H->loop_mode];
       skip = k + 1;   /* the chunk's rows up to its flagged tick, then the landing's */
@@ -884,8 +912,8 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
       B = A;
       skip = n;
     }
-    nxt = H->next[node];
-    h = H->next_h[node];
+    nxt = next[node];
+    h = next_h[node];
     if (!gbmpc_first_chunk(h, H->impact[nxt], H->late_limit, q[1], S->late, &kk, &kneed, &end)) break;
     if (kk > B->capacity || S->done + skip + kk + 1 > S->rows) break;
     x = landing ? x_plus : xlog + nx * n;   /* the segment's start: after the impact, or the arrival's */
@@ -916,7 +944,18 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
       LB->arg[S->ix[0]] = xlog + nx * skip;
       LB->res[S->ix[1]] = xlog + nx * (skip + 1);
       for (i = 2; i < 6; ++i) LB->res[S->ix[i]] = L->res[S->ix[i]] + L->res_stride[S->ix[i]] * skip;
-      H->landings--;
+      H->impacts++;
+      if (ends) {   /* Simulator._next_phase */
+        H->phase++;
+        H->impacts = 0;
+        H->next = Q->next;
+        H->next_h = Q->next_h;
+        H->rest_phase = Q->strides < 0;
+        H->rest = Q->rest;
+        H->settle = Q->settle;
+        H->rest_since = NAN;
+        H->phase_start = t_land;
+      }
       H->loop_mode = 1 - H->loop_mode;
       L = LB;
     } else {

@@ -709,11 +709,11 @@ def test_hand_overs_in_the_call_are_the_arrivals_made_in_python(model, graphs, c
 @pytest.mark.parametrize("case", ["level1", "tracking-push", "level1-max-time", "tracking-late", "level1-500Hz",
                                   "level1-model-error-apart"])
 def test_landings_in_the_call_are_the_landings_made_in_python(model, graphs, case, monkeypatch):
-    """Simulator.LANDINGS (codegen/batch.c gbmpc_landing): the planned landings that do not end a
-    phase, located, checked and made in the chunk's C call, the late stretch of an impact edge
-    there too, and the call going on in the other stance's loop, against the same run with every
-    landing in Python: the same run bit for bit (rows, events, segments, visits, controller
-    history), and the call made every landing it may make in a nominal run."""
+    """Simulator.LANDINGS (codegen/batch.c gbmpc_landing): the planned landings located, checked and
+    made in the chunk's C call (the next phase begun at one that ends a walking phase), the late
+    stretch of an impact edge there too, and the call going on in the other stance's loop, against
+    the same run with every landing in Python: the same run bit for bit (rows, events, segments,
+    visits, phases, controller history), and in a nominal run every landing in the call."""
     from runtime.sim.simulator import sim_config
 
     r1, s1, n0, n1 = _hand_over_off_and_on(model, graphs, None, sim_config(**_ONE_CALL_CASES[case]), monkeypatch,
@@ -721,8 +721,7 @@ def test_landings_in_the_call_are_the_landings_made_in_python(model, graphs, cas
     landed = len(r1.events)
     assert n0 == 0 and n1 <= landed
     if case in ("level1", "level1-500Hz", "tracking-late"):
-        # each walking phase's landings but the one that ends it
-        assert r1.success and n1 == sum(p.strides - 1 for p in s1.sc.phases if p.strides is not None) > 0, n1
+        assert r1.success and n1 == landed > 0, (n1, landed)
     elif case != "level1-model-error-apart":
         assert n1 > 0
 

@@ -378,9 +378,18 @@ def _handover_struct(int_t):
               ("stance", vp * 2), ("target", int_t), ("loop_mode", int_t), ("h", f64), ("late_limit", f64),
               ("full", int_t), ("max_arrivals", int_t), ("arrivals", int_t), ("arrival_t", vp),
               ("arrival_row", vp), ("arrival_kind", vp), ("source", int_t), ("rest_phase", int_t), ("rest", f64),
-              ("settle", f64), ("rest_since", f64), ("phase_start", f64), ("landings", int_t),
-              ("ground_tol", f64), ("root_tol", f64), ("impulse_y", int_t), ("lift_off", int_t)]
+              ("settle", f64), ("rest_since", f64), ("phase_start", f64), ("landings", int_t), ("phases", vp),
+              ("n_phases", int_t), ("phase", int_t), ("impacts", int_t), ("ground_tol", f64), ("root_tol", f64),
+              ("impulse_y", int_t), ("lift_off", int_t)]
     return type("gbmpc_handover_t", (ctypes.Structure,), {"_fields_": fields})
+
+
+@functools.lru_cache(maxsize=None)
+def _phase_struct(int_t):
+    """codegen/batch.c's gbmpc_phase_t for the library's casadi_int type."""
+    f64, vp = ctypes.c_double, ctypes.c_void_p
+    fields = [("next", vp), ("next_h", vp), ("strides", int_t), ("rest", f64), ("settle", f64)]
+    return type("gbmpc_phase_t", (ctypes.Structure,), {"_fields_": fields})
 
 
 # A landing's compiled calls in the call (Simulator._impact's, in its order): the function (its
@@ -475,40 +484,60 @@ class Handover:
         self._tables = {}      # (graph file's id, graph name) -> (graph file, (next, next_h, impact, mode, dest))
         self._for = None       # (graph file, graph name, waypoints, tables) the struct holds
         self._stances = (None, None)
+        self._int_t = it
+        self._phases_for = None   # (graph file, phases, their gbmpc_phase_t array, tables) the struct holds
+
+    def _table(self, graphs, graph: str) -> tuple:
+        """Graph `graph`'s tables (next, next_h) and the graph file's (impact, mode, dest), with
+        their addresses: made once per graph file and graph."""
+        key = (id(graphs), graph)
+        tab = self._tables.get(key)
+        if tab is not None and tab[0] is graphs:
+            return tab[1]
+        succ = np.asarray(graphs.graphs[graph].successor)
+        E = graphs.edges
+        has = succ >= 0
+        nxt = np.where(has, np.asarray(E.target)[np.where(has, succ, 0)], -1).astype(self._int_np)
+        nh = np.where(has, np.asarray(E.duration, dtype=np.float64)[np.where(has, succ, 0)], 0.0)
+        after = np.asarray(graphs.after_impact)
+        imp = (after >= 0).astype(self._int_np)
+        legs = stance_legs(graphs.modes).astype(self._int_np)
+        arrays = (nxt, np.ascontiguousarray(nh), imp, legs, after.astype(self._int_np))
+        tab = (arrays, tuple(a.ctypes.data for a in arrays))   # the addresses with their arrays
+        if len(self._tables) >= 16:
+            self._tables.clear()
+        self._tables[key] = (graphs, tab)
+        return tab
 
     def prepare(self, graphs, graph: str, waypoints: np.ndarray, params: np.ndarray, target: int,
                 mode_leg: int, late_limit: float, source: int = -1, rest: Optional[tuple] = None, *,
-                h: float, stances: tuple, plant: np.ndarray, full: bool = True, landings: int = 0,
-                tolerances: tuple = (0.0, 0.0)) -> None:
+                h: float, stances: tuple, plant: np.ndarray, phases: tuple, phase: int, impacts: int,
+                full: bool = True, landings: bool = False, tolerances: tuple = (0.0, 0.0)) -> None:
         """The tables of graph `graph` (the controller's active one) of graph file `graphs`, the
         controller's waypoints (n, nx) C-contiguous float64 and parameters, the segment's target,
         duration h and whether the chunk about to run reaches its end (full), the loop's stance leg
         and the late limit; the segment's source and, in a scenario's phase that rests, (rest,
         settle, rest_since or None, the phase's start) as Simulator._arrival keeps them. stances: the
-        two legs' Stance (this loop's at mode_leg), plant: the plant's parameters; landings: how many
-        the call may make (0: none, and no late stretches); tolerances: (the ground's, the impact
+        two legs' Stance (this loop's at mode_leg), plant: the plant's parameters; phases: the
+        scenario's (scenario.Phase), the run in `phase` after `impacts` of its impacts; landings:
+        whether the call makes landings and late stretches; tolerances: (the ground's, the impact
         time's) as Simulator's GROUND_TOL and ROOT_TOL."""
         s, held = self.s, self._for
         if held is None or held[0] is not graphs or held[1] != graph:
-            key = (id(graphs), graph)
-            tab = self._tables.get(key)
-            tab = tab[1] if tab is not None and tab[0] is graphs else None
-            if tab is None:
-                succ = np.asarray(graphs.graphs[graph].successor)
-                E = graphs.edges
-                has = succ >= 0
-                nxt = np.where(has, np.asarray(E.target)[np.where(has, succ, 0)], -1).astype(self._int_np)
-                nh = np.where(has, np.asarray(E.duration, dtype=np.float64)[np.where(has, succ, 0)], 0.0)
-                after = np.asarray(graphs.after_impact)
-                imp = (after >= 0).astype(self._int_np)
-                legs = stance_legs(graphs.modes).astype(self._int_np)
-                arrays = (nxt, np.ascontiguousarray(nh), imp, legs, after.astype(self._int_np))
-                tab = (arrays, tuple(a.ctypes.data for a in arrays))   # the addresses with their arrays
-                if len(self._tables) >= 8:
-                    self._tables.clear()
-                self._tables[key] = (graphs, tab)
+            tab = self._table(graphs, graph)
             s.next, s.next_h, s.impact, s.mode, s.dest = tab[1]
             held = self._for = (graphs, graph, None, tab)   # the tables stay alive with it
+        if self._phases_for is None or self._phases_for[0] is not graphs or self._phases_for[1] is not phases:
+            P = (_phase_struct(self._int_t) * len(phases))()
+            tabs = []
+            for i, ph in enumerate(phases):
+                tab = self._table(graphs, ph.graph)
+                tabs.append(tab)
+                P[i].next, P[i].next_h = tab[1][:2]
+                P[i].strides = -1 if ph.strides is None else int(ph.strides)
+                P[i].rest, P[i].settle = (0.0 if ph.rest is None else float(ph.rest)), float(ph.settle)
+            self._phases_for = (graphs, phases, P, tabs)   # the phases' tables stay alive with it
+            s.phases, s.n_phases = ctypes.addressof(P), len(phases)
         if held[2] is not waypoints:
             if not (waypoints.flags.c_contiguous and waypoints.dtype == np.float64):
                 raise EvaluationError("Handover: the waypoints must be a C-contiguous float64 array")
@@ -522,7 +551,8 @@ class Handover:
             s.stance[0], s.stance[1] = stances[0].address, stances[1].address
             self._stances = stances   # their structs stay alive with it
         s.target, s.full, s.loop_mode, s.late_limit, s.h = int(target), int(full), int(mode_leg), float(late_limit), float(h)
-        s.source, s.arrivals, s.landings = int(source), 0, int(landings)
+        s.source, s.arrivals, s.landings = int(source), 0, int(bool(landings))
+        s.phase, s.impacts = int(phase), int(impacts)
         s.ground_tol, s.root_tol = tolerances
         if rest is None:
             s.rest_phase = 0

@@ -320,9 +320,10 @@ class Simulator:
     # pushes left, up to an arrival that ends a phase or the run (loop.Handover). False: every
     # arrival in Python.
     HANDOVER = True
-    # With HANDOVER, the same call also makes the planned landings that do not end a phase and an
-    # impact edge's late stretch, going on in the other stance's loop (loop.Handover). False: the
-    # call stops at every landing, Python locates and makes it.
+    # With HANDOVER, the same call also makes the planned landings (the next phase begun at one that
+    # ends a walking phase, all but the scenario's last) and an impact edge's late stretch, going on
+    # in the other stance's loop (loop.Handover). False: the call stops at every landing, Python
+    # locates and makes it.
     LANDINGS = True
 
     def __init__(self, model, graphs, scenario, config: SimConfig):
@@ -501,13 +502,12 @@ class Simulator:
         elif handover and (k == k_need if not seg.impact else self.LANDINGS):
             hand = lp.handover(self.m, md)
             ph = self.sc.phases[self.phase]
-            # the landings that do not end the phase (a rest phase's: none)
-            landings = ph.strides - self.phase_impacts - 1 if self.LANDINGS and ph.strides is not None else 0
             hand.prepare(self.g, ctrl.active, ctrl.waypoints, ctrl.params, seg.target, self.mode.leg,
                          self.cfg.late_limit, seg.source,
                          None if ph.rest is None else (ph.rest, ph.settle, self.rest_since, self.phase_start()),
-                         h=seg.h, stances=self._stances(), plant=self.pp, full=k == k_need,
-                         landings=max(landings, 0), tolerances=(GROUND_TOL, ROOT_TOL))
+                         h=seg.h, stances=self._stances(), plant=self.pp, phases=self.sc.phases, phase=self.phase,
+                         impacts=self.phase_impacts, full=k == k_need, landings=self.LANDINGS,
+                         tolerances=(GROUND_TOL, ROOT_TOL))
             sched = (seg.h, cap, 0.0, 1.0, self.cfg.max_time, 0.0, LATE_CHUNK)
         # The ticks write their rows straight into the log (and the state after the last one into
         # the row after them, which the next row written replaces); the schedule's chunks after it.
@@ -667,8 +667,9 @@ class Simulator:
         self.events.append(Event(self.t, ev))
         self.phase_impacts += 1
         ph = self.sc.phases[self.phase]
-        if ph.strides is None or self.phase_impacts >= ph.strides:
-            raise EvaluationError("the chunk's call made a landing that ends a phase "
+        if (ph.strides is not None and self.phase_impacts >= ph.strides and not self._next_phase()) \
+                or self._unsettled():
+            raise EvaluationError("the chunk's call made a landing that ends the run "
                                   "(codegen/batch.c gbmpc_handovers and Simulator._impact disagree)")
         seg = self.ctrl.land(self.t, self.x, new)
         node = seg.source
