@@ -726,6 +726,34 @@ def test_landings_in_the_call_are_the_landings_made_in_python(model, graphs, cas
         assert n1 > 0
 
 
+@pytest.mark.parametrize("limit", [7, 64])
+@pytest.mark.parametrize("law", ["level1", "tracking"])
+def test_a_long_walk_in_the_call_keeps_to_its_limits(model, graphs, law, limit, monkeypatch):
+    """60 landings and as many arrivals: each call stops where its records (loop.Handover.
+    MAX_ARRIVALS, lowered to 7 here) or the log's room end, and the next goes on, across the phase
+    switches; the same run bit for bit as every arrival and landing in Python."""
+    from runtime.sim import loop
+    from runtime.sim.scenario import Phase, Scenario
+    from runtime.sim.simulator import sim_config
+
+    sc = Scenario((Phase("stand", rest=0.3), Phase("low", strides=30), Phase("high", strides=25),
+                   Phase("low", strides=5), Phase("stand", rest=0.5)), start="a0", name="long")
+    per_call = []
+    arrivals = loop.Handover.arrivals
+
+    def counted(self):
+        out = arrivals.fget(self)
+        per_call.append(len(out[0]))
+        return out
+
+    monkeypatch.setattr(loop.Handover, "arrivals", property(counted))
+    monkeypatch.setattr(loop.Handover, "MAX_ARRIVALS", limit)
+    r1, s1, n0, n1 = _hand_over_off_and_on(model, graphs, sc, sim_config(law=law), monkeypatch)
+    assert r1.success and len(r1.events) == 60 and n0 == 0 and n1 > 0
+    calls = [n for n in per_call if n]
+    assert len(calls) >= 3 and max(calls) <= limit and (limit == 64 or calls.count(limit) >= 10), calls
+
+
 def _rest_scenarios():
     from runtime.sim.scenario import Phase, Scenario
     return {

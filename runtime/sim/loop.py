@@ -552,6 +552,7 @@ class Handover:
             self._stances = stances   # their structs stay alive with it
         s.target, s.full, s.loop_mode, s.late_limit, s.h = int(target), int(full), int(mode_leg), float(late_limit), float(h)
         s.source, s.arrivals, s.landings = int(source), 0, int(bool(landings))
+        s.max_arrivals = min(self.MAX_ARRIVALS, self._t.size)   # (a test lowers it)
         s.phase, s.impacts = int(phase), int(impacts)
         s.ground_tol, s.root_tol = tolerances
         if rest is None:
