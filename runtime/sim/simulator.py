@@ -365,7 +365,7 @@ class Simulator:
         the controller."""
         self.m, self.g, self.sc, self.cfg = model, graphs, scenario, config
         self.pc = np.array(graphs.params, dtype=np.float64)
-        self.rng = np.random.default_rng([config.seed, 2])
+        self._rng = None   # the torque noise's generator, made at its first draw (rng)
         if config.plant_params is not None:
             self.pp = np.array(config.plant_params, dtype=np.float64)
         elif config.model_error > 0:
@@ -374,6 +374,14 @@ class Simulator:
         else:
             self.pp = self.pc.copy()
         self.ctrl = Controller(model, graphs, graph=scenario.phases[0].graph, config=config.controller)
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """The torque noise's generator, from the seed (made when first asked for: seeding it costs
+        more than a noise-free run's set-up otherwise does)."""
+        if self._rng is None:
+            self._rng = np.random.default_rng([self.cfg.seed, 2])
+        return self._rng
 
     # ---- the loop ---------------------------------------------------------------------------
     def run(self) -> SimResult:
