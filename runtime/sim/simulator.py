@@ -3,8 +3,10 @@ by root finding, contact checked at every tick.
 
 The hot loop is compiled (model.closed_loop's tick_<mode>, chained by runtime.sim.loop): one call
 integrates a segment's control ticks of the *plant* (its own parameters) with the controller's law
-inside, RK4 over each tick with the torque held. Python handles only what happens between calls:
-events, the controller's waypoint bookkeeping, the log. An impact is the swing ankle reaching the
+inside, RK4 over each tick with the torque held. Python handles what happens between calls:
+events, the controller's waypoint bookkeeping, the log; for a law that only follows the graph
+(level 1, tracking) the call itself makes the arrivals and landings, which Python then records
+(Simulator.HANDOVER, LANDINGS). An impact is the swing ankle reaching the
 ground (its height above the stance ankle crossing zero downward), located inside its tick by the
 Illinois method on the tick's length, never taken from the schedule. A run ends as a fall (a Failure:
 kind, time, detail) when the contact breaks (lambda_y <= 0, the centre of pressure off the sole, the
