@@ -5,8 +5,8 @@ Rows, each beside a named alternative measured in the same run:
 - real-time factor (simulated s / wall s) of `runtime.simulate()` at 1 kHz for every law, and the
   default law at 500 Hz; for the laws with the online estimator, beside its linearizations in line
   instead of on the second thread, for level 1 and tracking beside every landing in Python and
-  beside every arrival and landing in Python (no hand-over in the chunk's call), each alternative
-  run in turn with the default, trial by trial;
+  beside every arrival and landing in Python (no hand-over in the chunk's call), the default and
+  its alternatives run in turn, trial by trial;
 - per tick: the chained C loop (runtime.sim.loop, one C call per segment) for the specialized ticks of
   level 1 and level 2 (contract.layouts.law_variant) and the general tick_L, the specialized ones
   also from the library built for the x86-64 baseline (build/baseline) when the default one is built
@@ -56,25 +56,28 @@ def _median(fn, trials=TRIALS):
     return float(np.median(ts)), ts
 
 
-def _alternating(fn, alt, trials=TRIALS):
-    """Medians of fn and alt run in turn, trial by trial, so both see the same minutes of a machine
-    whose speed moves; and the median of the paired ratios alt / fn. Each runs once untimed first
-    (its first call's set-up: buffers, a thread)."""
-    fn(), alt()
-    a, b = [], []
+def _alternating(fn, alts, trials=TRIALS):
+    """fn and each of alts run in turn, trial by trial, so all see the same minutes of a machine whose
+    speed moves: fn's median, and for each alternative its median and the median of the paired ratios
+    alt / fn. Each runs once untimed first (its first call's set-up: buffers, a thread)."""
+    fs = (fn, *alts)
+    for f in fs:
+        f()
+    ts = [[] for _ in fs]
     for _ in range(trials):
-        for f, ts in ((fn, a), (alt, b)):
+        for f, t in zip(fs, ts):
             t0 = time.perf_counter()
             f()
-            ts.append(time.perf_counter() - t0)
-    return float(np.median(a)), float(np.median(b)), float(np.median(np.array(b) / np.array(a)))
+            t.append(time.perf_counter() - t0)
+    a = np.array(ts[0])
+    return float(np.median(a)), [(float(np.median(b)), float(np.median(np.array(b) / a))) for b in ts[1:]]
 
 
 def _rtf(m, g, dt, output, law=None):
     """The real-time factor; for a law with the online estimator, beside its linearizations in line
     instead of on the second thread (runtime/sim/worker.py), and for a law that hands over in the
     chunk's call, beside every landing in Python and beside every arrival and landing in Python:
-    each alternative run in turn with the default."""
+    the default and its alternatives run in turn."""
     from runtime.sim import worker
     from runtime.sim.simulator import Simulator
     kw = dict(model=m, graphs=g, dt=dt, **({} if law is None else {"law": law}))
@@ -105,13 +108,12 @@ def _rtf(m, g, dt, output, law=None):
                      "the landings' gain"))
         alts.append(("every arrival and landing in Python (Simulator.HANDOVER off)", with_off("HANDOVER"),
                      "the hand-over's gain"))
+    rows = []
     if not alts:
         wall, _ = _median(run)
-    rows = []
-    for name, fn, gain in alts:   # each in turn with the default; the default's time from the first
-        w, other, ratio = _alternating(run, fn)
-        rows.append((name, other, gain, ratio))
-        wall = w if len(rows) == 1 else wall
+    else:   # all in turn with the default
+        wall, out = _alternating(run, [fn for _, fn, _ in alts])
+        rows = [(name, other, gain, ratio) for (name, _, gain), (other, ratio) in zip(alts, out)]
     ticks = int(np.sum(np.diff(r.t) > 0))
     print(f"  paper scenario, {r.settings['law']:>8}, control at {1 / dt:>5.0f} Hz: {r.duration:.2f} s simulated in {wall * 1e3:6.2f} ms "
           f"-> real-time factor {r.duration / wall:6.0f}x  ({ticks} ticks, {wall / ticks * 1e6:.2f} us per tick "
