@@ -743,24 +743,37 @@ static casadi_int gbmpc_one_chunk(const gbmpc_loop_t* L, casadi_int n, const cas
   return k;
 }
 
-/* A segment's first chunk as Simulator._chunk lays it out from tau = 0 (Controller._begin's t0 is the
- * time it begins): to the planned end h, or for an impact edge (impact) to it and then in short
- * chunks of `late` ticks up to h + late_limit. 0 when nothing is left; else *kk ticks of *kneed to
- * the end *end. */
-static int gbmpc_first_chunk(casadi_real h, casadi_int impact, casadi_real late_limit, casadi_real step,
-                             casadi_int late, casadi_int* kk, casadi_int* kneed, casadi_real* end) {
+/* The next chunk as Simulator._chunk lays it out from segment time tau toward `end`, the segment's
+ * planned end at h: up to the planned end in one go, past it (a late landing) in short chunks of
+ * `late` ticks of `step`. 0 when nothing is left (*left <= 1e-12); else *kk ticks of the *kneed that
+ * reach the end, *left the time to it. */
+static int gbmpc_next_chunk(casadi_real tau, casadi_real h, casadi_real end, casadi_real step, casadi_int late,
+                            casadi_int* kk, casadi_int* kneed, casadi_real* left) {
   casadi_int kh;
-  *end = impact ? h + late_limit : h;
-  if (*end <= 1e-12) return 0;
-  *kneed = (casadi_int)ceil(*end / step - 1e-9);
-  if (h <= 1e-12 && *kneed <= late) {
+  *left = end - tau;
+  if (*left <= 1e-12) return 0;
+  *kneed = (casadi_int)ceil(*left / step - 1e-9);
+  if (h - tau <= 1e-12 && *kneed <= late) {
     *kk = *kneed;
   } else {
-    kh = (casadi_int)ceil(h / step - 1e-9);
+    kh = (casadi_int)ceil((h - tau) / step - 1e-9);
     *kk = kh > late ? kh : late;
     if (*kneed < *kk) *kk = *kneed;
   }
   return 1;
+}
+
+/* The next chunk's rows: n rows on from the last chunk's first, for the state input of L, its
+ * outputs (S->ix) and the log's t, x and u columns. */
+static void gbmpc_advance(const gbmpc_loop_t* L, gbmpc_schedule_t* S, casadi_int n, casadi_real** tlog,
+                          casadi_real** xlog, casadi_real** ulog) {
+  casadi_int i;
+  S->done += n;
+  L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * n;
+  for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * n;
+  *tlog += n;
+  *xlog += L->nx * n;
+  *ulog += L->nu * n;
 }
 
 /* Simulator._chunk's reading of a chunk whose last tick (k - 1) is flagged, and the landing
@@ -824,7 +837,7 @@ static int gbmpc_landing(const gbmpc_loop_t* L, const gbmpc_schedule_t* S, const
  * ticks (H->landings). A landing that ends a walking phase begins the next one there (its graph's
  * table, its rest clock from the landing) as Simulator._next_phase does; one in a phase that rests
  * is made while the phase is within its settle time. Each new segment's first chunk is laid out as _chunk lays it out
- * (gbmpc_first_chunk) and run on the next rows of the log. It stops at a waypoint with no edge or of
+ * (gbmpc_next_chunk) and run on the next rows of the log. It stops at a waypoint with no edge or of
  * another mode, at S->max_time, when the chunk would not fit its loop's buffers or the rows bound,
  * after H->max_arrivals, when a final torque fails, and at any flagged tick gbmpc_landing does not
  * accept: Python then makes that arrival, landing or failure itself. In a phase that rests it also
@@ -835,7 +848,7 @@ static int gbmpc_landing(const gbmpc_loop_t* L, const gbmpc_schedule_t* S, const
 static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gbmpc_handover_t* H, casadi_int n,
                                   casadi_int k, casadi_real* q, casadi_real* tlog, casadi_real* xlog,
                                   casadi_real* ulog, casadi_real t, casadi_int* formed, int* checked) {
-  casadi_int node, nxt, kneed, kk, kh, i, skip, nx = L->nx, nu = L->nu;
+  casadi_int node, nxt, kneed, kk, i, skip, nx = L->nx, nu = L->nu;
   casadi_real h, end, tau, left, t_land = 0, x_plus[GBMPC_MAP_MAX_ARG];
   const casadi_real* x;
   gbmpc_stance_t *A, *B;
@@ -871,24 +884,9 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
     } else if (!H->full) {   /* an impact edge past its planned end: the next short chunk of its late stretch */
       if (!H->landings || !H->impact[H->target] || t >= S->max_time) break;
       tau = t - q[5];
-      end = H->h + H->late_limit;
-      left = end - tau;
-      if (left <= 1e-12) break;
-      kneed = (casadi_int)ceil(left / q[1] - 1e-9);
-      if (H->h - tau <= 1e-12 && kneed <= S->late) {
-        kk = kneed;
-      } else {
-        kh = (casadi_int)ceil((H->h - tau) / q[1] - 1e-9);
-        kk = kh > S->late ? kh : S->late;
-        if (kneed < kk) kk = kneed;
-      }
+      if (!gbmpc_next_chunk(tau, H->h, H->h + H->late_limit, q[1], S->late, &kk, &kneed, &left)) break;
       if (kk > A->capacity || S->done + n + kk + 1 > S->rows) break;
-      S->done += n;
-      L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * n;
-      for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * n;
-      tlog += n;
-      xlog += nx * n;
-      ulog += nu * n;
+      gbmpc_advance(L, S, n, &tlog, &xlog, &ulog);
       q[0] = tau;
       q[2] = kk == kneed ? left - q[1] * (casadi_real)(kk - 1) : -1.0;
       H->full = kk == kneed;
@@ -914,7 +912,8 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
     }
     nxt = next[node];
     h = next_h[node];
-    if (!gbmpc_first_chunk(h, H->impact[nxt], H->late_limit, q[1], S->late, &kk, &kneed, &end)) break;
+    end = H->impact[nxt] ? h + H->late_limit : h;   /* from tau 0: Controller._begin's t0 is the time it begins */
+    if (!gbmpc_next_chunk(0.0, h, end, q[1], S->late, &kk, &kneed, &left)) break;
     if (kk > B->capacity || S->done + skip + kk + 1 > S->rows) break;
     x = landing ? x_plus : xlog + nx * n;   /* the segment's start: after the impact, or the arrival's */
     for (i = 0; i < nx; ++i) {
@@ -958,9 +957,6 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
       }
       H->loop_mode = 1 - H->loop_mode;
       L = LB;
-    } else {
-      L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * skip;
-      for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * skip;
     }
     for (i = 0; i < nx; ++i) {
       B->seg_xs[i] = x[i];
@@ -971,12 +967,16 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
     H->source = node;
     H->target = nxt;
     H->h = h;
-    S->done += skip;
-    tlog += skip;
-    xlog += nx * skip;
-    ulog += nu * skip;
+    if (landing) {   /* the other loop's pointers are set: the log's rows on alone */
+      S->done += skip;
+      tlog += skip;
+      xlog += nx * skip;
+      ulog += nu * skip;
+    } else {
+      gbmpc_advance(L, S, skip, &tlog, &xlog, &ulog);
+    }
     q[0] = 0.0;
-    q[2] = kk == kneed ? end - q[1] * (casadi_real)(kk - 1) : -1.0;
+    q[2] = kk == kneed ? left - q[1] * (casadi_real)(kk - 1) : -1.0;
     q[5] = t;
     q[6] = t + h;
     H->full = kk == kneed;
@@ -992,7 +992,7 @@ casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* s
                        int has_last, casadi_int* formed, const gbmpc_check_t* c, int* checked,
                        gbmpc_schedule_t* S) {
   casadi_real t = 0, tau, end, left, last, q[8];
-  casadi_int k, kneed, kh, kk, i, nu = L->nu;
+  casadi_int k, kneed, kk, i, nu = L->nu;
   k = gbmpc_one_chunk(L, n, sc, tlog, xlog, ulog, e, has_last, formed, c, checked, S && c ? S->tc : -1.0, &t);
   if (!S) return k;
   S->done = S->checks = 0;
@@ -1008,16 +1008,7 @@ casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* s
     end = S->end_cap;
     if (S->tc <= S->check_end && S->tc - q[5] < end) end = S->tc - q[5];
     if (t >= S->max_time) break;
-    left = end - tau;
-    if (left <= 1e-12) break;
-    kneed = (casadi_int)ceil(left / q[1] - 1e-9);
-    if (S->h - tau <= 1e-12 && kneed <= S->late) {
-      kk = kneed;
-    } else {
-      kh = (casadi_int)ceil((S->h - tau) / q[1] - 1e-9);
-      kk = kh > S->late ? kh : S->late;
-      if (kneed < kk) kk = kneed;
-    }
+    if (!gbmpc_next_chunk(tau, S->h, end, q[1], S->late, &kk, &kneed, &left)) break;
     if (kk != kneed || kk > S->capacity || S->done + n + kk + 1 > S->rows ||
         (S->noise && S->drawn + kk > S->noise_rows))
       break;
@@ -1025,19 +1016,14 @@ casadi_int gbmpc_chunk(const gbmpc_loop_t* L, casadi_int n, const casadi_real* s
       for (i = 0; i < S->nw * kk; ++i) S->w[i] = S->noise[S->nw * S->drawn + i];
       S->drawn += kk;
     }
-    /* the next rows of the log: the state input at the last one written, the outputs after them */
-    S->done += n;
-    L->arg[S->ix[0]] += L->arg_stride[S->ix[0]] * n;
-    for (i = 1; i < 6; ++i) L->res[S->ix[i]] += L->res_stride[S->ix[i]] * n;
     if (e) {   /* the block's last row is the next one's measurement before (Estimator.block_start) */
       casadi_real* prev = e->last;
       prev[0] = tlog[n - 1];
       for (i = 0; i < 10; ++i) prev[1 + i] = xlog[L->nx * (n - 1) + i];
       for (i = 0; i < 5; ++i) prev[11 + i] = ulog[nu * (n - 1) + i];
     }
-    tlog += n;
-    xlog += L->nx * n;
-    ulog += nu * n;
+    /* the next rows of the log: the state input at the last one written, the outputs after them */
+    gbmpc_advance(L, S, n, &tlog, &xlog, &ulog);
     last = left - q[1] * (casadi_real)(kk - 1);
     q[0] = tau;
     q[2] = last;

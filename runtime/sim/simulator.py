@@ -527,8 +527,9 @@ class Simulator:
         else:
             rows = k + 1 if sched is None else k + 1 + int((cap - tau) / dt) + 2 * int((cap - tau) / period) + 8
         at = log.reserve(rows, (lp.nx, lp.out_size["u"], lp.out_size["lam"], lp.out_size["margins"]))
-        for m in ((self.mode, self.mode.other) if hand is not None else (self.mode,)):
-            if self._bound[m] != log.generation:   # a landing in the call goes on in the other loop
+        modes = (self.mode, self.mode.other) if hand is not None else (self.mode,)   # a landing in the
+        for m in modes:                                                             # call goes on in the other loop
+            if self._bound[m] != log.generation:
                 self.loops[m].bind(**log.columns())
                 self._bound[m] = log.generation
         per = lp.per
@@ -543,7 +544,7 @@ class Simulator:
         elif self.cfg.noise > 0:
             per["w"][:k] = self.rng.uniform(-self.cfg.noise, self.cfg.noise, size=(k, len(TORQUES)))
         else:   # zero up to the capacity once (the schedule's chunks, a landing's in the other loop)
-            for m in ((self.mode, self.mode.other) if hand is not None else (self.mode,)):
+            for m in modes:
                 w = self.loops[m].per["w"]
                 if self._w_zero[m] is not w:
                     w[:] = 0.0
@@ -664,28 +665,14 @@ class Simulator:
         return seg
 
     def _landed(self, t, row):
-        """Simulator._impact's bookkeeping of a landing the chunk's call made at time t, its row
-        (the state before the impact, the plant's contact and feet there) at `row` of the log and
-        the state after it on the next; the controller's Controller.land. Returns its segment."""
-        old = self.mode
-        new, ev = old.other, old.event
-        feet = self.log.cols.feet[row]
+        """A landing the chunk's call made at time t, made again here (_landing): its row (the state
+        before the impact, the plant's contact and feet there) at `row` of the log, the state after it
+        on the next. Returns its segment."""
         self.t = t
-        self.sx += feet[new.leg, 0] - feet[old.leg, 0]
-        self.x = self.log.cols.x[row + 1].copy()
-        self.mode = new
-        self.events.append(Event(self.t, ev))
-        self.phase_impacts += 1
-        ph = self.sc.phases[self.phase]
-        if (ph.strides is not None and self.phase_impacts >= ph.strides and not self._next_phase()) \
-                or self._unsettled():
+        seg = self._landing(self.log.cols.feet[row], self.log.cols.x[row + 1].copy())
+        if seg is None:
             raise EvaluationError("the chunk's call made a landing that ends the run "
                                   "(codegen/batch.c gbmpc_handovers and Simulator._impact disagree)")
-        seg = self.ctrl.land(self.t, self.x, new)
-        node = seg.source
-        self.waypoints.append(WaypointVisit(self.t, self.g.waypoint_names[node],
-                                            _distance(self.x, self.g.waypoints[node])))
-        self._note_segment(seg)
         return seg
 
     def _tick_at(self, seg, x0, tau, s, hold, w) -> dict:
@@ -706,8 +693,7 @@ class Simulator:
 
     def _impact(self, seg) -> bool:
         """Apply the impact at (self.t, self.x); False (and a failure) if it is not a valid one."""
-        m, old = self.m, self.mode
-        new, ev = old.other, old.event
+        m, ev = self.m, self.mode.event
         q, v = self.x[:5], self.x[5:]
         feet = self._log_state(self.u_at_event)
         im = m.function("impact_margins_" + ev)(q, v, self.pp)
@@ -722,27 +708,36 @@ class Simulator:
             self._fail(FailureKind.NO_LIFT_OFF, self.t, f"impact {ev}: the old stance foot does not lift off "
                                                         f"(lift-off speed {im[IM.lift_off_speed]:.3g} m/s)")
             return False
-        self.sx += feet[new.leg, 0] - feet[old.leg, 0]
         v_plus, _ = m.function("impact_" + ev)(q, v, self.pp)
-        self.x = np.concatenate([q, v_plus])
+        return self._landing(feet, np.concatenate([q, v_plus])) is not None
+
+    def _landing(self, feet, x):
+        """What follows a valid impact at self.t: the stance ankle's x from both feet before it
+        (`feet`, (leg, coordinate)), the state x after it, the other stance, the event; the phase
+        bookkeeping (a switch takes effect at the landing); Controller.land's segment, its visit
+        and record. Returns the segment, or None when the run ends there (the scenario complete, or
+        a rest phase that does not settle)."""
+        old = self.mode
+        new = old.other
+        self.sx += feet[new.leg, 0] - feet[old.leg, 0]
+        self.x = x
         self.mode = new
-        self.events.append(Event(self.t, ev))
-        # Phase bookkeeping before the controller continues: a switch takes effect at the landing.
+        self.events.append(Event(self.t, old.event))
         self.phase_impacts += 1
         ph = self.sc.phases[self.phase]
         if ph.strides is not None and self.phase_impacts >= ph.strides:
             if not self._next_phase():
-                return False
+                return None
         # A rest phase that still steps: caught here too (a robot walking on may never arrive at an
         # ordinary waypoint by time, only land).
         if self._unsettled():
-            return False
-        seg2 = self.ctrl.land(self.t, self.x, new)
-        node = seg2.source
-        err = _distance(self.x, self.g.waypoints[node])
-        self.waypoints.append(WaypointVisit(self.t, self.g.waypoint_names[node], err))
-        self._note_segment(seg2)
-        return True
+            return None
+        seg = self.ctrl.land(self.t, self.x, new)
+        node = seg.source
+        self.waypoints.append(WaypointVisit(self.t, self.g.waypoint_names[node],
+                                            _distance(self.x, self.g.waypoints[node])))
+        self._note_segment(seg)
+        return seg
 
     def _arrive(self, seg) -> bool:
         """The segment's time ran out at an ordinary target. True when the scenario is over."""
