@@ -196,9 +196,16 @@ def test_controller_step_refuses_bad_input_on_the_fast_path(model, graphs):
         c.step(float("nan"), x, "L")
     with pytest.raises(runtime.InputError, match="shape"):
         c.step(0.001, x[:5], "L")
+    for k, v in ((0, np.inf), (5, -np.inf)):
+        inf = x.copy()
+        inf[k] = v
+        with pytest.raises(runtime.InputError, match=f"entries \\[{k}\\]"):
+            c.step(0.001, inf, "L")
     big = x.copy()
-    big[0] = 1e200    # finite, though x.x overflows: the slow check lets it through
+    big[0] = 1e200    # finite, though x.x would overflow
     c.step(0.001, big, "L")
+    big[:2] = 1.7e308   # finite, though their sum overflows: the slow check lets it through
+    c.step(0.002, big, "L")
 
 
 def test_batch_first_stops_at_the_first_row_within_the_bounds(model, graphs):

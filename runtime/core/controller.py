@@ -740,7 +740,9 @@ class Controller:
             _check_time(t)
         if t < self._last_t:
             self._refuse_backwards(t)
-        if not (type(x) is np.ndarray and x.dtype is _F64 and x.shape == _SHAPE_X and x.dot(x) < math.inf):
+        # finite: a sum of finite floats is finite unless it overflows (then the full check clears it)
+        if not (type(x) is np.ndarray and x.dtype is _F64 and x.shape == _SHAPE_X
+                and -math.inf < sum(x.tolist()) < math.inf):
             x = _checked_state(x)
         self._last_t = float(t)
         seg, raw, quiet = self.segment, x, True
@@ -755,7 +757,14 @@ class Controller:
         if self._pending is not None and t > self._pending.asked:
             seg, quiet = self.resolve(t), False
         x = raw if self._settle_from is None else self._settled(t, raw)
-        kept = self._remember(t, raw)
+        if self.landing == "predict":   # _remember, in line
+            rec, kept = self._recent, raw.copy()
+            rec.append((self._last_t, kept, self.segment))
+            cutoff = t - LANDING_LOOKBACK - 1e-12
+            while rec[0][0] < cutoff:
+                del rec[0]
+        else:
+            kept = None
         due = self._due
         if due[0] is not seg or due[1] != self._next_check or due[2] is not self._absorbing:
             due = self._due = self._due_times(seg)

@@ -221,17 +221,21 @@ class Estimator:
         dt = t - last[0]
         if not DT_MIN < dt < DT_MAX:
             return
-        self._count += 1
-        if (self._count - 1) % self.every:
+        n = self._count
+        self._count = n + 1
+        if n % self.every:
             return
         i, buf = self._nt, self._rows
         if i == buf.rows.shape[0]:
             buf = self._rows = _Raw(np.concatenate([buf.rows, buf.rows]))   # tick_chunk raised
         row = buf.rows[i]
-        row[RAW.x0], row[RAW.x1], row[RAW.u] = last[1], x, last[2]
-        row[RAW.dt], row[RAW.mode] = dt, mode == "R"
-        self._nt = i + 1
-        if self._pend_n + self._nt >= self.tick_chunk:
+        row[_X0] = last[1]
+        row[_X1] = x
+        row[_U] = last[2]
+        row[_DT] = dt
+        row[_MODE] = mode == "R"
+        self._nt = i = i + 1
+        if self._pend_n + i >= self.tick_chunk:
             if self.spread:
                 self._start_job()
             else:
@@ -608,6 +612,7 @@ class _RawLayout:
 
 
 RAW = _RawLayout()
+_X0, _X1, _U, _DT, _MODE = RAW.x0, RAW.x1, RAW.u, RAW.dt, RAW.mode   # measure's, without the lookups
 
 
 class _Raw:
