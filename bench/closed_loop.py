@@ -183,11 +183,12 @@ def _tick_costs(m, g, output):
     tick = m.function("tick_L")
     w = np.zeros(5)
     u_end = m.function("final_torque_L")(x0, xf, 0.19, p)
+    seg = m.function("segment_L")(x0, xf, 0.19, fb, p, p, u_end)
 
     def python_loop():
         x = x0
         for k in range(n):
-            x = tick(x, x0, xf, 0.19, k * 1e-3, 1e-3, 1e-3, w, fb, p, p, u_end)[0]
+            x = tick(x, x0, xf, 0.19, k * 1e-3, 1e-3, 1e-3, w, fb, p, p, u_end, seg)[0]
     pyloop, _ = _median(python_loop, trials=51)
     py_us = pyloop / n * 1e6
     print(f"    one Python call per tick (tick_L)    {py_us:7.2f} us   {py_us / c_us:4.1f}x", file=output)

@@ -172,7 +172,9 @@ def _ours_rows(repeats: int) -> list:
         from bench import model as bm
         with tempfile.TemporaryDirectory(prefix="gbmpc-bench-") as tmp:
             exe = bm._compile_c_loop(Path(tmp))
-            args = (x0, x0, x0, 0.27, 0.0, 1e-3, 1e-3, np.zeros(5), level1, p, p, m.function("final_torque_L")(x0, x0, 0.27, p))
+            u_end = m.function("final_torque_L")(x0, x0, 0.27, p)
+            seg = m.function("segment_L")(x0, x0, 0.27, level1, p, p, u_end)
+            args = (x0, x0, x0, 0.27, 0.0, 1e-3, 1e-3, np.zeros(5), level1, p, p, u_end, seg)
             rows.append({"name": "ours tick_L, pure C",
                          "us_per_step": bm.c_cost_us(exe, m.build_dir, "tick_L", args, iterations=20_000)})
     except Exception as exc:  # noqa: BLE001 - the row is optional

@@ -291,6 +291,10 @@ typedef struct gbmpc_stance {   /* one stance mode's side of the hand-over (runt
   casadi_real* seg_xf;
   casadi_real* seg_h;
   casadi_real* seg_u;
+  casadi_real* seg;             /* and its seg (nseg entries), which a new segment's seg_new replaces */
+  casadi_int nseg;
+  const gbmpc_call_t* segment;  /* segment_<variant><mode> of final's xs, xf, h, u_end and the loop's fb, pc, pp */
+  casadi_real* seg_new;         /* its output */
   const gbmpc_call_t* final;    /* final_torque_<mode> on buffers of its own, the controller's parameters bound */
   casadi_real* f_xs;            /* its inputs xs, xf, h and its output u_end (nu_end entries) */
   casadi_real* f_xf;
@@ -922,6 +926,7 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
     }
     *B->f_h = h;
     if (gbmpc_call(B->final)) break;
+    if (gbmpc_call(B->segment)) break;
     /* made: the records, the log's rows, the new segment's inputs and rows */
     if (landing) t = t_land;
     H->arrival_t[H->arrivals] = t;
@@ -964,6 +969,7 @@ static casadi_int gbmpc_handovers(const gbmpc_loop_t* L, gbmpc_schedule_t* S, gb
     }
     *B->seg_h = h;
     for (i = 0; i < B->nu_end; ++i) B->seg_u[i] = B->f_u[i];
+    for (i = 0; i < B->nseg; ++i) B->seg[i] = B->seg_new[i];
     H->source = node;
     H->target = nxt;
     H->h = h;

@@ -3,8 +3,10 @@
 codegen builds for x86-64-v3 (AVX2, FMA, BMI2 ...) when the building CPU has it: the generated code
 is straight-line scalar arithmetic between calls into libm, and VEX's three-operand instructions take
 a fifth of its instructions out (register moves; measured in docs/performance.md, "Where a tick
-goes"). The numbers do not change: -std=c99 keeps GCC from contracting a*b + c into a
-fused multiply-add, so every operation rounds as before. The library then runs only on CPUs with
+goes"). The numbers do not change: -std=c99 keeps GCC from contracting a scalar a*b + c into a
+fused multiply-add, and -mno-fma keeps its vectorizer from fusing a pair of them into one
+vfmsubadd (GCC 12 does that even under -ffp-contract=off: seen in the segment functions, one
+rounding fewer, docs/performance.md), so every operation rounds as before. The library then runs only on CPUs with
 those features, so the manifest records the target and the runtime checks the CPU before it loads.
 
 Pure standard library (codegen and the runtime both read it).
@@ -22,7 +24,7 @@ V3 = "x86-64-v3"
 TARGETS = (BASELINE, V3)
 # /proc/cpuinfo's names for x86-64-v3's features beyond v2 (abm is LZCNT).
 FEATURES = {BASELINE: (), V3: ("avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "abm", "movbe", "xsave")}
-FLAGS = {BASELINE: (), V3: ("-march=x86-64-v3",)}
+FLAGS = {BASELINE: (), V3: ("-march=x86-64-v3", "-mno-fma")}
 ENV = "GBMPC_ISA"   # "baseline" builds a library that runs on any x86-64 (or other) CPU
 CPUINFO = Path("/proc/cpuinfo")
 

@@ -186,7 +186,11 @@ SWEEP_FRICTION_LIMIT = 1.0
 # ---- the compiled functions -----------------------------------------------------------------------
 MODES = ("L", "R")
 EVENTS = ("LR", "RL")
-TICK_INPUTS = ("x", "xs", "xf", "h", "t", "dt", "hold", "w", "fb", "pc", "pp", "u_end")
+TICK_INPUTS = ("x", "xs", "xf", "h", "t", "dt", "hold", "w", "fb", "pc", "pp", "u_end", "seg")
+# The tick's work that depends on these inputs alone (they hold over a segment) is computed once per
+# segment by segment_<variant><mode>, into `seg`: SEGMENT_SIZE entries, the unused ones zero.
+SEGMENT_INPUTS = ("xs", "xf", "h", "fb", "pc", "pp", "u_end")
+SEGMENT_SIZE = 80
 TICK_OUTPUTS = ("x_next", "u", "lam", "margins", "clearance_next", "hip_height_next", "feet")
 REGION_GRID = 12   # interior points of the online region check (plus both ends)
 JSTAR_DURATIONS = 16   # durations per jstar_grid_<mode> call (the level-2 ranking: one target, all of T)
@@ -231,7 +235,8 @@ def signatures(param_layout) -> dict:
         "trajectory": ((xs, xf, h, t), (("q", col(NQ)), ("v", col(NQ)), ("u_hat", col(NQ)))),
     }
     tick_in = dict((("x", col(NX)), xs, xf, h, t, ("dt", (1, 1)), ("hold", (1, 1)), ("w", col(NU)),
-                    ("fb", col(len(FEEDBACK))), ("pc", col(n_p)), ("pp", col(n_p)), ("u_end", col(NU))))
+                    ("fb", col(len(FEEDBACK))), ("pc", col(n_p)), ("pp", col(n_p)), ("u_end", col(NU)),
+                    ("seg", col(SEGMENT_SIZE))))
     tick_out = {"x_next": col(NX), "u": col(NU), "lam": col(NLAM), "margins": col(len(STANCE_MARGINS)),
                 "clearance_next": (1, 1), "hip_height_next": (1, 1), "feet": (2, 2)}
     for m in MODES:
@@ -258,6 +263,7 @@ def signatures(param_layout) -> dict:
             "final_torque_" + m: ((xs, xf, h, p), (("u_end", col(NU)),)),
             "tick_" + m: (tuple((n, tick_in[n]) for n in TICK_INPUTS),
                           tuple((n, tick_out[n]) for n in TICK_OUTPUTS)),
+            "segment_" + m: (tuple((n, tick_in[n]) for n in SEGMENT_INPUTS), (("seg", tick_in["seg"]),)),
             "region_point_" + m: ((xs, xf, h, ("s", (1, 1)), p), (("point", col(len(REGION_POINT))),)),
             "jstar_grid_" + m: ((xs, xf, ("h", col(JSTAR_DURATIONS)), ("R", (NU, NU)), p),
                                 (("J", col(JSTAR_DURATIONS)),)),
@@ -267,6 +273,7 @@ def signatures(param_layout) -> dict:
         for var in LAW_VARIANTS:
             sig["law_" + var + m] = sig["law_" + m]
             sig["tick_" + var + m] = sig["tick_" + m]
+            sig["segment_" + var + m] = sig["segment_" + m]
     for e in EVENTS:
         sig.update({
             "H_" + e: ((q, p), (("H", (NQ, NQ)),)),

@@ -35,7 +35,8 @@ from __future__ import annotations
 import casadi as ca
 
 from contract.layouts import (EDGE_MARGINS, FEEDBACK, GUARD, JSTAR_DURATIONS, LAW_VARIANTS, REGION_GRID,
-                              REGION_POINT, STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS, LateRule)
+                              REGION_POINT, SEGMENT_INPUTS, SEGMENT_SIZE, STANCE_MARGINS, TICK_INPUTS,
+                              TICK_OUTPUTS, LateRule)
 
 from . import floating as fb
 from . import stance, waypoint
@@ -194,19 +195,9 @@ def _rhs(mode, solver):
     return ca.Function("rhs_" + mode, [q, v, u, p], [acc, lam])
 
 
-def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
-    """tick_<mode>(x, xs, xf, h, t, dt, hold, w, fb, pc, pp, u_end) -> x_next, u, lam, margins,
-    clearance_next, hip_height_next, feet.
-
-    The torque is the law's for a hold of `hold` seconds, integrated over dt: a caller locating an
-    event inside a tick integrates part of it (dt < hold) with the tick's own torque.
-
-    u is the torque the plant receives over [t, t + dt] (noise included); lam, margins (as
-    model.regions.stance_margins, with the plant's parameters) and feet (the function `feet`: both
-    ankles relative to the hip, which the clearance needs anyway and the log keeps) hold at the
-    tick's start; the clearance (swing ankle above the stance ankle) and hip height (above the stance
-    ankle) at its end.
-    """
+def _tick_expressions(mode: str, solver: str, variant: str) -> tuple[dict, dict]:
+    """The tick's inputs (TICK_INPUTS but seg) and outputs (TICK_OUTPUTS) as SX, by name: one tick in
+    one expression (tick_reference), which tick() splits."""
     x, xs, xf = ca.SX.sym("x", 10), ca.SX.sym("xs", 10), ca.SX.sym("xf", 10)
     h, t, dt, fbk = ca.SX.sym("h"), ca.SX.sym("t"), ca.SX.sym("dt"), ca.SX.sym("fb", len(FEEDBACK))
     hold, w = ca.SX.sym("hold"), ca.SX.sym("w", 5)
@@ -236,8 +227,60 @@ def tick(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
     outs = dict(x_next=x_next, u=u, lam=lam, margins=margins, clearance_next=ft1[1 - k, 1] - ft1[k, 1],
                 hip_height_next=-ft1[k, 1], feet=ft0)
     ins = dict(x=x, xs=xs, xf=xf, h=h, t=t, dt=dt, hold=hold, w=w, fb=fbk, pc=pc, pp=pp, u_end=u_end)
-    return ca.Function("tick_" + variant + mode, [ins[n] for n in TICK_INPUTS],
-                       ca.cse([outs[n] for n in TICK_OUTPUTS]), list(TICK_INPUTS), list(TICK_OUTPUTS))
+    return ins, outs
+
+
+def tick_reference(mode: str, solver: str = "ldl", variant: str = "") -> ca.Function:
+    """The tick as one function of TICK_INPUTS but seg: what segment_<variant><mode> and
+    tick_<variant><mode> compute together (the tests compare them)."""
+    ins, outs = _tick_expressions(mode, solver, variant)
+    names = [n for n in TICK_INPUTS if n != "seg"]
+    return ca.Function("tick_reference_" + variant + mode, [ins[n] for n in names],
+                       ca.cse([outs[n] for n in TICK_OUTPUTS]), names, list(TICK_OUTPUTS))
+
+
+def tick(mode: str, solver: str = "ldl", variant: str = "") -> tuple[ca.Function, ca.Function]:
+    """(segment_<variant><mode>, tick_<variant><mode>): one control tick in two parts.
+
+    tick_<mode>(x, xs, xf, h, t, dt, hold, w, fb, pc, pp, u_end, seg) -> x_next, u, lam, margins,
+    clearance_next, hip_height_next, feet.
+
+    The torque is the law's for a hold of `hold` seconds, integrated over dt: a caller locating an
+    event inside a tick integrates part of it (dt < hold) with the tick's own torque.
+
+    u is the torque the plant receives over [t, t + dt] (noise included); lam, margins (as
+    model.regions.stance_margins, with the plant's parameters) and feet (the function `feet`: both
+    ankles relative to the hip, which the clearance needs anyway and the log keeps) hold at the
+    tick's start; the clearance (swing ankle above the stance ankle) and hip height (above the stance
+    ankle) at its end.
+
+    segment_<mode>(xs, xf, h, fb, pc, pp, u_end) -> seg: the tick's subexpressions that depend on
+    SEGMENT_INPUTS alone (the plan's coefficients, the parameters' products), which a segment's ticks
+    would otherwise compute again in every tick (CasADi's extract_parametric). The same operations
+    split in two, so tick(..., segment(...)) is tick_reference's number bit for bit.
+    """
+    ins, outs = _tick_expressions(mode, solver, variant)
+    flat = ca.vertcat(*(ca.vec(e) for e in ca.cse([outs[n] for n in TICK_OUTPUTS])))
+    par = ca.vertcat(*(ins[n] for n in SEGMENT_INPUTS))
+    rest, symbols, parametric = ca.extract_parametric(flat, par)
+    n = len(symbols)
+    if n > SEGMENT_SIZE:
+        raise ValueError(f"tick_{variant}{mode} has {n} subexpressions of its segment's inputs; "
+                         f"contract.layouts.SEGMENT_SIZE ({SEGMENT_SIZE}) must be at least that")
+    seg = ca.SX.sym("seg", SEGMENT_SIZE)
+    if n:
+        rest = ca.substitute(rest, ca.vertcat(*symbols), seg[:n])
+    parts, at = [], 0
+    for name in TICK_OUTPUTS:
+        e = outs[name]
+        parts.append(ca.reshape(rest[at:at + e.numel()], e.size1(), e.size2()))
+        at += e.numel()
+    ins = dict(ins, seg=seg)
+    values = ca.vertcat(*parametric, ca.SX.zeros(SEGMENT_SIZE - n))
+    segment = ca.Function("segment_" + variant + mode, [ins[k] for k in SEGMENT_INPUTS], ca.cse([values]),
+                          list(SEGMENT_INPUTS), ["seg"])
+    return segment, ca.Function("tick_" + variant + mode, [ins[k] for k in TICK_INPUTS], ca.cse(parts),
+                                list(TICK_INPUTS), list(TICK_OUTPUTS))
 
 
 def law(mode: str, variant: str = "") -> ca.Function:
@@ -348,9 +391,8 @@ def region_point(mode: str) -> ca.Function:
 def build(solver: str = "ldl") -> list[ca.Function]:
     out = []
     for mode in fb.MODES:
-        tk = tick(mode, solver)
-        out += [law(mode), tk, push(mode, solver), region(mode), region_point(mode), jstar_grid(mode),
-                final_torque(mode)]
+        out += [law(mode), *tick(mode, solver), push(mode, solver), region(mode), region_point(mode),
+                jstar_grid(mode), final_torque(mode)]
         for var in LAW_VARIANTS:
-            out += [law(mode, var), tick(mode, solver, var)]
+            out += [law(mode, var), *tick(mode, solver, var)]
     return out

@@ -53,9 +53,10 @@ def params_sets():
     return {"nominal": nominal, "perturbed": perturbed}
 
 
-def random_inputs(f, rng, p):
+def random_inputs(f, rng, p, symbolic=None):
     """Inputs for any of the generated functions, by name, in plausible ranges
-    (sized by the input shapes)."""
+    (sized by the input shapes); a tick's seg from its segment function (`symbolic`) on the other
+    inputs, as the runtime computes it."""
     out = []
     h = rng.uniform(0.2, 0.8)
     for i in range(f.n_in()):
@@ -98,6 +99,10 @@ def random_inputs(f, rng, p):
         elif name == "R":
             a = rng.uniform(-1, 1, (5, 5))
             x = a @ a.T + np.eye(5)
+        elif name == "seg" and symbolic is not None:
+            segment = symbolic["segment_" + f.name()[len("tick_"):]]
+            given = dict(zip((f.name_in(j) for j in range(i)), out))
+            x = np.array(segment(*(given[segment.name_in(j)] for j in range(segment.n_in())))).ravel()
         else:
             raise AssertionError(f"no generator for input {name!r} of {f.name()}")
         x = np.asarray(x, float).reshape(shape, order="F")
@@ -129,7 +134,7 @@ def test_library_equals_symbolic(lib, symbolic, pset):
     for name in names:
         f, c = symbolic[name], lib.function(name)
         for _ in range(20):
-            args = random_inputs(f, rng, p)
+            args = random_inputs(f, rng, p, symbolic)
             want = f(*args)
             want = want if isinstance(want, tuple) else (want,)
             got = c(*args)
@@ -211,6 +216,18 @@ def test_tampered_library_rebuilds(tmp_path, qr_build):
     assert stale_reason(tmp_path / "nothing", first.source_hash) == "no library yet"
 
 
+def _own_seg(model, name, args):
+    """A tick's inputs with its seg from this library's own segment function (the solvers' ticks
+    split their work differently); other functions' inputs as they are."""
+    f = model.function(name)
+    if "seg" not in f.in_names:
+        return args
+    given = dict(zip(f.in_names, args))
+    segment = model.function("segment_" + name[len("tick_"):])
+    given["seg"] = segment(*(given[n] for n in segment.in_names))
+    return [given[n] for n in f.in_names]
+
+
 @pytest.mark.slow
 def test_solvers_agree(lib, qr_build):
     d, _, _ = qr_build
@@ -221,9 +238,11 @@ def test_solvers_agree(lib, qr_build):
     sym = mfn.by_name("ldl")
     for pset in params_sets().values():
         for name in lib.function_names:
+            if name.startswith("segment_"):
+                continue   # a tick's intermediate values: each solver's own (_own_seg)
             for _ in range(5):
-                args = random_inputs(sym[name], rng, pset)
-                a, b = lib.function(name)(*args), qr.function(name)(*args)
+                args = random_inputs(sym[name], rng, pset, sym)
+                a, b = lib.function(name)(*args), qr.function(name)(*_own_seg(qr, name, args))
                 a, b = (a, b) if isinstance(a, tuple) else ((a,), (b,))
                 for x, y in zip(a, b):
                     close(x, y, rtol=1e-9)

@@ -40,15 +40,56 @@ def test_specialized_tick_and_law_equal_the_general_ones(model, graphs, law, mak
         gen, spec = model.function("tick_" + mode), model.function("tick_" + var + mode)
         lgen, lspec = model.function("law_" + mode), model.function("law_" + var + mode)
         ue = model.function("final_torque_" + mode)(xs, xf, 0.19, pc)
+        sg = model.function("segment_" + mode)(xs, xf, 0.19, fb, pc, pp, ue)
+        ss = model.function("segment_" + var + mode)(xs, xf, 0.19, fb, pc, pp, ue)
         for k, x in enumerate(_states(graphs, rng)):
             t = 0.19 * k / 8          # past h = 0.19 too: the late rule's branch
             w = rng.uniform(-0.05, 0.05, 5)
-            a = gen(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp, ue)
-            b = spec(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp, ue)
+            a = gen(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp, ue, sg)
+            b = spec(x, xs, xf, 0.19, t, 1e-3, 1e-3, w, fb, pc, pp, ue, ss)
             for name, u, v in zip(gen.out_names, a, b):
                 np.testing.assert_allclose(v, u, rtol=0, atol=1e-12, err_msg=f"{var}{mode} {name} t={t}")
             np.testing.assert_allclose(lspec(x, xs, xf, 0.19, t, 1e-3, fb, pc, ue),
                                        lgen(x, xs, xf, 0.19, t, 1e-3, fb, pc, ue), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["L", "R"])
+@pytest.mark.parametrize("var", ["", *LAW_VARIANTS])
+def test_the_tick_in_two_parts_is_the_tick_in_one(model, graphs, mode, var, make_rng):
+    """segment_<var><mode> (once per segment) and tick_<var><mode> (every tick): CasADi's evaluation of
+    the two is tick_reference's bit for bit, and the compiled pair is it to 1e-12, for the laws'
+    feedbacks, t before and past h, noise, a partial tick and a plant other than the controller's."""
+    import casadi  # noqa: F401 - the reference is symbolic
+    from model import closed_loop
+    segment, tick = closed_loop.tick(mode, "ldl", var)
+    ref = closed_loop.tick_reference(mode, "ldl", var)
+    csegment, ctick = model.function("segment_" + var + mode), model.function("tick_" + var + mode)
+    assert ctick.in_names == layouts.TICK_INPUTS and csegment.in_names == layouts.SEGMENT_INPUTS
+    rng = make_rng(7)
+    xs, xf = graphs.waypoints[graphs.index("b1")], graphs.waypoints[graphs.index("c1")]
+    pc = model.params
+    pp = model.make_params(m_body=pc[list(model.param_layout).index("m_body")] * 0.97)
+    laws = [law for law in LAWS if law_variant(ControllerConfig(law=law).feedback()) == var] or list(LAWS)
+    compared = 0
+    for law in laws:
+        fb = np.array(ControllerConfig(law=law, hold=1e-3).feedback().vector())
+        ue = model.function("final_torque_" + mode)(xs, xf, 0.19, pc)
+        fixed = dict(xs=xs, xf=xf, h=0.19, fb=fb, pc=pc, pp=pp, u_end=ue)
+        seg_sym = np.array(segment(*(fixed[n] for n in layouts.SEGMENT_INPUTS))).ravel()
+        seg_c = csegment(*(fixed[n] for n in layouts.SEGMENT_INPUTS))
+        np.testing.assert_allclose(seg_c, seg_sym, rtol=1e-15, atol=1e-300)
+        for k, x in enumerate(_states(graphs, rng, n=6)):
+            ins = dict(fixed, x=x, t=0.19 * k / 4, dt=1e-3 if k % 3 else 4e-4, hold=1e-3,
+                       w=rng.uniform(-0.05, 0.05, 5))
+            want = ref(*(ins[n] for n in layouts.TICK_INPUTS if n != "seg"))
+            got = tick(*(dict(ins, seg=seg_sym)[n] for n in layouts.TICK_INPUTS))
+            c = ctick(*(dict(ins, seg=seg_c)[n] for n in layouts.TICK_INPUTS))
+            for name, a, b, cc in zip(layouts.TICK_OUTPUTS, want, got, c):
+                assert np.array_equal(np.array(a), np.array(b)), f"{var}{mode} {law} {name}"
+                np.testing.assert_allclose(cc, np.array(a).reshape(np.shape(cc)), rtol=0, atol=1e-12,
+                                           err_msg=f"{var}{mode} {law} {name}")
+            compared += 1
+    assert compared >= 6
 
 
 @pytest.mark.parametrize("mode", ["L", "R"])

@@ -180,6 +180,21 @@ class CFunction:
         that order. For a caller whose inputs mostly change once per segment (the controller's law)."""
         return BoundCall(self, free)
 
+    def on_buffers(self, **arrays: np.ndarray) -> "PinnedCall":
+        """This function prebound to a caller's arrays, every input and output by name (C-contiguous
+        float64 of its size), with work arrays of its own: for inputs that other code writes in place
+        (a tick loop's segment inputs) and an output read there."""
+        names = self.in_names + self.out_names
+        if set(arrays) != set(names):
+            raise InputError(f"{self.name}.on_buffers takes {', '.join(names)}, got {', '.join(sorted(arrays))}")
+        sizes = dict(zip(names, self._in_sizes + self._out_sizes))
+        for n, a in arrays.items():
+            if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+                    and a.size == sizes[n]):
+                raise InputError(f"{self.name}.on_buffers: {n} must be a C-contiguous float64 array of "
+                                 f"{sizes[n]} entries")
+        return PinnedCall(self, arrays)
+
     @staticmethod
     def _views(block, sizes, specs):
         views, o = [], 0
@@ -263,6 +278,25 @@ class BoundCall:
 
     def __call__(self, *args):
         return self.call(*args)
+
+
+class PinnedCall:
+    """CFunction.on_buffers: one compiled function whose inputs and outputs are a caller's arrays."""
+
+    def __init__(self, f: CFunction, arrays: dict):
+        self.name, self._arrays = f.name, arrays   # kept alive while the call's pointers are
+        self._arg = (ctypes.c_void_p * max(f.sz_arg, 1))(*[arrays[n].ctypes.data for n in f.in_names])
+        self._res = (ctypes.c_void_p * max(f.sz_res, 1))(*[arrays[n].ctypes.data for n in f.out_names])
+        self._iw = np.zeros(max(f._sz_iw, 1), dtype=f._int_np)
+        self._w = np.zeros(max(f._sz_w, 1))
+        self._closure = _Call(f.address, ctypes.addressof(self._arg), ctypes.addressof(self._res),
+                              self._iw.ctypes.data, self._w.ctypes.data, 0)
+        self._ref, self._call_c = ctypes.byref(self._closure), f._trampoline
+        self.address = ctypes.addressof(self._closure)   # the gbmpc_call_t a C caller makes the call with
+
+    def __call__(self) -> None:
+        if self._call_c(self._ref):
+            raise EvaluationError(f"{self.name} returned a failure code")
 
 
 class BatchCall:

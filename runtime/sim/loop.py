@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from contract.layouts import IMPACT_MARGINS, STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS
+from contract.layouts import IMPACT_MARGINS, SEGMENT_INPUTS, STANCE_MARGINS, TICK_INPUTS, TICK_OUTPUTS
 
 from ..core.errors import EvaluationError
 from ..core.modes import Mode, stance_legs
@@ -60,6 +60,14 @@ class TickLoop:
         self._sizes = tuple(it(self.out_size[n]) for n in CHECKED[:3])
         self._iw, self._w = self.f._iw_p, self.f._w_p
         self._fixed = {n: np.zeros(k) for n, k in self.in_size.items() if n not in PER_TICK and n != STATE}
+        # seg: the tick's work on the segment's inputs, computed where they are written (set_segment,
+        # set_inputs; in C, a hand-over: gbmpc_stance_t's segment)
+        seg = model.function("segment_" + variant + mode)
+        if seg.in_names != SEGMENT_INPUTS or set(self._fixed) != {*SEGMENT_INPUTS, "seg"}:
+            raise EvaluationError(f"{seg.name} has inputs {seg.in_names} and tick_{variant}{mode} holds "
+                                  f"{sorted(self._fixed)}; this runtime expects contract.layouts' "
+                                  "SEGMENT_INPUTS: rebuild the library with `make codegen`")
+        self._segment = seg.on_buffers(**self._fixed)
         self._ix_state, self._ix_next = self.f.in_names.index(STATE), self.f.out_names.index(STATE_NEXT)
         self._ix_bound = tuple(self.f.out_names.index(n) for n in BOUND)
         self._bound = None   # (arrays, rows, x's base address, the outputs' base addresses) from bind()
@@ -198,19 +206,22 @@ class TickLoop:
                 self._fixed[k][...] = v
 
     def set_segment(self, **fixed):
-        """The inputs that hold over the ticks (xs, xf, h, fb, pc, pp, u_end), by name."""
-        if set(fixed) != set(self._fixed):
-            raise EvaluationError(f"set_segment takes {', '.join(sorted(self._fixed))}, got {', '.join(sorted(fixed))}")
+        """The inputs that hold over the ticks (SEGMENT_INPUTS: xs, xf, h, fb, pc, pp, u_end), by name;
+        then the segment's part of the tick (seg)."""
+        if set(fixed) != set(SEGMENT_INPUTS):
+            raise EvaluationError(f"set_segment takes {', '.join(sorted(SEGMENT_INPUTS))}, got {', '.join(sorted(fixed))}")
         for k, v in fixed.items():
             self._fixed[k][...] = v
+        self._segment()
 
     def set_inputs(self, **fixed):
         """Some of set_segment's inputs, by name (the law's fb, pc, pp of a loop a call switches to)."""
-        bad = sorted(set(fixed) - set(self._fixed))
+        bad = sorted(set(fixed) - set(SEGMENT_INPUTS))
         if bad:
-            raise EvaluationError(f"set_inputs takes some of {', '.join(sorted(self._fixed))}, got {', '.join(bad)}")
+            raise EvaluationError(f"set_inputs takes some of {', '.join(sorted(SEGMENT_INPUTS))}, got {', '.join(bad)}")
         for k, v in fixed.items():
             self._fixed[k][...] = v
+        self._segment()
 
     def run(self, x, n: int) -> None:
         """Run ticks 0..n-1 from state x; per-tick inputs must be in self.per[...][:n] already.
@@ -363,7 +374,7 @@ def _stance_struct(int_t):
     """codegen/batch.c's gbmpc_stance_t for the library's casadi_int type."""
     vp, n = ctypes.c_void_p, len(LANDING)
     fields = [("loop", vp), ("capacity", int_t), ("seg_xs", vp), ("seg_xf", vp), ("seg_h", vp), ("seg_u", vp),
-              ("final", vp), ("f_xs", vp), ("f_xf", vp), ("f_h", vp), ("f_u", vp), ("nu_end", int_t),
+              ("seg", vp), ("nseg", int_t), ("segment", vp), ("seg_new", vp), ("final", vp), ("f_xs", vp), ("f_xf", vp), ("f_h", vp), ("f_u", vp), ("nu_end", int_t),
               ("fn", vp * n), ("q_in", vp * n), ("v_in", vp * n), ("u_in", vp * n), ("out", vp * n),
               ("n_out", int_t * n), ("one_res", vp), ("s", vp), ("locate_col", vp), ("dt_arg", int_t),
               ("clearance", int_t), ("x_out", vp)]
@@ -413,9 +424,9 @@ class Stance:
         self.tick_loop = tick_loop
         self.leg = Mode(mode).leg
         self._final = model.function("final_torque_" + mode).bind("xs", "xf", "h")
-        closure, ins, outs = self._final.for_c()
-        self.s = s = _stance_struct(it)(final=closure, f_xs=ins["xs"].ctypes.data, f_xf=ins["xf"].ctypes.data,
-                                        f_h=ins["h"].ctypes.data, f_u=outs[0].ctypes.data, nu_end=outs[0].size)
+        closure, f_ins, f_outs = self._final.for_c()
+        self.s = s = _stance_struct(it)(final=closure, f_xs=f_ins["xs"].ctypes.data, f_xf=f_ins["xf"].ctypes.data,
+                                        f_h=f_ins["h"].ctypes.data, f_u=f_outs[0].ctypes.data, nu_end=f_outs[0].size)
         event = Mode(mode).event
         self._landing = []
         for j, (name, free, out, logged) in enumerate(LANDING):
@@ -433,6 +444,13 @@ class Stance:
             self._landing.append(call)
         fixed = tick_loop._fixed
         s.seg_xs, s.seg_xf, s.seg_h, s.seg_u = (fixed[n].ctypes.data for n in ("xs", "xf", "h", "u_end"))
+        # A new segment's seg, from the final torque's inputs and output, before the call commits to it
+        self._seg_new = np.zeros(fixed["seg"].size)
+        self._segment = model.function("segment_" + tick_loop.key[1] + mode).on_buffers(
+            xs=f_ins["xs"], xf=f_ins["xf"], h=f_ins["h"], u_end=f_outs[0], fb=fixed["fb"], pc=fixed["pc"],
+            pp=fixed["pp"], seg=self._seg_new)
+        s.seg, s.nseg = fixed["seg"].ctypes.data, fixed["seg"].size
+        s.segment, s.seg_new = self._segment.address, self._seg_new.ctypes.data
         s.dt_arg, s.clearance = tick_loop.f.in_names.index("dt"), STANCE_MARGINS.clearance
         self.address = ctypes.addressof(s)
         self._params = self._plant = self._struct = None

@@ -333,7 +333,7 @@ class Simulator:
         # The tick specialized to the controller's law (the same numbers as the general tick_<mode>).
         var = law_variant(self.ctrl.feedback)
         self.loops = {m: loop.take(model, m, var) for m in Mode}   # given back when run() ends
-        self.tick = {m: model.function("tick_" + var + m) for m in Mode}
+        self.tick = {m: (model.function("segment_" + var + m), model.function("tick_" + var + m)) for m in Mode}
         self._loaded = {m: None for m in Mode}   # the segment whose fixed inputs each loop holds
         self._bound = {m: None for m in Mode}    # the log's generation each loop writes into
         self.log = _Log()
@@ -677,9 +677,11 @@ class Simulator:
 
     def _tick_at(self, seg, x0, tau, s, hold, w) -> dict:
         """One tick of the plant from x0 at segment time tau, integrated over s (<= hold); outputs by name."""
-        f = self.tick[self.mode]
-        out = f(x0, seg.xs, seg.xf, seg.h, tau, s, hold, w, self.ctrl.fb, self.ctrl.params, self.pp,
-                self.ctrl.final_torque(seg, self.mode))
+        segment, f = self.tick[self.mode]
+        ins = dict(x=x0, xs=seg.xs, xf=seg.xf, h=seg.h, t=tau, dt=s, hold=hold, w=w, fb=self.ctrl.fb,
+                   pc=self.ctrl.params, pp=self.pp, u_end=self.ctrl.final_torque(seg, self.mode))
+        ins["seg"] = segment(*(ins[n] for n in segment.in_names))
+        out = f(*(ins[n] for n in f.in_names))
         return dict(zip(f.out_names, out))
 
     def _log_state(self, u):
