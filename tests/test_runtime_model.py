@@ -199,6 +199,30 @@ def test_raw_function(m, rng):
         m.function("F_X")
 
 
+def test_a_call_on_a_callers_arrays(m, rng):
+    """CFunction.on_buffers: the function reads and writes the caller's arrays in place (a second
+    call sees what was written into them since), and refuses arrays it could not call on."""
+    q, v, _ = state(rng)
+    f = m.function("FG_L")
+    arrays = dict(q=q.copy(), v=v.copy(), p=m.params.copy(), F=np.zeros(25), G=np.zeros(5))
+    call = f.on_buffers(**arrays)
+    call()
+    F, G = f(q, v, m.params)
+    np.testing.assert_array_equal(arrays["F"].reshape(5, 5, order="F"), F)
+    np.testing.assert_array_equal(arrays["G"], G)
+    arrays["v"][...] = 0.0
+    call()
+    np.testing.assert_array_equal(arrays["G"], f(q, np.zeros(5), m.params)[1])
+    with pytest.raises(InputError, match=r"FG_L.on_buffers: missing v \(it takes q, v, p, F, G\)"):
+        f.on_buffers(**{k: a for k, a in arrays.items() if k != "v"})
+    with pytest.raises(InputError, match="no input or output u"):
+        f.on_buffers(**arrays, u=np.zeros(5))
+    with pytest.raises(InputError, match="G must be a C-contiguous float64 array of 5 entries"):
+        f.on_buffers(**dict(arrays, G=np.zeros(4)))
+    with pytest.raises(InputError, match="q must be a C-contiguous float64"):
+        f.on_buffers(**dict(arrays, q=np.zeros(10)[::2]))
+
+
 def test_batch(m, rng):
     n = 6
     q = rng.uniform(-0.5, 0.5, (n, 5))

@@ -185,8 +185,11 @@ class CFunction:
         float64 of its size), with work arrays of its own: for inputs that other code writes in place
         (a tick loop's segment inputs) and an output read there."""
         names = self.in_names + self.out_names
-        if set(arrays) != set(names):
-            raise InputError(f"{self.name}.on_buffers takes {', '.join(names)}, got {', '.join(sorted(arrays))}")
+        missing, unknown = [n for n in names if n not in arrays], sorted(set(arrays) - set(names))
+        if missing or unknown:
+            what = "; ".join(([f"missing {', '.join(missing)}"] if missing else [])
+                             + ([f"no input or output {', '.join(unknown)}"] if unknown else []))
+            raise InputError(f"{self.name}.on_buffers: {what} (it takes {', '.join(names)})")
         sizes = dict(zip(names, self._in_sizes + self._out_sizes))
         for n, a in arrays.items():
             if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
