@@ -209,7 +209,8 @@ class TickLoop:
         """The inputs that hold over the ticks (SEGMENT_INPUTS: xs, xf, h, fb, pc, pp, u_end), by name;
         then the segment's part of the tick (seg)."""
         if set(fixed) != set(SEGMENT_INPUTS):
-            raise EvaluationError(f"set_segment takes {', '.join(sorted(SEGMENT_INPUTS))}, got {', '.join(sorted(fixed))}")
+            raise EvaluationError(f"set_segment takes {', '.join(sorted(SEGMENT_INPUTS))}, "
+                                  f"got {', '.join(sorted(fixed))}")
         for k, v in fixed.items():
             self._fixed[k][...] = v
         self._segment()
@@ -218,7 +219,8 @@ class TickLoop:
         """Some of set_segment's inputs, by name (the law's fb, pc, pp of a loop a call switches to)."""
         bad = sorted(set(fixed) - set(SEGMENT_INPUTS))
         if bad:
-            raise EvaluationError(f"set_inputs takes some of {', '.join(sorted(SEGMENT_INPUTS))}, got {', '.join(bad)}")
+            raise EvaluationError(f"set_inputs takes some of {', '.join(sorted(SEGMENT_INPUTS))}, "
+                                  f"got {', '.join(bad)}")
         for k, v in fixed.items():
             self._fixed[k][...] = v
         self._segment()
@@ -374,7 +376,8 @@ def _stance_struct(int_t):
     """codegen/batch.c's gbmpc_stance_t for the library's casadi_int type."""
     vp, n = ctypes.c_void_p, len(LANDING)
     fields = [("loop", vp), ("capacity", int_t), ("seg_xs", vp), ("seg_xf", vp), ("seg_h", vp), ("seg_u", vp),
-              ("seg", vp), ("nseg", int_t), ("segment", vp), ("seg_new", vp), ("final", vp), ("f_xs", vp), ("f_xf", vp), ("f_h", vp), ("f_u", vp), ("nu_end", int_t),
+              ("seg", vp), ("nseg", int_t), ("segment", vp), ("seg_new", vp),
+              ("final", vp), ("f_xs", vp), ("f_xf", vp), ("f_h", vp), ("f_u", vp), ("nu_end", int_t),
               ("fn", vp * n), ("q_in", vp * n), ("v_in", vp * n), ("u_in", vp * n), ("out", vp * n),
               ("n_out", int_t * n), ("one_res", vp), ("s", vp), ("locate_col", vp), ("dt_arg", int_t),
               ("clearance", int_t), ("x_out", vp)]
