@@ -757,14 +757,7 @@ class Controller:
         if self._pending is not None and t > self._pending.asked:
             seg, quiet = self.resolve(t), False
         x = raw if self._settle_from is None else self._settled(t, raw)
-        if self.landing == "predict":   # _remember, in line
-            rec, kept = self._recent, raw.copy()
-            rec.append((self._last_t, kept, self.segment))
-            cutoff = t - LANDING_LOOKBACK - 1e-12
-            while rec[0][0] < cutoff:
-                del rec[0]
-        else:
-            kept = None
+        kept = self._remember(t, raw)
         due = self._due
         if due[0] is not seg or due[1] != self._next_check or due[2] is not self._absorbing:
             due = self._due = self._due_times(seg)
@@ -879,8 +872,9 @@ class Controller:
             return None
         rec, kept = self._recent, x.copy()
         rec.append((float(t), kept, self.segment))
-        while rec[0][0] < t - LANDING_LOOKBACK - 1e-12:
-            rec.pop(0)
+        cutoff = t - LANDING_LOOKBACK - 1e-12
+        while rec[0][0] < cutoff:
+            del rec[0]
         return kept
 
     def pre_impact(self, t) -> Optional[tuple]:
