@@ -6,6 +6,12 @@
  * calls succeed, otherwise 1 + the index of the first failing call (capped at INT_MAX), or
  * -1 when the function has more inputs or outputs than GBMPC_MAP_MAX_ARG.
  *
+ * gbmpc_map_grid calls f n_outer x n_inner times, the inner index fastest: call (o, k) reads input i
+ * at arg[i] + o*arg_outer[i] + k*arg_inner[i] and writes output j at res[j] + o*res_outer[j] +
+ * k*res_inner[j]. It returns what gbmpc_map does, with call (o, k) counted as o*n_inner + k. The
+ * robust design's sample probe calls a lane variant (codegen/lanes.py) with it: o a group of sample
+ * robots, k a planned point.
+ *
  * gbmpc_map_until is gbmpc_map from call `start` on that stops after the first call whose output `out`
  * (m entries) lies within bounds: lo[i] < y[i] (strict[i]) or lo[i] <= y[i], and y[i] <= hi[i], for
  * every i (NaN is never within). It returns that call's index, n when none is, or what gbmpc_map would
@@ -117,6 +123,20 @@
  * order of operations of the Python it replaced. It returns the steps taken, or -1 when an
  * evaluation fails.
  *
+ * gbmpc_edge_check is the graph build's check of a few edges of fixed size (runtime/core/feasibility.py
+ * EdgeMargins; the gait and stop designs' objectives): for edge e (xs + 10 e, xf + 10 e, h[e]), the
+ * probe (D->probe: u, lam, feet) at each of its S points s (the grid's n_grid, then 0 and 1), the
+ * contact quantities and the clearance above its profile, reduced to the edge's margins (D->mi: the
+ * positions of clearance_min, lambda_y_min, cop_use_max and friction_max in its 4 entries); with
+ * D->violation, each edge's violation of D->lim (lambda_y_min, cop_fraction, friction_max) summed
+ * into *bad; with D->jstar, the edges' J* (R, column-major) summed into *J; with D->impact, the impact
+ * margins (n_imp entries into imp) at the last edge's end state and, with D->violation, the impact's
+ * shortfall below the floors lim[3] (approach and lift-off speed) and lim[4] (impulse) added to *bad.
+ * Every operation is the numpy one of feasibility.edge_margins, violation and the objectives', in its
+ * order (minimum and maximum let a NaN through, sums run left to right), so the numbers are the same
+ * bit for bit. It returns 0, -1 when an input entry is not finite (nothing evaluated: the caller's
+ * general path gives the error), or -2 - k when evaluation k fails.
+ *
  * gbmpc_worker_new / _wait / _free / _jobs are the estimator's linearizations on a second thread
  * (gbmpc_chunk with e->worker queues them; the section before gbmpc_worker_new says how).
  *
@@ -175,6 +195,10 @@ static void gbmpc_strided(casadi_int k, casadi_int n_in, const casadi_real** arg
 int gbmpc_map(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg,
               const casadi_int* arg_stride, casadi_int n_out, casadi_real** res,
               const casadi_int* res_stride, casadi_int* iw, casadi_real* w);
+
+int gbmpc_map_grid(gbmpc_fn f, casadi_int n_outer, casadi_int n_inner, casadi_int n_in, const casadi_real** arg,
+                   const casadi_int* arg_outer, const casadi_int* arg_inner, casadi_int n_out, casadi_real** res,
+                   const casadi_int* res_outer, const casadi_int* res_inner, casadi_int* iw, casadi_real* w);
 
 casadi_int gbmpc_map_until(gbmpc_fn f, casadi_int start, casadi_int n, casadi_int n_in,
                             const casadi_real** arg, const casadi_int* arg_stride, casadi_int n_out,
@@ -241,6 +265,32 @@ casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_r
 casadi_int gbmpc_locate(gbmpc_fn f, const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,
                         casadi_real* s, casadi_real dt, const casadi_int* col, casadi_int mc, casadi_int nx,
                         casadi_real tol, casadi_real* x_out, casadi_real* b_out);
+
+typedef struct {   /* the graph build's edge check of fixed size (runtime/core/feasibility.py EdgeMargins) */
+  gbmpc_fn probe;               /* probe_<mode>(xs, xf, h, s, p) -> u, lam, feet (its fourth output skipped) */
+  casadi_int* probe_iw;
+  casadi_real* probe_w;
+  gbmpc_fn jstar;               /* jstar_<mode>(xs, xf, h, R, p), or null: no J* */
+  casadi_int* jstar_iw;
+  casadi_real* jstar_w;
+  gbmpc_fn impact;              /* impact_margins_<event>(q, v, p) at the last edge's end, or null */
+  casadi_int* impact_iw;
+  casadi_real* impact_w;
+  casadi_int E, S, n_grid;      /* edges; points per edge: the grid's n_grid, then 0 and 1 */
+  const casadi_real* s;         /* the S normalized times */
+  const casadi_real* p;
+  const casadi_real* R;         /* 25 entries, column-major */
+  casadi_int leg, ankle, lam_x, lam_y;   /* the stance foot's row of feet; u's and lam's entries */
+  casadi_real w_heel, w_toe, height, ramp;
+  casadi_int mi[4];             /* positions of clearance_min, lambda_y_min, cop_use_max, friction_max */
+  casadi_int violation;
+  casadi_real lim[5];           /* lambda_y_min, cop_fraction, friction_max, lift_off, impulse */
+  casadi_int ii[3];             /* positions of approach_speed, impulse_y, lift_off_speed in imp */
+  casadi_real* pts;             /* scratch: 4 S entries */
+} gbmpc_edges_t;
+
+casadi_int gbmpc_edge_check(const gbmpc_edges_t* D, const casadi_real* xs, const casadi_real* xf, const casadi_real* h,
+                            casadi_real* J, casadi_real* margins, casadi_real* bad, casadi_real* imp);
 
 typedef struct {   /* gbmpc_ticks' arguments that hold between chunks (runtime/sim/loop.py TickLoop) */
   gbmpc_fn f;
@@ -376,6 +426,26 @@ int gbmpc_map(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg
   for (k = 0; k < n; ++k) {
     gbmpc_strided(k, n_in, arg, arg_stride, n_out, res, res_stride, a, r);
     if (f(a, r, iw, w, 0)) return k < INT_MAX ? (int)(k + 1) : INT_MAX;
+  }
+  return 0;
+}
+
+int gbmpc_map_grid(gbmpc_fn f, casadi_int n_outer, casadi_int n_inner, casadi_int n_in, const casadi_real** arg,
+                   const casadi_int* arg_outer, const casadi_int* arg_inner, casadi_int n_out, casadi_real** res,
+                   const casadi_int* res_outer, const casadi_int* res_inner, casadi_int* iw, casadi_real* w) {
+  const casadi_real* a[GBMPC_MAP_MAX_ARG];
+  casadi_real* r[GBMPC_MAP_MAX_ARG];
+  casadi_int i, o, k;
+  if (gbmpc_start(n_in, n_out, a, r)) return -1;
+  for (o = 0; o < n_outer; ++o) {
+    for (k = 0; k < n_inner; ++k) {
+      for (i = 0; i < n_in; ++i) a[i] = arg[i] ? arg[i] + o * arg_outer[i] + k * arg_inner[i] : 0;
+      for (i = 0; i < n_out; ++i) r[i] = res[i] ? res[i] + o * res_outer[i] + k * res_inner[i] : 0;
+      if (f(a, r, iw, w, 0)) {
+        casadi_int c = o * n_inner + k;
+        return c < INT_MAX ? (int)(c + 1) : INT_MAX;
+      }
+    }
   }
   return 0;
 }
@@ -687,6 +757,122 @@ static int gbmpc_all_finite(const casadi_real* y, casadi_int m) {
   for (i = 0; i < m; ++i)
     if (!isfinite(y[i])) return 0;
   return 1;
+}
+
+/* numpy's minimum and maximum: a NaN on either side comes through. */
+static casadi_real gbmpc_np_min(casadi_real a, casadi_real b) { return (a <= b || isnan(a)) ? a : b; }
+static casadi_real gbmpc_np_max(casadi_real a, casadi_real b) { return (a >= b || isnan(a)) ? a : b; }
+
+/* feasibility.violation of one edge's margins m (positions mi), its parts summed left to right. */
+static casadi_real gbmpc_violation(const casadi_real* m, const casadi_int* mi, const casadi_real* lim) {
+  casadi_real part[4], sum;
+  casadi_int i;
+  part[0] = gbmpc_np_max(-m[mi[0]], 0) / 0.01;
+  part[1] = gbmpc_np_max(lim[0] - m[mi[1]], 0) / (0.05 * (1.0 > lim[0] ? 1.0 : lim[0]));
+  part[2] = gbmpc_np_max(m[mi[2]] - lim[1], 0) / 0.1;
+  part[3] = gbmpc_np_max(m[mi[3]] - lim[2], 0) / 0.1;
+  for (i = 0; i < 4; ++i)
+    if (!(part[i] < HUGE_VAL)) part[i] = 1e6;   /* NaN and +inf */
+  sum = part[0];
+  for (i = 1; i < 4; ++i) sum += part[i];
+  return sum;
+}
+
+casadi_int gbmpc_edge_check(const gbmpc_edges_t* D, const casadi_real* xs, const casadi_real* xf, const casadi_real* h,
+                            casadi_real* J, casadi_real* margins, casadi_real* bad, casadi_real* imp) {
+  const casadi_real* a[GBMPC_MAP_MAX_ARG];
+  casadi_real* r[GBMPC_MAP_MAX_ARG];
+  casadi_real u[5], lam[2], feet[4];
+  casadi_int e, j, k = 0, S = D->S, ng = D->n_grid;
+  const casadi_int* mi = D->mi;
+  if (gbmpc_start(5, 4, a, r)) return -1;
+  if (!gbmpc_all_finite(xs, 10 * D->E) || !gbmpc_all_finite(xf, 10 * D->E) || !gbmpc_all_finite(h, D->E))
+    return -1;
+  a[4] = D->p;
+  for (e = 0; e < D->E; ++e) {
+    casadi_real* m = margins + 4 * e;
+    casadi_real* pt = D->pts;
+    casadi_real c0, c1, clear = 0, lo = 0, cop = 0, fric = 0;
+    a[0] = xs + 10 * e;
+    a[1] = xf + 10 * e;
+    a[2] = h + e;
+    r[0] = u;
+    r[1] = lam;
+    r[2] = feet;
+    for (j = 0; j < S; ++j, ++k) {
+      casadi_real ly, c, use;
+      a[3] = D->s + j;
+      if (D->probe(a, r, D->probe_iw, D->probe_w, 0)) return -2 - k;
+      /* feet is 2 x 2 column-major: leg i's height at i + 2 */
+      ly = lam[D->lam_y];
+      c = u[D->ankle] / ly;
+      use = c >= 0 ? c / D->w_toe : -c / D->w_heel;
+      pt[4 * j] = feet[1 - D->leg + 2] - feet[D->leg + 2];
+      pt[4 * j + 1] = ly;
+      pt[4 * j + 2] = ly > 0 ? use : HUGE_VAL;
+      pt[4 * j + 3] = ly > 0 ? fabs(lam[D->lam_x]) / ly : HUGE_VAL;
+    }
+    c0 = pt[4 * ng];
+    c1 = pt[4 * (ng + 1)];
+    for (j = 0; j < ng; ++j) {   /* feasibility.clearance_profile at the grid's points */
+      casadi_real sj = D->s[j], t0, t1, t, need, d;
+      t0 = fabs(c0) < 1e-6 ? sj * h[e] : HUGE_VAL;
+      t1 = fabs(c1) < 1e-6 ? (1 - sj) * h[e] : HUGE_VAL;
+      t = gbmpc_np_min(t0, t1);
+      if (D->ramp > 0) {
+        casadi_real q = t / D->ramp;
+        need = D->height * gbmpc_np_min(1.0, q * q);
+      } else {
+        need = D->height;
+      }
+      d = pt[4 * j] - need;
+      clear = j ? gbmpc_np_min(clear, d) : d;
+    }
+    for (j = 0; j < S; ++j) {
+      lo = j ? gbmpc_np_min(lo, pt[4 * j + 1]) : pt[4 * j + 1];
+      cop = j ? gbmpc_np_max(cop, pt[4 * j + 2]) : pt[4 * j + 2];
+      fric = j ? gbmpc_np_max(fric, pt[4 * j + 3]) : pt[4 * j + 3];
+    }
+    m[mi[0]] = clear;
+    m[mi[1]] = lo;
+    m[mi[2]] = cop;
+    m[mi[3]] = fric;
+    if (D->violation) {
+      casadi_real v = gbmpc_violation(m, mi, D->lim);
+      *bad = e ? *bad + v : v;
+    }
+  }
+  if (D->jstar) {
+    for (e = 0; e < D->E; ++e, ++k) {
+      casadi_real Je;
+      a[0] = xs + 10 * e;
+      a[1] = xf + 10 * e;
+      a[2] = h + e;
+      a[3] = D->R;
+      r[0] = &Je;
+      r[1] = r[2] = 0;
+      if (D->jstar(a, r, D->jstar_iw, D->jstar_w, 0)) return -2 - k;
+      *J = e ? *J + Je : Je;
+    }
+  }
+  if (D->impact) {
+    const casadi_real* x = xf + 10 * (D->E - 1);
+    a[0] = x;
+    a[1] = x + 5;
+    a[2] = D->p;
+    a[3] = a[4] = 0;
+    r[0] = imp;
+    r[1] = r[2] = 0;
+    if (D->impact(a, r, D->impact_iw, D->impact_w, 0)) return -2 - k;
+    if (D->violation) {   /* the objective's floors on the heel strike, summed left to right */
+      const casadi_real floor[3] = {D->lim[3], D->lim[4], D->lim[3]};
+      casadi_real f = gbmpc_np_max(floor[0] - imp[D->ii[0]], 0);
+      f += gbmpc_np_max(floor[1] - imp[D->ii[1]], 0);
+      f += gbmpc_np_max(floor[2] - imp[D->ii[2]], 0);
+      *bad += f * 100;
+    }
+  }
+  return 0;
 }
 
 casadi_int gbmpc_ticks(gbmpc_fn f, casadi_int n, casadi_int n_in, const casadi_real** arg,

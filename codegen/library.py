@@ -22,13 +22,14 @@ from model import functions as model_functions
 from model.params import LAYOUT, Params
 from contract import manifest as mf
 
-from . import compiler
+from . import compiler, lanes
 from .errors import CodegenError
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 BATCH_SOURCE = HERE / "batch.c"
 C_NAME = "gbmpc_model"  # generated gbmpc_model.c / gbmpc_model.h (kept in the build dir to read)
+LANES_NAME = "gbmpc_lanes.c"   # the lane variants (codegen/lanes.py), kept beside them
 CASADI_INT = "long long int"
 SOLVERS = ("ldl", "qr")
 
@@ -146,9 +147,11 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
         functions = model_functions.build(solver)
         check_signatures(functions, LAYOUT)
         c_file = generate(functions, tmp)
+        lanes_file = tmp / LANES_NAME
+        lanes_file.write_text(lanes.source(functions, layouts.LANED, C_NAME + ".h"), encoding="utf-8")
         t2 = time.perf_counter()
         tmp_lib = tmp / mf.LIBRARY_NAME
-        compiler.compile_shared(cc_cmd, [c_file, BATCH_SOURCE], [tmp], tmp_lib, target)
+        compiler.compile_shared(cc_cmd, [c_file, lanes_file, BATCH_SOURCE], [tmp], tmp_lib, target)
         t3 = time.perf_counter()
         manifest = {
             "schema_version": mf.SCHEMA_VERSION,
@@ -172,7 +175,7 @@ def build(build_dir: Optional[Path] = None, solver: str = "ldl", force: bool = F
         tmp_man = tmp / mf.MANIFEST_NAME
         tmp_man.write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
         # The library first, the manifest last: a reader never sees a new manifest with an old library.
-        for name in (C_NAME + ".c", C_NAME + ".h", mf.LIBRARY_NAME, mf.MANIFEST_NAME):
+        for name in (C_NAME + ".c", C_NAME + ".h", LANES_NAME, mf.LIBRARY_NAME, mf.MANIFEST_NAME):
             os.replace(tmp / name, build_dir / name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

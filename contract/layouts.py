@@ -193,6 +193,13 @@ SEGMENT_INPUTS = ("xs", "xf", "h", "fb", "pc", "pp", "u_end")
 SEGMENT_SIZE = 80
 TICK_OUTPUTS = ("x_next", "u", "lam", "margins", "clearance_next", "hip_height_next", "feet")
 REGION_GRID = 12   # interior points of the online region check (plus both ends)
+# contact_<mode>'s work that depends on the planned point (q, v, u_hat) alone is computed once per point
+# by contact_terms_<mode>, into `terms`: CONTACT_TERMS entries, the unused ones zero.
+CONTACT_TERMS = 40
+# The functions codegen also writes for LANES evaluations per call (<name>_x<LANES>, codegen/lanes.py):
+# name -> the inputs that differ between the lanes, the others shared by all of them.
+LANES = 4
+LANED = {"contact_" + m: ("p",) for m in MODES}
 JSTAR_DURATIONS = 16   # durations per jstar_grid_<mode> call (the level-2 ranking: one target, all of T)
 
 
@@ -233,6 +240,7 @@ def signatures(param_layout) -> dict:
         "feet": ((q, p), (("feet", (2, 2)),)),
         "feet_velocity": ((q, v, p), (("feet_velocity", (2, 2)),)),
         "trajectory": ((xs, xf, h, t), (("q", col(NQ)), ("v", col(NQ)), ("u_hat", col(NQ)))),
+        "trajectory_s": ((xs, xf, h, ("s", (1, 1))), (("q", col(NQ)), ("v", col(NQ)), ("u_hat", col(NQ)))),
     }
     tick_in = dict((("x", col(NX)), xs, xf, h, t, ("dt", (1, 1)), ("hold", (1, 1)), ("w", col(NU)),
                     ("fb", col(len(FEEDBACK))), ("pc", col(n_p)), ("pp", col(n_p)), ("u_end", col(NU)),
@@ -253,6 +261,9 @@ def signatures(param_layout) -> dict:
             "control_" + m: ((("x", col(NX)), xs, xf, h, t, p), (("u", col(NU)),)),
             "probe_" + m: ((xs, xf, h, ("s", (1, 1)), p),
                            (("u", col(NU)), lam, ("feet", (2, 2)), ("feet_velocity", (2, 2)))),
+            "contact_terms_" + m: ((q, v, ("u_hat", col(NQ))), (("terms", col(CONTACT_TERMS)),)),
+            "contact_" + m: ((q, v, ("u_hat", col(NQ)), ("terms", col(CONTACT_TERMS)), p),
+                             (("ankle", (1, 1)), lam)),
             # the online estimator's normal equations of one sample (model/identification.py)
             "normal_rows_" + m: ((q, v, ("u_hat", col(NQ)), u, p, ("dp", col(n_e)), ("theta", col(n_e)),
                                   ("scale", (1, 1))),
@@ -295,6 +306,8 @@ def manifest() -> dict:
         "guard": dataclasses.asdict(GUARD),
         "region_grid": REGION_GRID,
         "jstar_durations": JSTAR_DURATIONS,
+        "contact_terms": CONTACT_TERMS,
+        "lanes": {"size": LANES, "functions": {k: list(v) for k, v in LANED.items()}},
         "law_variants": {k: {f: (int(v) if isinstance(v, LateRule) else v) for f, v in d.items()}
                          for k, d in LAW_VARIANTS.items()},
     }

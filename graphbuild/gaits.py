@@ -46,39 +46,43 @@ class GaitResult:
     info: dict = field(default_factory=dict)
 
 
-def cycle_states(model, params, qb, qc, vb, vc):
-    """x_a..x_f of the symmetric cycle from the free variables."""
+def cycle_states(model, params, qb, qc, vb, vc, H=None):
+    """x_a..x_f of the symmetric cycle from the free variables. H: the impact map H_RL at x_a's posture
+    (mirror of q_c), when the caller has it (a design holds q_c fixed)."""
     xc = np.concatenate((qc, vc))
     xf = mirror(xc)
     qa = xf[:5]
-    xa = np.concatenate((qa, model.H("RL", qa, params) @ xf[5:]))
+    if H is None:
+        H = model.H("RL", qa, params)
+    xa = np.concatenate((qa, H @ xf[5:]))
     xb = np.concatenate((qb, vb))
     return {"a": xa, "b": xb, "c": xc, "d": mirror(xa), "e": mirror(xb), "f": xf}
 
 
-def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, on_ground=True, margins=None):
+def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, on_ground=True, check=None, H=None):
     """(J* plus the penalty, detail) at design variables z. on_ground=False: the heel strike's posture
     need not put the swing ankle on the ground (a stored posture for other lengths, bench/per_robot.py);
-    its approach, impulse and lift-off still must hold. margins: an fz.EdgeMargins of these two edges
-    (the same numbers as edge_margins, for an objective called many times)."""
+    its approach, impulse and lift-off still must hold. check: the objective's `design_check` (J*,
+    margins, violation and impact in one C call), else made here; H: cycle_states' impact map."""
     vb, vc, T1 = z[:5], z[5:10], z[10]
     if not (0.05 * T < T1 < 0.95 * T):
         return PENALTY * (1 + abs(T1)), None
-    X = cycle_states(model, params, qb, qc, vb, vc)
-    J = model.jstar("L", X["a"], X["b"], T1, R, params) + model.jstar("L", X["b"], X["c"], T - T1, R, params)
+    X = cycle_states(model, params, qb, qc, vb, vc, H)
     xs, xf, h = np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]), np.array([T1, T - T1])
-    mg = (margins(xs, xf, h) if margins is not None
-          else fz.edge_margins(model, "L", xs, xf, h, s_grid, params, limits.clearance))
-    bad = fz.violation(mg, limits).sum()
-    ok_imp, imp = fz.impact_ok(model, "LR", qc, vc, params)
-    at_strike = imp[[IM.approach_speed, IM.impulse_y, IM.lift_off_speed]]
+    check = check if check is not None else design_check(model, params, R, limits, s_grid)
+    J, mg, bad, imp = check.check(xs, xf, h)
+    ok_imp = fz.impact_conditions(imp)
     if not on_ground:
-        ok_imp = bool((at_strike > 0).all())
-    floor = np.array([limits.lift_off, limits.impulse, limits.lift_off])
-    bad += np.sum(np.maximum(floor - at_strike, 0)) * 100
+        ok_imp = bool((imp[[IM.approach_speed, IM.impulse_y, IM.lift_off_speed]] > 0).all())
     if not np.isfinite(J):
         return PENALTY * 10, None
     return J + (PENALTY * (1 + bad) if (bad > 0 or not ok_imp) else 0.0), (X, J, mg, imp)
+
+
+def design_check(model, params, R, limits, s_grid):
+    """The gait objective's check of its two edges a -> b -> c (fz.EdgeMargins): J*, margins, the
+    violation of `limits` with the heel strike's floors, and the impact margins at x_c."""
+    return fz.EdgeMargins(model, "L", 2, s_grid, params, limits.clearance, limits=limits, R=R, impact="LR")
 
 
 def torque_cost(model, mode, xs, xf, h, R, params, n=400):
@@ -104,11 +108,12 @@ def design(model, params, R, limits, s_grid, *, name, stride, period, clearance,
     vb0 = (qc - qa) / T
     vc0 = (qc - qb) / (T / 2)
     z0 = np.r_[vb0, vc0, T / 2]
-    margins = fz.EdgeMargins(model, "L", 2, s_grid, params, limits.clearance)
-    fun = lambda z: _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, margins=margins)[0]
+    check = design_check(model, params, R, limits, s_grid)
+    H = model.H("RL", qa, params)
+    fun = lambda z: _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, check=check, H=H)[0]
     steps = lambda k, z: np.r_[np.full(10, 0.5 if k == 0 else 0.2), 0.05 * z[10] / 0.25]
     best, evals, n_restarts, spread = minimize_restarts(fun, z0, steps, restarts, max_evals, xatol, fatol, seed)
-    value, detail = _evaluate(model, params, R, limits, s_grid, qb, qc, T, best.x)
+    value, detail = _evaluate(model, params, R, limits, s_grid, qb, qc, T, best.x, check=check, H=H)
     if detail is None or value >= PENALTY:
         _explain_failure(model, params, limits, s_grid, qb, qc, T, best.x, what)
     X, J, mg, imp = detail

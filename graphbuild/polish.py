@@ -18,13 +18,15 @@ samples). An SLSQP run that ends on a failed line search is confirmed by a resta
 """
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 
 import numpy as np
 from scipy.optimize import minimize
 
 from contract.layouts import IMPACT_MARGINS as IM
-from contract.layouts import TORQUES
+from contract.layouts import LANES, TORQUES
+from runtime.core.errors import EvaluationError
 from runtime.core.feasibility import M, clearance_profile, edge_margins
 
 from . import gaits
@@ -69,37 +71,79 @@ def constraints(model, params, limits, s_grid, qb, qc, T, z) -> np.ndarray:
 
 
 class _SampleProbe:
-    """The cycle's two edges probed for every sample robot in one batch: (ankle torque, lambda_x,
-    lambda_y) at every check point and both ends, robot by robot. What does not change with the design
-    variables (the grid, the parameter rows, each row's sole, the batch's buffers) is built once: a
-    batch of thousands of rows allocated afresh at every constraint evaluation costs the build more in
-    page faults than the evaluations themselves (docs/performance.md, "The graph build")."""
+    """The cycle's two edges probed for every sample robot: (ankle torque, lambda_x, lambda_y) at every
+    check point and both ends, robot by robot. The planned points do not depend on the robot, so
+    they and their terms are evaluated once per edge and point (`trajectory_s`, as probe_L does
+    inside, and `contact_terms_L`); the rest of the contact quantities (`contact_L`) for every robot,
+    four robots per call (its lane variant, codegen/lanes.py; gbmpc_map_grid over robot groups and
+    points). The same operations as probe_L's, bit for bit (tests/test_design_paths.py). What does
+    not change with the design variables (the grid, the parameters in lanes, each row's sole, the
+    buffers and the C call's arguments) is built once: a batch of thousands of rows allocated afresh
+    at every constraint evaluation costs the build more in page faults than the evaluations
+    themselves (docs/performance.md, "The graph build")."""
 
     EDGES = 2
 
     def __init__(self, model, samples, s_grid):
         s = np.concatenate([s_grid, [0.0, 1.0]])
         self.model, self.n, self.k = model, s.size, samples.shape[0]
-        rows = self.EDGES * self.n
+        rows = self.rows = self.EDGES * self.n
         lay = list(model.param_layout)
         self.w_heel = np.repeat(samples[:, lay.index("w_heel")], rows)
         self.w_toe = np.repeat(samples[:, lay.index("w_toe")], rows)
-        self._batch = model.batch_call("probe_L", self.k * rows, ("xs", "xf", "h", "s", "p"))
-        self._batch.set(s=np.tile(s, self.EDGES * self.k), p=np.repeat(samples, rows, 0))
-        bufs = self._batch.inputs
-        # Row (robot, edge, point): the edge's states and duration, the same for every robot and point.
-        self._xs, self._xf = (bufs[nm].reshape(self.k, self.EDGES, self.n, -1) for nm in ("xs", "xf"))
-        self._h = bufs["h"].reshape(self.k, self.EDGES, self.n)
-        names = model.function("probe_L").out_names
-        self._u, self._lam = names.index("u"), names.index("lam")
+        self._points = model.batch_call("trajectory_s", rows, ("xs", "xf", "h", "s"))
+        self._points.set(s=np.tile(s, self.EDGES))
+        bufs = self._points.inputs
+        self._xs, self._xf = (bufs[nm].reshape(self.EDGES, self.n, -1) for nm in ("xs", "xf"))
+        self._h = bufs["h"].reshape(self.EDGES, self.n)
+        self._terms = model.batch_call("contact_terms_L", rows, ("q", "v", "u_hat"))
+        q, v, uh = self._points.outputs
+        self._terms.set(q=q, v=v, u_hat=uh)   # the points' outputs, copied in after each run
+        terms = self._terms.outputs[0]
+        # The robots in groups of LANES lanes (the last group filled with its last robot): parameter
+        # entry i of lane l of group g at p4[g, i, l]; outputs likewise, per group and point.
+        L = LANES
+        self.groups = -(-self.k // L)
+        padded = np.concatenate([samples, np.repeat(samples[-1:], self.groups * L - self.k, 0)])
+        self._p4 = np.ascontiguousarray(padded.reshape(self.groups, L, -1).transpose(0, 2, 1))
+        f = model.function("contact_L")
+        outs = dict(zip(f.out_names, f.out_shapes))
+        size = lambda shape: int(np.prod(shape)) if shape else 1
+        self._ankle = np.zeros((self.groups, rows, size(outs["ankle"]), L))
+        self._lam = np.zeros((self.groups, rows, size(outs["lam"]), L))
+        tin = self._terms.inputs
+        ins = {"q": tin["q"], "v": tin["v"], "u_hat": tin["u_hat"], "terms": terms, "p": self._p4}
+        # (pointer, per group, per point) for each input in contact_L's order; outputs likewise
+        per_point = {"q": 5, "v": 5, "u_hat": 5, "terms": terms.shape[1], "p": 0}
+        per_group = {"q": 0, "v": 0, "u_hat": 0, "terms": 0, "p": self._p4[0].size}
+        it = model.map_driver[1]
+        vp = ctypes.c_void_p
+        arr = lambda t, xs: (t * len(xs))(*xs)
+        names = f.in_names
+        self._args = (vp(model.lane_address("contact_L")), it(self.groups), it(rows), it(len(names)),
+                      arr(vp, [ins[n].ctypes.data for n in names]),
+                      arr(it, [per_group[n] for n in names]), arr(it, [per_point[n] for n in names]),
+                      it(2), arr(vp, [self._ankle.ctypes.data, self._lam.ctypes.data]),
+                      arr(it, [self._ankle[0].size, self._lam[0].size]),
+                      arr(it, [self._ankle[0, 0].size, self._lam[0, 0].size]), f._iw_p, f._w_p)
+        self._grid = model.map_grid_driver
+        self._copy = [(tin[n], out) for n, out in zip(("q", "v", "u_hat"), (q, v, uh))]
 
     def __call__(self, xs, xf, h):
-        self._xs[...] = xs[None, :, None, :]
-        self._xf[...] = xf[None, :, None, :]
-        self._h[...] = h[None, :, None]
-        out = self._batch.run()
-        u, lam = out[self._u], out[self._lam]
-        return u[:, TORQUES.ankle].copy(), lam[:, 0].copy(), lam[:, 1].copy()
+        self._xs[...] = xs[:, None, :]
+        self._xf[...] = xf[:, None, :]
+        self._h[...] = h[:, None]
+        self._points.run()
+        for dst, src in self._copy:
+            dst[...] = src
+        self._terms.run()
+        rc = self._grid(*self._args)
+        if rc:
+            raise EvaluationError(f"contact_L's lane variant: evaluation {rc - 1} of the sample probe failed"
+                                  if rc > 0 else "the grid driver refused contact_L's lane variant")
+        # (group, point, lane) -> (robot, point), robot by robot
+        by_robot = lambda a: a.transpose(0, 2, 1).reshape(-1, self.rows)[:self.k].ravel()
+        return by_robot(self._ankle[:, :, 0, :]), by_robot(self._lam[:, :, 0, :]), by_robot(self._lam[:, :, 1, :])
 
 
 def sample_constraints(probe: _SampleProbe, limits, qb, qc, T, z, nominal) -> np.ndarray:

@@ -31,20 +31,24 @@ class StopResult:
     evaluations: int
 
 
-def _evaluate(model, params, R, limits, s_grid, xa, x0, z, margins=None):
-    """(J* plus the penalty, detail) at design variables z; margins: an fz.EdgeMargins of two edges."""
+def _evaluate(model, params, R, limits, s_grid, xa, x0, z, check=None):
+    """(J* plus the penalty, detail) at design variables z; check: the stop's `design_check`, else made
+    here."""
     q, v, h1, h2 = np.concatenate(([0.0], z[:4])), z[4:9], z[9], z[10]
     if not (0.1 < h1 < 1.5 and 0.1 < h2 < 1.5) or q[3] >= 0 or q[4] >= 0:
         return PENALTY * (10 + abs(h1) + abs(h2)), None
     xs = np.concatenate((q, v))
-    J = model.jstar("L", xa, xs, h1, R, params) + model.jstar("L", xs, x0, h2, R, params)
-    e_xs, e_xf, e_h = np.stack([xa, xs]), np.stack([xs, x0]), np.array([h1, h2])
-    mg = (margins(e_xs, e_xf, e_h) if margins is not None
-          else fz.edge_margins(model, "L", e_xs, e_xf, e_h, s_grid, params, limits.clearance))
+    check = check if check is not None else design_check(model, params, R, limits, s_grid)
+    J, mg, bad, _ = check.check(np.stack([xa, xs]), np.stack([xs, x0]), np.array([h1, h2]))
     if not np.isfinite(J):
         return PENALTY * 10, None
-    bad = fz.violation(mg, limits).sum()
     return J + (PENALTY * (1 + bad) if bad > 0 else 0.0), (xs, J, mg)
+
+
+def design_check(model, params, R, limits, s_grid):
+    """The stop objective's check of its two edges x_a -> x_s -> x_a0 (fz.EdgeMargins): J*, margins and
+    the violation of `limits` (the stop's clearance profile)."""
+    return fz.EdgeMargins(model, "L", 2, s_grid, params, limits.clearance, limits=limits, R=R)
 
 
 def design(model, params, R, limits, s_grid, *, gait, xa, x0, hip_height, lift, restarts=3, max_evals=4000,
@@ -54,11 +58,11 @@ def design(model, params, R, limits, s_grid, *, gait, xa, x0, hip_height, lift, 
     q0 = postures.mid_swing(model, params, hip_height, lift, what=f"stop from gait {gait!r}")
     h1, h2 = 0.35, 0.45
     z = np.r_[q0[1:], (x0[:5] - xa[:5]) / (h1 + h2), h1, h2]
-    margins = fz.EdgeMargins(model, "L", 2, s_grid, params, limits.clearance)
-    fun = lambda zz: _evaluate(model, params, R, limits, s_grid, xa, x0, zz, margins=margins)[0]
+    check = design_check(model, params, R, limits, s_grid)
+    fun = lambda zz: _evaluate(model, params, R, limits, s_grid, xa, x0, zz, check=check)[0]
     steps = lambda k, _: np.r_[np.full(4, 0.1), np.full(5, 0.5), 0.05, 0.05] * (1.0 if k == 0 else 0.4)
     best, evals, _, _ = minimize_restarts(fun, z, steps, restarts, max_evals, xatol, fatol, seed)
-    value, detail = _evaluate(model, params, R, limits, s_grid, xa, x0, best.x)
+    value, detail = _evaluate(model, params, R, limits, s_grid, xa, x0, best.x, check=check)
     if detail is None or value >= PENALTY:
         mg = None if detail is None else detail[2]
         raise GraphBuildError(

@@ -40,6 +40,7 @@ from contract.layouts import (EDGE_MARGINS, FEEDBACK, GUARD, JSTAR_DURATIONS, LA
 
 from . import floating as fb
 from . import stance, waypoint
+from .hoisting import hoist
 from .params import LAYOUT
 
 NP = len(LAYOUT)
@@ -262,21 +263,13 @@ def tick(mode: str, solver: str = "ldl", variant: str = "") -> tuple[ca.Function
     ins, outs = _tick_expressions(mode, solver, variant)
     flat = ca.vertcat(*(ca.vec(e) for e in ca.cse([outs[n] for n in TICK_OUTPUTS])))
     par = ca.vertcat(*(ins[n] for n in SEGMENT_INPUTS))
-    rest, symbols, parametric = ca.extract_parametric(flat, par)
-    n = len(symbols)
-    if n > SEGMENT_SIZE:
-        raise ValueError(f"tick_{variant}{mode} has {n} subexpressions of its segment's inputs; "
-                         f"contract.layouts.SEGMENT_SIZE ({SEGMENT_SIZE}) must be at least that")
-    seg = ca.SX.sym("seg", SEGMENT_SIZE)
-    if n:
-        rest = ca.substitute(rest, ca.vertcat(*symbols), seg[:n])
+    rest, seg, values = hoist(flat, par, SEGMENT_SIZE, "seg", f"tick_{variant}{mode}")
     parts, at = [], 0
     for name in TICK_OUTPUTS:
         e = outs[name]
         parts.append(ca.reshape(rest[at:at + e.numel()], e.size1(), e.size2()))
         at += e.numel()
     ins = dict(ins, seg=seg)
-    values = ca.vertcat(*parametric, ca.SX.zeros(SEGMENT_SIZE - n))
     segment = ca.Function("segment_" + variant + mode, [ins[k] for k in SEGMENT_INPUTS], ca.cse([values]),
                           list(SEGMENT_INPUTS), ["seg"])
     return segment, ca.Function("tick_" + variant + mode, [ins[k] for k in TICK_INPUTS], ca.cse(parts),

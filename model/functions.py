@@ -9,8 +9,11 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from contract.layouts import CONTACT_TERMS, TORQUES
+
 from . import floating as fb
 from . import closed_loop, identification, regions, stance, waypoint
+from .hoisting import hoist
 from .params import LAYOUT
 
 NP = len(LAYOUT)
@@ -43,6 +46,10 @@ def build(solver: str = "ldl") -> list[ca.Function]:
         F("feet_velocity", [q, v, p], [fb.feet_velocity(q, v, p)], ["q", "v", "p"], ["feet_velocity"]),
         F("trajectory", [xs, xf, h, t], list(waypoint.trajectory(xs, xf, h, t)),
           ["xs", "xf", "h", "t"], ["q", "v", "u_hat"]),
+        # The same at normalized time s, as probe_<mode> evaluates it (CasADi simplifies (s h) / h to s,
+        # so this is not `trajectory` at t = s h in the last bit).
+        F("trajectory_s", [xs, xf, h, s], list(waypoint.trajectory(xs, xf, h, s * h)),
+          ["xs", "xf", "h", "s"], ["q", "v", "u_hat"]),
     ]
     for mode in MODES:
         Fm, Gm, _, _ = stance.F_G(q, v, p, mode, solver)
@@ -77,6 +84,7 @@ def build(solver: str = "ldl") -> list[ca.Function]:
             F("control_" + mode, [x, xs, xf, h, t, p], [u_ctrl], ["x", "xs", "xf", "h", "t", "p"], ["u"]),
             F("probe_" + mode, [xs, xf, h, s, p], [pu, pl, pf, pfv],
               ["xs", "xf", "h", "s", "p"], ["u", "lam", "feet", "feet_velocity"]),
+            *_contact(F, mode, q, v, uhat, p, u_id, lam_id),
             F("normal_rows_" + mode, [q, v, uhat, ua, p, dp, th, sc], [nH, nb, nsq],
               ["q", "v", "u_hat", "u", "p", "dp", "theta", "scale"], ["H", "b", "sq"]),
         ]
@@ -91,6 +99,20 @@ def build(solver: str = "ldl") -> list[ca.Function]:
     # The simulator's hot loop: one tick (any dt) and RUN_TICKS ticks per call.
     out += closed_loop.build(solver)
     return out
+
+
+def _contact(F, mode, q, v, uhat, p, u_id, lam_id) -> list[ca.Function]:
+    """What the contact limits read of the inverse dynamics (the ankle torque and lambda) in two parts:
+    contact_terms_<mode>(q, v, u_hat) -> terms, the subexpressions of the planned point alone (its
+    sines and cosines among them; CasADi's extract_parametric), and contact_<mode>(q, v, u_hat, terms,
+    p), the rest. The robust design's sample probe evaluates the first once per point and the second
+    for every sample robot, four robots per call (contract.layouts.LANED, graphbuild/polish.py). The
+    same operations split in two: the numbers of inverse_dynamics_<mode>, bit for bit."""
+    out = ca.vertcat(*ca.cse([ca.vertcat(u_id[TORQUES.ankle], lam_id)]))
+    rest, terms, values = hoist(out, ca.vertcat(q, v, uhat), CONTACT_TERMS, "terms", "contact_" + mode)
+    return [F("contact_terms_" + mode, [q, v, uhat], [values], ["q", "v", "u_hat"], ["terms"]),
+            F("contact_" + mode, [q, v, uhat, terms, p], [rest[0], rest[1:3]],
+              ["q", "v", "u_hat", "terms", "p"], ["ankle", "lam"])]
 
 
 def by_name(solver: str = "ldl") -> dict[str, ca.Function]:

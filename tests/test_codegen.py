@@ -99,6 +99,11 @@ def random_inputs(f, rng, p, symbolic=None):
         elif name == "R":
             a = rng.uniform(-1, 1, (5, 5))
             x = a @ a.T + np.eye(5)
+        elif name == "terms":   # contact_<mode>'s: its contact_terms_<mode> on the point's inputs
+            given = dict(zip((f.name_in(j) for j in range(i)), out))
+            terms = mfn.by_name("ldl")["contact_terms_" + f.name()[-1]] if symbolic is None else \
+                symbolic["contact_terms_" + f.name()[-1]]
+            x = np.array(terms(given["q"], given["v"], given["u_hat"])).ravel()
         elif name == "seg" and symbolic is not None:
             segment = symbolic["segment_" + f.name()[len("tick_"):]]
             given = dict(zip((f.name_in(j) for j in range(i)), out))
@@ -142,6 +147,86 @@ def test_library_equals_symbolic(lib, symbolic, pset):
             assert len(got) == len(want) == f.n_out()
             for j, (g, w) in enumerate(zip(got, want)):
                 close(g, as_numpy(w, c.out_shapes[j]))
+
+
+def _call_lanes(lib, name, args, laned):
+    """lib's lane variant of `name` on args (per input: LANES rows for a laned input, else one value),
+    one call through gbmpc_map_grid; the outputs, each (LANES, size)."""
+    import ctypes
+    L = layouts.LANES
+    f = lib.function(name)
+    ins = []
+    for n, a in zip(f.in_names, args):
+        a = np.asarray(a, float)
+        # laned: entry k of lane l at L k + l (column-major entries of each lane's value)
+        ins.append(np.ascontiguousarray(a.reshape(L, -1, order="F").T if n in laned else a.ravel(order="F")))
+    outs = [np.zeros(int(np.prod(sh)) * L if sh else L) for sh in f.out_shapes]
+    it = lib.map_driver[1]
+    vp = ctypes.c_void_p
+    zeros = (it * len(ins))(*[0] * len(ins))
+    rc = lib.map_grid_driver(vp(lib.lane_address(name)), it(1), it(1), it(len(ins)),
+                             (vp * len(ins))(*[a.ctypes.data for a in ins]), zeros, zeros, it(len(outs)),
+                             (vp * len(outs))(*[o.ctypes.data for o in outs]), (it * len(outs))(*[0] * len(outs)),
+                             (it * len(outs))(*[0] * len(outs)), f._iw_p, f._w_p)
+    assert rc == 0
+    return [o.reshape(-1, L).T for o in outs]
+
+
+@pytest.mark.parametrize("name", sorted(layouts.LANED))
+def test_lane_variants_are_the_function_lane_by_lane(lib, symbolic, name):
+    """<name>_x4 (codegen/lanes.py) gives each lane the compiled function's numbers bit for bit: lanes
+    with their own parameters (a nominal robot, perturbed ones, a far one) and shared point inputs."""
+    laned = layouts.LANED[name]
+    L = layouts.LANES
+    f, c = symbolic[name], lib.function(name)
+    rng = np.random.default_rng(31)
+    nominal = params_sets()["nominal"]
+    for _ in range(25):
+        base = random_inputs(f, rng, nominal, symbolic)
+        lanes_p = [nominal * (1 + rng.uniform(-s, s, nominal.size)) for s in (0.0, 0.03, 0.1, 0.3)[:L]]
+        args = [np.stack(lanes_p) if n in laned else a for n, a in zip(f.name_in(), base)]
+        got = _call_lanes(lib, name, args, laned)
+        for lane in range(L):
+            one = [a[lane] if n in laned else a for n, a in zip(f.name_in(), args)]
+            want = c(*one)
+            want = want if isinstance(want, tuple) else (want,)
+            for g, w in zip(got, want):
+                np.testing.assert_array_equal(g[lane], np.ravel(w, order="F"))
+
+
+@pytest.mark.parametrize("mode", layouts.MODES)
+def test_contact_in_two_parts_is_the_inverse_dynamics(lib, symbolic, mode):
+    """contact_<mode>(q, v, u_hat, contact_terms_<mode>(q, v, u_hat), p) is inverse_dynamics_<mode>'s
+    ankle torque and ground force bit for bit, in CasADi's evaluation and in the library."""
+    rng = np.random.default_rng(32)
+    terms, contact, inv = (symbolic[n + mode] for n in ("contact_terms_", "contact_", "inverse_dynamics_"))
+    for _ in range(30):
+        q, v, uh = rng.uniform(-0.6, 0.6, 5), rng.uniform(-2, 2, 5), rng.uniform(-60, 60, 5)
+        p = params_sets()["nominal"] * (1 + rng.uniform(-0.1, 0.1, len(LAYOUT)))
+        u, lam = (np.array(a).ravel() for a in inv(q, v, uh, p))
+        ankle, lam2 = (np.array(a).ravel() for a in contact(q, v, uh, terms(q, v, uh), p))
+        np.testing.assert_array_equal(ankle, u[layouts.TORQUES.ankle])
+        np.testing.assert_array_equal(lam2, lam)
+        cu, clam = lib.function("inverse_dynamics_" + mode)(q, v, uh, p)
+        ca_, cl = lib.function("contact_" + mode)(q, v, uh, lib.function("contact_terms_" + mode)(q, v, uh), p)
+        assert ca_ == cu[layouts.TORQUES.ankle]
+        np.testing.assert_array_equal(cl, clam)
+
+
+def test_lane_variants_refuse_what_they_cannot_write():
+    import casadi as ca
+    from codegen import lanes
+    from codegen.errors import CodegenError
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    fn = lambda name, out: ca.Function(name, [x, p], [out], ["x", "p"], ["y"])
+    ok = fn("ok", x[0] * p - x[1] / p + 2 * x[0] ** 2)
+    assert "ok_x4" in lanes.function_source(ok, ("p",))
+    with pytest.raises(CodegenError, match="OP_SIN"):
+        lanes.function_source(fn("trig", ca.sin(x[0]) * p), ("p",))
+    with pytest.raises(CodegenError, match="has no input r"):
+        lanes.function_source(ok, ("r",))
+    with pytest.raises(CodegenError, match="finite constants"):
+        lanes.function_source(fn("big", x[0] * ca.inf), ("p",))
 
 
 def test_matrix_layout_is_row_column(lib, symbolic):

@@ -21,12 +21,15 @@ friction ratio.
 """
 from __future__ import annotations
 
+import ctypes
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 
 from contract.layouts import EDGE_MARGIN_UNITS, EDGE_MARGINS, IMPACT_MARGINS, TORQUES
 
+from .errors import EvaluationError, InputError
 from .modes import Mode
 
 M = EDGE_MARGINS   # the columns of every edge-margins array, by name
@@ -117,40 +120,145 @@ def edge_margins(model, mode, xs, xf, h, s, params, clearance=(0.0, 0.1)):
 
 
 class EdgeMargins:
-    """edge_margins for a fixed mode, number of edges, grid, parameters and clearance profile: its
-    batch (buffers, the grid's rows, the parameters) built once. A design's objective calls it
-    thousands of times with two edges, where building the batch cost more than evaluating it
-    (docs/performance.md, "The graph build"). The same numbers as edge_margins."""
+    """edge_margins for a fixed mode, number of edges, grid, parameters and clearance profile, in one
+    C call (codegen/batch.c gbmpc_edge_check): the probe at every point, the quantities, the clearance
+    profile and the reductions. A design's objective calls it thousands of times with two edges, where
+    numpy's small calls around the probe cost several times the probe (docs/performance.md, "The graph
+    build"). With `limits`, `check` also gives the edges' violation summed (violation(...).sum()); with
+    R, their J* summed (Model.jstar); with `impact` (an event), the impact margins at the last edge's end
+    and, with `limits`, its shortfall below the heel strike's floors (`impact_floors`) added to the
+    violation. The same numbers as those functions, bit for bit (tests/test_design_paths.py)."""
 
-    def __init__(self, model, mode, n_edges, s, params, clearance=(0.0, 0.1)):
+    def __init__(self, model, mode, n_edges, s, params, clearance=(0.0, 0.1), limits: "Limits | None" = None,
+                 R=None, impact: str | None = None):
         self._model, self._mode, self._s, self._clearance = model, mode, np.asarray(s, dtype=np.float64), clearance
-        self._params = np.asarray(params, dtype=np.float64)
+        self._params = np.array(model.checked_params(params))   # the C call reads it by pointer
+        self._limits, self._impact = limits, impact
+        self._R = None if R is None else np.array(R, dtype=np.float64)
+        self.E = int(n_edges)
+        if self._s.ndim != 1 or self._s.size < 1 or not 1 <= self.E < 8:
+            raise InputError(f"EdgeMargins needs a grid of at least one point and 1 to 7 edges (numpy sums "
+                             f"fewer than 8 terms left to right, as the C does), got {self._s.size} and {n_edges}")
+        if self._R is not None and self._R.shape != (5, 5):
+            raise InputError(f"EdgeMargins: R must be 5 x 5, got shape {self._R.shape}")
         self._s_all = np.concatenate([self._s, [0.0, 1.0]])
-        self.E, S = int(n_edges), self._s_all.size
-        self._batch = model.batch_call("probe_" + mode, self.E * S, ("xs", "xf", "h", "s"))
-        self._batch.set(s=np.tile(self._s_all, self.E), p=self._params)
-        bufs = self._batch.inputs
-        self._xs, self._xf = bufs["xs"].reshape(self.E, S, -1), bufs["xf"].reshape(self.E, S, -1)
-        self._h = bufs["h"].reshape(self.E, S)
-        names = model.function("probe_" + mode).out_names
-        self._out = tuple(names.index(n) for n in ("u", "lam", "feet"))
+        self._fns = {"probe": model.function("probe_" + mode)}
+        if self._R is not None:
+            self._fns["jstar"] = model.function("jstar_" + mode)
+        if impact is not None:
+            self._fns["impact"] = model.function("impact_margins_" + impact)
+        self._xs, self._xf = np.zeros((self.E, 10)), np.zeros((self.E, 10))
+        self._h = np.zeros(self.E)
+        self._J, self._bad = np.zeros(1), np.zeros(1)
+        self._margins, self._imp = np.zeros((self.E, len(M))), np.zeros(len(IMPACT_MARGINS))
+        self._pts = np.zeros(4 * self._s_all.size)
+        self._Rc = np.zeros(25) if self._R is None else np.ascontiguousarray(self._R.ravel(order="F"))
+        self._struct = self._build_struct()
+        vp = ctypes.c_void_p
+        ptr = lambda a: vp(a.ctypes.data)
+        self._args = (ctypes.byref(self._struct), ptr(self._xs), ptr(self._xf), ptr(self._h), ptr(self._J),
+                      ptr(self._margins), ptr(self._bad), ptr(self._imp))
+        self._driver = model.edge_check_driver
+
+    def _build_struct(self):
+        model, lim = self._model, self._limits
+        it = model.map_driver[1]
+        D = _edges_struct(it)()
+        vp = ctypes.c_void_p
+        for name in ("probe", "jstar", "impact"):
+            f = self._fns.get(name)
+            if f is None:
+                continue
+            if max(f.sz_arg, f.sz_res) > model.map_max_arg:
+                raise InputError(f"{f.name} has more arguments than the library's drivers take; run `make codegen`")
+            setattr(D, name, vp(f.address))
+            setattr(D, name + "_iw", f._iw_p)
+            setattr(D, name + "_w", f._w_p)
+        D.E, D.S, D.n_grid = self.E, self._s_all.size, self._s.size
+        D.s, D.p, D.R, D.pts = (vp(a.ctypes.data) for a in (self._s_all, self._params, self._Rc, self._pts))
         lay = model.param_layout
-        self._leg = Mode.of(mode).leg
-        self._w = self._params[lay.index("w_heel")], self._params[lay.index("w_toe")]
+        D.leg, D.ankle, D.lam_x, D.lam_y = Mode.of(self._mode).leg, TORQUES.ankle, 0, 1
+        D.w_heel, D.w_toe = self._params[lay.index("w_heel")], self._params[lay.index("w_toe")]
+        D.height, D.ramp = float(self._clearance[0]), float(self._clearance[1])
+        D.mi[:] = [M.clearance_min, M.lambda_y_min, M.cop_use_max, M.friction_max]
+        D.violation = lim is not None
+        if lim is not None:
+            D.lim[:] = [lim.lambda_y_min, lim.cop_fraction, lim.friction_max, lim.lift_off, lim.impulse]
+        I = IMPACT_MARGINS
+        D.ii[:] = [I.approach_speed, I.impulse_y, I.lift_off_speed]
+        return D
+
+    def _fill(self, xs, xf, h) -> bool:
+        """The edges into the C call's buffers; False when they are not E finite edges (the general path's
+        checks and errors then apply)."""
+        xs, xf, h = np.asarray(xs, dtype=np.float64), np.asarray(xf, dtype=np.float64), np.asarray(h, dtype=np.float64)
+        if xs.shape != self._xs.shape or xf.shape != xs.shape or h.shape != (self.E,):
+            return False
+        self._xs[...] = xs
+        self._xf[...] = xf
+        self._h[...] = h
+        return True
+
+    def _run(self) -> bool:
+        rc = self._driver(*self._args)
+        if rc < -1:
+            raise EvaluationError(f"the edge check's evaluation {-2 - rc} failed")
+        return rc == 0
 
     def __call__(self, xs, xf, h) -> np.ndarray:
-        xs, xf, h = np.asarray(xs, dtype=np.float64), np.asarray(xf, dtype=np.float64), np.asarray(h, dtype=np.float64)
-        if xs.shape != self._xs[:, 0].shape or xf.shape != xs.shape or h.shape != (self.E,) \
-                or not (np.isfinite(xs).all() and np.isfinite(xf).all() and np.isfinite(h).all()):
+        if not (self._fill(xs, xf, h) and self._run()):
             # edge_margins' own checks and errors
             return edge_margins(self._model, self._mode, xs, xf, h, self._s, self._params, self._clearance)
-        self._xs[...] = xs[:, None, :]
-        self._xf[...] = xf[:, None, :]
-        self._h[...] = h[:, None]
-        out = self._batch.run()
-        u, lam, feet = (out[i] for i in self._out)
-        return _margins(_quantities(u, lam, feet, self.E, self._s_all, self._s.size, h, self._leg, *self._w,
-                                    self._clearance))
+        return self._margins.copy()
+
+    def check(self, xs, xf, h):
+        """(J, margins, bad, impact margins) of the edges: J the sum of their J* (None without R), bad the
+        sum of their violations plus the impact's floors (None without limits), the impact margins at
+        the last edge's end (None without an impact). The general path's functions when the edges are
+        not E finite ones (their errors then apply)."""
+        if self._fill(xs, xf, h) and self._run():
+            return (None if self._R is None else float(self._J[0]), self._margins.copy(),
+                    None if self._limits is None else float(self._bad[0]),
+                    None if self._impact is None else self._imp.copy())
+        return self.general(xs, xf, h)
+
+    def general(self, xs, xf, h):
+        """`check` by the general path: edge_margins, violation, Model.jstar and impact_margins."""
+        m = self._model
+        J = bad = imp = None
+        if self._R is not None:
+            for e in range(self.E):
+                Je = m.jstar(self._mode, xs[e], xf[e], h[e], self._R, self._params)
+                J = Je if e == 0 else J + Je
+        mg = edge_margins(m, self._mode, xs, xf, h, self._s, self._params, self._clearance)
+        if self._limits is not None:
+            bad = violation(mg, self._limits).sum()
+        if self._impact is not None:
+            x = np.asarray(xf[-1], dtype=np.float64)
+            imp = m.impact_margins(self._impact, x[:5], x[5:], self._params)
+            if self._limits is not None:
+                bad += impact_floors(imp, self._limits)
+        return J, mg, bad, imp
+
+
+@functools.lru_cache(maxsize=None)
+def _edges_struct(int_t):
+    """codegen/batch.c's gbmpc_edges_t for the library's casadi_int type."""
+    vp, d = ctypes.c_void_p, ctypes.c_double
+    fields = [("probe", vp), ("probe_iw", vp), ("probe_w", vp), ("jstar", vp), ("jstar_iw", vp), ("jstar_w", vp),
+              ("impact", vp), ("impact_iw", vp), ("impact_w", vp), ("E", int_t), ("S", int_t), ("n_grid", int_t),
+              ("s", vp), ("p", vp), ("R", vp), ("leg", int_t), ("ankle", int_t), ("lam_x", int_t),
+              ("lam_y", int_t), ("w_heel", d), ("w_toe", d), ("height", d), ("ramp", d), ("mi", int_t * 4),
+              ("violation", int_t), ("lim", d * 5), ("ii", int_t * 3), ("pts", vp)]
+    return type("gbmpc_edges_t", (ctypes.Structure,), {"_fields_": fields})
+
+
+def impact_floors(imp, limits: "Limits") -> float:
+    """How far a heel strike's impact margins fall below the design's floors (approach and lift-off
+    speed limits.lift_off, impulse limits.impulse), times 100: the gait objective's penalty term."""
+    at_strike = imp[[IMPACT_MARGINS.approach_speed, IMPACT_MARGINS.impulse_y, IMPACT_MARGINS.lift_off_speed]]
+    floor = np.array([limits.lift_off, limits.impulse, limits.lift_off])
+    return np.sum(np.maximum(floor - at_strike, 0)) * 100
 
 
 def first_failure(model, mode, xs, xf, h, s, params, limits: "Limits"):
@@ -220,7 +328,11 @@ def violation(margins, limits: Limits):
 def impact_ok(model, event, q, v, params, lift_min=0.0):
     """Impact conditions at a heel-strike waypoint (A.12): (ok, margins)."""
     mg = model.impact_margins(event, q, v, params)
+    return impact_conditions(mg, lift_min), mg
+
+
+def impact_conditions(mg, lift_min=0.0) -> bool:
+    """impact_ok's verdict on impact margins mg (contract.layouts.IMPACT_MARGINS order)."""
     I = IMPACT_MARGINS
-    ok = abs(mg[I.height]) < 1e-9 and mg[I.approach_speed] > 0 and mg[I.impulse_y] > 0 \
-        and mg[I.lift_off_speed] > lift_min
-    return ok, mg
+    return bool(abs(mg[I.height]) < 1e-9 and mg[I.approach_speed] > 0 and mg[I.impulse_y] > 0
+                and mg[I.lift_off_speed] > lift_min)

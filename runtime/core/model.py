@@ -446,6 +446,12 @@ class Model:
         self.worker_jobs_driver = driver("gbmpc_worker_jobs", int_t, "estimator thread")
         self.locate_driver = driver("gbmpc_locate", int_t, "impact location")   # runtime.sim.loop
         self.place_swing_driver = driver("gbmpc_place_swing", int_t, "target placement")   # core/targets.py
+        self.edge_check_driver = driver("gbmpc_edge_check", int_t, "edge check")   # core/feasibility.py
+        self.map_grid_driver = driver("gbmpc_map_grid", ctypes.c_int, "batch driver on a grid")   # lane variants
+        self._lanes = {}   # contract.layouts.LANED's functions -> their lane variant's address
+        for name in layouts.LANED:
+            sym = f"{name}_x{layouts.LANES}"
+            self._lanes[name] = ctypes.cast(driver(sym, ctypes.c_int, f"lane variant {sym}"), ctypes.c_void_p).value
         for w in WRAPPERS:
             setattr(self, w.method, self._wrap(w))
 
@@ -486,6 +492,20 @@ class Model:
     def map_driver(self):
         """(gbmpc_map, casadi_int ctypes type): the batch driver, for loops built on it (runtime.sim.loop)."""
         return self._map, self._int_t
+
+    def lane_address(self, name: str) -> int:
+        """The address of function `name`'s lane variant, contract.layouts.LANES evaluations per call
+        (codegen/lanes.py: its inputs and outputs' layout), for gbmpc_map_grid (map_grid_driver)."""
+        try:
+            return self._lanes[name]
+        except KeyError:
+            raise InputError(f"{name!r} has no lane variant; the library has them for "
+                             f"{', '.join(self._lanes)} (contract.layouts.LANED)") from None
+
+    @property
+    def map_max_arg(self) -> int:
+        """The most inputs or outputs a function called by codegen/batch.c's drivers may have."""
+        return self._map_max
 
     @property
     def function_names(self) -> tuple:
@@ -552,6 +572,11 @@ class Model:
                 return a.reshape(())
             raise InputError(f"{name} must have shape {shape}, got shape {a.shape}")
         return a
+
+    def checked_params(self, params) -> np.ndarray:
+        """params as the checked methods take them: the defaults for None, else (param_layout,) positive
+        and finite (InputError otherwise)."""
+        return self._p(params)
 
     def _p(self, params):
         if params is None:

@@ -1,0 +1,108 @@
+"""C for several evaluations of one function per call, lane by lane (contract.layouts.LANED).
+
+CasADi's generated C evaluates a function once per call. A batch whose rows differ only in a few
+inputs (the robust design's sample probe: one planned point, 96 sample robots) can do four rows in
+one call with SIMD arithmetic: <name>_x<LANES> computes every operation of the function's SX
+algorithm on a vector of LANES doubles (GCC's and Clang's vector extension). Each lane gets the
+scalar operation's exactly rounded result, and the build has no fused multiply-adds
+(contract/isa.py), so lane l is the scalar function's number bit for bit (tests/test_codegen.py).
+
+Only arithmetic is written (+, -, *, /, negation, squares and doublings); a function with anything
+else (sin, comparisons, if_else) is refused at codegen: keep those in a part evaluated once per
+point, as model.functions' contact_terms_<mode> does for contact_<mode>.
+
+Memory layout, with L = LANES: an input named in LANED holds entry k of lane l at [L k + l]; the
+other inputs hold one value per entry, shared by the lanes; every output holds entry k of lane l at
+[L k + l]. The signature is CasADi's (arg, res, iw, w, mem); iw, w and mem are not read.
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from contract.layouts import LANES
+
+from .errors import CodegenError
+
+VECTOR = "gbmpc_lanes_t"
+_BINARY = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/"}
+
+
+def lane_name(name: str) -> str:
+    return f"{name}_x{LANES}"
+
+
+def _constant(x: float, fname: str) -> str:
+    if x != x or x in (float("inf"), float("-inf")):
+        raise CodegenError(f"{fname}: the lane variant takes finite constants only, got {x!r}")
+    return repr(float(x))   # the shortest string that reads back as the same double
+
+
+def function_source(f: ca.Function, laned) -> str:
+    """The C of lane_name(f.name()) for SX function f, the inputs named in `laned` differing per lane."""
+    name = f.name()
+    if not f.is_a("SXFunction"):
+        raise CodegenError(f"{name}: a lane variant needs an SX function")
+    names_in = [f.name_in(i) for i in range(f.n_in())]
+    unknown = [n for n in laned if n not in names_in]
+    if unknown:
+        raise CodegenError(f"{name} has no input {', '.join(unknown)} to lay out in lanes; inputs "
+                           f"{', '.join(names_in)} (contract.layouts.LANED)")
+    per_lane = {names_in.index(n) for n in laned}
+    n_w = f.sz_w()
+    lines = [f"int {lane_name(name)}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w,"
+             f" int mem) {{"]
+    if n_w:
+        lines.append("  " + VECTOR + " " + ", ".join(f"w{i}" for i in range(n_w)) + ";")
+    lines.append("  (void)iw; (void)w; (void)mem;")
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        i_in, i_out = f.instruction_input(k), f.instruction_output(k)
+        if op == ca.OP_INPUT:
+            i, nz = i_in
+            o = i_out[0]
+            if i in per_lane:
+                lane = ", ".join(f"arg[{i}][{LANES * nz + j}]" for j in range(LANES))
+            else:
+                lane = ", ".join([f"arg[{i}][{nz}]"] * LANES)
+            lines.append(f"  w{o} = ({VECTOR}){{{lane}}};")
+        elif op == ca.OP_OUTPUT:
+            i, nz = i_out
+            for j in range(LANES):
+                lines.append(f"  res[{i}][{LANES * nz + j}] = w{i_in[0]}[{j}];")
+        elif op == ca.OP_CONST:
+            c = _constant(f.instruction_constant(k), name)
+            lines.append(f"  w{i_out[0]} = ({VECTOR}){{{', '.join([c] * LANES)}}};")
+        elif op in _BINARY:
+            lines.append(f"  w{i_out[0]} = w{i_in[0]} {_BINARY[op]} w{i_in[1]};")
+        elif op == ca.OP_NEG:
+            lines.append(f"  w{i_out[0]} = -w{i_in[0]};")
+        elif op == ca.OP_SQ:
+            lines.append(f"  w{i_out[0]} = w{i_in[0]} * w{i_in[0]};")
+        elif op == ca.OP_TWICE:
+            lines.append(f"  w{i_out[0]} = w{i_in[0]} + w{i_in[0]};")   # 2 x exactly, as 2.*x
+        elif op == ca.OP_ASSIGN:
+            lines.append(f"  w{i_out[0]} = w{i_in[0]};")
+        else:
+            op_name = next((n for n in dir(ca) if n.startswith("OP_") and getattr(ca, n) == op), str(op))
+            raise CodegenError(f"{name}: the lane variant writes arithmetic only, and the function has "
+                               f"{op_name} (instruction {k}); evaluate that part once per point instead "
+                               f"(codegen/lanes.py)")
+    lines += ["  return 0;", "}"]
+    return "\n".join(lines) + "\n"
+
+
+def source(functions, laned: dict, header: str) -> str:
+    """One C file with the lane variant of every function named in `laned` (name -> laned inputs)."""
+    by_name = {f.name(): f for f in functions}
+    missing = [n for n in laned if n not in by_name]
+    if missing:
+        raise CodegenError(f"contract.layouts.LANED names functions the model does not build: {missing}")
+    parts = [f"/* Generated by codegen/lanes.py: {LANES} evaluations per call, lane by lane. */",
+             f'#include "{header}"', "",
+             f"typedef casadi_real {VECTOR} __attribute__((vector_size({LANES} * sizeof(casadi_real))));", ""]
+    for n in laned:
+        parts.append(f"int {lane_name(n)}(const casadi_real** arg, casadi_real** res, casadi_int* iw, "
+                     f"casadi_real* w, int mem);")
+    parts.append("")
+    parts += [function_source(by_name[n], laned[n]) for n in laned]
+    return "\n".join(parts)
