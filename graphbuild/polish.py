@@ -25,11 +25,12 @@ import numpy as np
 from scipy.optimize import minimize
 
 from contract.layouts import IMPACT_MARGINS as IM
-from contract.layouts import LANES, TORQUES
+from contract.layouts import GROUND_FORCE, LANED, LANES, TORQUES
 from runtime.core.errors import EvaluationError
 from runtime.core.feasibility import M, clearance_profile, edge_margins
 
 from . import gaits
+from .errors import GraphBuildError
 
 # Constraint units: N (lambda_y, and the CoP bounds times lambda_y in N m), cm of clearance, 10 mm/s
 # and 10 mN s at the impact; the polished point keeps this much inside every limit.
@@ -107,15 +108,19 @@ class _SampleProbe:
         padded = np.concatenate([samples, np.repeat(samples[-1:], self.groups * L - self.k, 0)])
         self._p4 = np.ascontiguousarray(padded.reshape(self.groups, L, -1).transpose(0, 2, 1))
         f = model.function("contact_L")
-        outs = dict(zip(f.out_names, f.out_shapes))
         size = lambda shape: int(np.prod(shape)) if shape else 1
-        self._ankle = np.zeros((self.groups, rows, size(outs["ankle"]), L))
-        self._lam = np.zeros((self.groups, rows, size(outs["lam"]), L))
+        outs = {n: np.zeros((self.groups, rows, size(sh), L)) for n, sh in zip(f.out_names, f.out_shapes)}
+        self._ankle, self._lam = outs["ankle"], outs["lam"]
         tin = self._terms.inputs
-        ins = {"q": tin["q"], "v": tin["v"], "u_hat": tin["u_hat"], "terms": terms, "p": self._p4}
-        # (pointer, per group, per point) for each input in contact_L's order; outputs likewise
-        per_point = {"q": 5, "v": 5, "u_hat": 5, "terms": terms.shape[1], "p": 0}
-        per_group = {"q": 0, "v": 0, "u_hat": 0, "terms": 0, "p": self._p4[0].size}
+        # contact_L's inputs: the point's (one row per point, shared by the lanes) and the robots' p
+        # (contract.layouts.LANED), each as (pointer, stride per group, stride per point); outputs likewise
+        if tuple(LANED["contact_L"]) != ("p",):
+            raise GraphBuildError(f"the sample probe lays out p in lanes, contract.layouts.LANED has "
+                                  f"{LANED['contact_L']} for contact_L")
+        shared = {"q": tin["q"], "v": tin["v"], "u_hat": tin["u_hat"], "terms": terms}
+        ins = dict(shared, p=self._p4)
+        per_point = dict({n: a.shape[1] for n, a in shared.items()}, p=0)
+        per_group = dict({n: 0 for n in shared}, p=self._p4[0].size)
         it = model.map_driver[1]
         vp = ctypes.c_void_p
         arr = lambda t, xs: (t * len(xs))(*xs)
@@ -123,9 +128,9 @@ class _SampleProbe:
         self._args = (vp(model.lane_address("contact_L")), it(self.groups), it(rows), it(len(names)),
                       arr(vp, [ins[n].ctypes.data for n in names]),
                       arr(it, [per_group[n] for n in names]), arr(it, [per_point[n] for n in names]),
-                      it(2), arr(vp, [self._ankle.ctypes.data, self._lam.ctypes.data]),
-                      arr(it, [self._ankle[0].size, self._lam[0].size]),
-                      arr(it, [self._ankle[0, 0].size, self._lam[0, 0].size]), f._iw_p, f._w_p)
+                      it(len(f.out_names)), arr(vp, [outs[n].ctypes.data for n in f.out_names]),
+                      arr(it, [outs[n][0].size for n in f.out_names]),
+                      arr(it, [outs[n][0, 0].size for n in f.out_names]), f._iw_p, f._w_p)
         self._grid = model.map_grid_driver
         self._copy = [(tin[n], out) for n, out in zip(("q", "v", "u_hat"), (q, v, uh))]
 
@@ -143,7 +148,9 @@ class _SampleProbe:
                                   if rc > 0 else "the grid driver refused contact_L's lane variant")
         # (group, point, lane) -> (robot, point), robot by robot
         by_robot = lambda a: a.transpose(0, 2, 1).reshape(-1, self.rows)[:self.k].ravel()
-        return by_robot(self._ankle[:, :, 0, :]), by_robot(self._lam[:, :, 0, :]), by_robot(self._lam[:, :, 1, :])
+        G = GROUND_FORCE
+        return (by_robot(self._ankle[:, :, 0, :]), by_robot(self._lam[:, :, G.x, :]),
+                by_robot(self._lam[:, :, G.y, :]))
 
 
 def sample_constraints(probe: _SampleProbe, limits, qb, qc, T, z, nominal) -> np.ndarray:

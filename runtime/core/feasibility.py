@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from contract.layouts import EDGE_MARGIN_UNITS, EDGE_MARGINS, IMPACT_MARGINS, TORQUES
+from contract.layouts import EDGE_MARGIN_UNITS, EDGE_MARGINS, GROUND_FORCE, IMPACT_MARGINS, TORQUES
 
 from .errors import EvaluationError, InputError
 from .modes import Mode
@@ -177,7 +177,8 @@ class EdgeMargins:
         D.E, D.S, D.n_grid = self.E, self._s_all.size, self._s.size
         D.s, D.p, D.R, D.pts = (vp(a.ctypes.data) for a in (self._s_all, self._params, self._Rc, self._pts))
         lay = model.param_layout
-        D.leg, D.ankle, D.lam_x, D.lam_y = Mode.of(self._mode).leg, TORQUES.ankle, 0, 1
+        D.leg, D.ankle = Mode.of(self._mode).leg, TORQUES.ankle
+        D.lam_x, D.lam_y = GROUND_FORCE.x, GROUND_FORCE.y
         D.w_heel, D.w_toe = self._params[lay.index("w_heel")], self._params[lay.index("w_toe")]
         D.height, D.ramp = float(self._clearance[0]), float(self._clearance[1])
         D.mi[:] = [M.clearance_min, M.lambda_y_min, M.cop_use_max, M.friction_max]
