@@ -208,8 +208,11 @@ def test_the_edge_check_refuses_what_the_general_path_refuses(model, graphs, mak
         x[1, 3] = bad
         with pytest.raises(InputError, match="finite"):
             check.check(x, xf, h)
-    with pytest.raises(InputError, match="1 to 7 edges"):
-        fz.EdgeMargins(model, "L", 8, s, model.params)
+    with pytest.raises(InputError, match="at most 7 edges"):
+        fz.EdgeMargins(model, "L", 8, s, model.params, limits=lim)
+    many = fz.EdgeMargins(model, "L", 9, s, model.params)     # margins alone: any number of edges
+    xs9, xf9, h9 = _edges(graphs, make_rng(6), 9, 0.3)
+    np.testing.assert_array_equal(many(xs9, xf9, h9), fz.edge_margins(model, "L", xs9, xf9, h9, s, model.params))
     with pytest.raises(InputError, match="R must be 5 x 5"):
         fz.EdgeMargins(model, "L", 2, s, model.params, R=np.eye(4))
     with pytest.raises(InputError, match="positive"):

@@ -136,9 +136,12 @@ class EdgeMargins:
         self._limits, self._impact = limits, impact
         self._R = None if R is None else np.array(R, dtype=np.float64)
         self.E = int(n_edges)
-        if self._s.ndim != 1 or self._s.size < 1 or not 1 <= self.E < 8:
-            raise InputError(f"EdgeMargins needs a grid of at least one point and 1 to 7 edges (numpy sums "
-                             f"fewer than 8 terms left to right, as the C does), got {self._s.size} and {n_edges}")
+        if self._s.ndim != 1 or self._s.size < 1 or self.E < 1:
+            raise InputError(f"EdgeMargins needs a grid of at least one point and at least one edge, got "
+                             f"{self._s.size} and {n_edges}")
+        if limits is not None and self.E >= 8:
+            raise InputError(f"EdgeMargins with limits sums the edges' violations left to right, as numpy does "
+                             f"for fewer than 8 terms: give at most 7 edges, got {n_edges}")
         if self._R is not None and self._R.shape != (5, 5):
             raise InputError(f"EdgeMargins: R must be 5 x 5, got shape {self._R.shape}")
         self._s_all = np.concatenate([self._s, [0.0, 1.0]])
