@@ -41,14 +41,15 @@ RESTARTS = 2         # SLSQP runs from an unconverged point before the result co
 SAME_OPTIMUM = 1e-6  # relative J* within which a restart finds the same optimum
 
 
-def _segments(model, params, qb, qc, T, z):
-    X = gaits.cycle_states(model, params, qb, qc, z[:5], z[5:10])
+def _segments(model, params, qb, qc, T, z, H=None):
+    X = gaits.cycle_states(model, params, qb, qc, z[:5], z[5:10], H)
     return X, np.stack([X["a"], X["b"]]), np.stack([X["b"], X["c"]]), np.array([z[10], T - z[10]])
 
 
-def constraints(model, params, limits, s_grid, qb, qc, T, z) -> np.ndarray:
-    """Every limit of the gait at design variables z as one vector, >= 0 where it holds."""
-    _, xs, xf, h = _segments(model, params, qb, qc, T, z)
+def constraints(model, params, limits, s_grid, qb, qc, T, z, H=None) -> np.ndarray:
+    """Every limit of the gait at design variables z as one vector, >= 0 where it holds (H: the impact
+    map H_RL at x_a's posture, gaits.cycle_states')."""
+    _, xs, xf, h = _segments(model, params, qb, qc, T, z, H)
     s = np.concatenate([s_grid, [0.0, 1.0]])
     n = s.size
     u, lam, feet, _ = model.batch("probe_L", xs=np.repeat(xs, n, 0), xf=np.repeat(xf, n, 0), h=np.repeat(h, n),
@@ -153,11 +154,11 @@ class _SampleProbe:
                 by_robot(self._lam[:, :, G.y, :]))
 
 
-def sample_constraints(probe: _SampleProbe, limits, qb, qc, T, z, nominal) -> np.ndarray:
+def sample_constraints(probe: _SampleProbe, limits, qb, qc, T, z, nominal, H=None) -> np.ndarray:
     """The CoP, friction and lambda_y limits of the cycle's two edges for every sample robot (the
     probe's; `limits` a SampleLimits), each the least over the edge's check points, >= 0 where they
     hold. The waypoints are the nominal robot's (`nominal` parameters): the graph stores those."""
-    _, xs, xf, h = _segments(probe.model, nominal, qb, qc, T, z)
+    _, xs, xf, h = _segments(probe.model, nominal, qb, qc, T, z, H)
     ua, lx, ly = probe(xs, xf, h)
     ly_min = np.repeat(limits.lambda_y_min, probe.EDGES * probe.n)
     c = limits.cop_fraction
@@ -185,17 +186,18 @@ def polish(model, params, R, limits, s_grid, g: gaits.GaitResult, samples=None,
     qb, qc, T = g.states["b"][:5], g.states["c"][:5], g.T
     z0 = np.r_[g.states["b"][5:], g.states["c"][5:], g.T1]
     scale = max(abs(g.jstar), 1.0)    # J* of order one: SLSQP's tolerances are absolute
+    H = model.H("RL", gaits.mirror(qc), params)   # q_c is fixed here: x_a's impact map once
 
     def cost(z):
-        _, xs, xf, h = _segments(model, params, qb, qc, T, z)
+        _, xs, xf, h = _segments(model, params, qb, qc, T, z, H)
         return (model.jstar("L", xs[0], xf[0], h[0], R, params) + model.jstar("L", xs[1], xf[1], h[1], R, params)) / scale
 
-    cons = [dict(type="ineq", fun=lambda z: constraints(model, params, limits, s_grid, qb, qc, T, z) - MARGIN)]
+    cons = [dict(type="ineq", fun=lambda z: constraints(model, params, limits, s_grid, qb, qc, T, z, H) - MARGIN)]
     robust = samples is not None and len(samples) > 0
     if robust:
         samples = np.asarray(samples, dtype=np.float64)
         probe = _SampleProbe(model, samples, s_grid)
-        cons.append(dict(type="ineq", fun=lambda z: sample_constraints(probe, sample_limits, qb, qc, T, z, params)))
+        cons.append(dict(type="ineq", fun=lambda z: sample_constraints(probe, sample_limits, qb, qc, T, z, params, H)))
     with np.errstate(all="ignore"):
         res = minimize(cost, z0, method="SLSQP", options=dict(maxiter=MAX_ITER, ftol=1e-12, eps=FD_STEP),
                        constraints=cons)
