@@ -97,8 +97,12 @@ def redesign_cycle(model, g0, W, pp, gait, stored_postures):
     lim = build.design_limits(build.limits_of(cfg, pp, list(model.param_layout)), cfg.margins.design_slack)
     s = gfz.grid(cfg.check_points)
 
+    check = gaits.design_check(model, pp, cfg.R, lim, s)   # built once, as gaits.design's
+    H = gaits.landing_map(model, pp, qc)
+
     def cost(z):
-        return gaits._evaluate(model, pp, cfg.R, lim, s, qb, qc, T, np.r_[z, T1], on_ground=not stored_postures)[0]
+        return gaits._evaluate(model, pp, cfg.R, lim, s, qb, qc, T, np.r_[z, T1], on_ground=not stored_postures,
+                               check=check, H=H)[0]
 
     before = cost(np.r_[vb, vc])
     best, *_ = gaits.minimize_restarts(cost, np.r_[vb, vc], lambda k, z: np.full(10, 0.2 if k == 0 else 0.05),

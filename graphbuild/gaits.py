@@ -46,14 +46,20 @@ class GaitResult:
     info: dict = field(default_factory=dict)
 
 
+def landing_map(model, params, qc):
+    """H_RL at x_a's posture (the mirror of q_c): the impact map that closes the cycle. A design holds
+    q_c fixed, so it takes this once and hands it to cycle_states."""
+    return model.H("RL", mirror(qc), params)
+
+
 def cycle_states(model, params, qb, qc, vb, vc, H=None):
-    """x_a..x_f of the symmetric cycle from the free variables. H: the impact map H_RL at x_a's posture
-    (mirror of q_c), when the caller has it (a design holds q_c fixed)."""
+    """x_a..x_f of the symmetric cycle from the free variables. H: landing_map(model, params, qc), when
+    the caller has it."""
     xc = np.concatenate((qc, vc))
     xf = mirror(xc)
     qa = xf[:5]
     if H is None:
-        H = model.H("RL", qa, params)
+        H = landing_map(model, params, qc)
     xa = np.concatenate((qa, H @ xf[5:]))
     xb = np.concatenate((qb, vb))
     return {"a": xa, "b": xb, "c": xc, "d": mirror(xa), "e": mirror(xb), "f": xf}
@@ -109,7 +115,7 @@ def design(model, params, R, limits, s_grid, *, name, stride, period, clearance,
     vc0 = (qc - qb) / (T / 2)
     z0 = np.r_[vb0, vc0, T / 2]
     check = design_check(model, params, R, limits, s_grid)
-    H = model.H("RL", qa, params)
+    H = landing_map(model, params, qc)
     fun = lambda z: _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, check=check, H=H)[0]
     steps = lambda k, z: np.r_[np.full(10, 0.5 if k == 0 else 0.2), 0.05 * z[10] / 0.25]
     best, evals, n_restarts, spread = minimize_restarts(fun, z0, steps, restarts, max_evals, xatol, fatol, seed)

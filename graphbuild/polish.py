@@ -186,7 +186,7 @@ def polish(model, params, R, limits, s_grid, g: gaits.GaitResult, samples=None,
     qb, qc, T = g.states["b"][:5], g.states["c"][:5], g.T
     z0 = np.r_[g.states["b"][5:], g.states["c"][5:], g.T1]
     scale = max(abs(g.jstar), 1.0)    # J* of order one: SLSQP's tolerances are absolute
-    H = model.H("RL", gaits.mirror(qc), params)   # q_c is fixed here: x_a's impact map once
+    H = gaits.landing_map(model, params, qc)   # q_c is fixed here
 
     def cost(z):
         _, xs, xf, h = _segments(model, params, qb, qc, T, z, H)

@@ -125,7 +125,7 @@ def test_the_design_objectives_are_the_same_by_the_general_path(model, graphs, m
     e = graphs.edges
     T1, T2 = (float(e.duration[graphs.edge_of("low", graphs.index(w))]) for w in ("a1", "b1"))
     xa, x0 = graphs.waypoints[graphs.index("a1")], graphs.waypoints[graphs.index("a0")]
-    H = model.H("RL", gaits.mirror(xc[:5]), params)
+    H = gaits.landing_map(model, params, xc[:5])
     rng = make_rng(9)
     values = []
     for k in range(16):
