@@ -12,8 +12,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from contract.layouts import IMPACT_MARGINS as IM
-
 from . import feasibility as fz
 from . import postures
 from .errors import GraphBuildError
@@ -79,7 +77,7 @@ def _evaluate(model, params, R, limits, s_grid, qb, qc, T, z, on_ground=True, ch
     J, mg, bad, imp = check.check(xs, xf, h)
     ok_imp = fz.impact_conditions(imp)
     if not on_ground:
-        ok_imp = bool((imp[[IM.approach_speed, IM.impulse_y, IM.lift_off_speed]] > 0).all())
+        ok_imp = bool((imp[list(fz.AT_STRIKE)] > 0).all())
     if not np.isfinite(J):
         return PENALTY * 10, None
     return J + (PENALTY * (1 + bad) if (bad > 0 or not ok_imp) else 0.0), (X, J, mg, imp)

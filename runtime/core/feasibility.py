@@ -33,6 +33,8 @@ from .errors import EvaluationError, InputError
 from .modes import Mode
 
 M = EDGE_MARGINS   # the columns of every edge-margins array, by name
+# The heel strike's entries of the impact margins that the gait design holds above floors
+AT_STRIKE = (IMPACT_MARGINS.approach_speed, IMPACT_MARGINS.impulse_y, IMPACT_MARGINS.lift_off_speed)
 MARGIN_NAMES = EDGE_MARGINS.names
 MARGIN_UNITS = tuple(EDGE_MARGIN_UNITS[n] for n in MARGIN_NAMES)
 
@@ -188,8 +190,7 @@ class EdgeMargins:
         D.violation = lim is not None
         if lim is not None:
             D.lim[:] = [lim.lambda_y_min, lim.cop_fraction, lim.friction_max, lim.lift_off, lim.impulse]
-        I = IMPACT_MARGINS
-        D.ii[:] = [I.approach_speed, I.impulse_y, I.lift_off_speed]
+        D.ii[:] = list(AT_STRIKE)
         return D
 
     def _fill(self, xs, xf, h) -> bool:
@@ -260,7 +261,7 @@ def _edges_struct(int_t):
 def impact_floors(imp, limits: "Limits") -> float:
     """How far a heel strike's impact margins fall below the design's floors (approach and lift-off
     speed limits.lift_off, impulse limits.impulse), times 100: the gait objective's penalty term."""
-    at_strike = imp[[IMPACT_MARGINS.approach_speed, IMPACT_MARGINS.impulse_y, IMPACT_MARGINS.lift_off_speed]]
+    at_strike = imp[list(AT_STRIKE)]
     floor = np.array([limits.lift_off, limits.impulse, limits.lift_off])
     return np.sum(np.maximum(floor - at_strike, 0)) * 100
 
