@@ -211,9 +211,7 @@ class TickLoop:
         if set(fixed) != set(SEGMENT_INPUTS):
             raise EvaluationError(f"set_segment takes {', '.join(sorted(SEGMENT_INPUTS))}, "
                                   f"got {', '.join(sorted(fixed))}")
-        for k, v in fixed.items():
-            self._fixed[k][...] = v
-        self._segment()
+        self.set_inputs(**fixed)
 
     def set_inputs(self, **fixed):
         """Some of set_segment's inputs, by name (the law's fb, pc, pp of a loop a call switches to)."""
